@@ -1,0 +1,335 @@
+"""The ``dvse`` command line: one entry point to every stage of the platform.
+
+Each command is a thin shell over functions in ``pipeline/`` and ``model/``; heavy
+imports happen inside the commands so that ``dvse --help`` stays instant.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import click
+
+from pipeline.errors import DvseError
+
+CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
+FORMATS = ("canonical", "gnsslogger", "sensorlogger", "mixed")
+
+
+class State:
+    def __init__(self, workdir: Path | None) -> None:
+        self.workdir = workdir
+
+    def settings(self, **overrides: Any):
+        from pipeline.settings import load_settings
+
+        return load_settings(workdir=self.workdir, **overrides)
+
+
+@click.group(context_settings=CONTEXT)
+@click.option(
+    "--workdir",
+    type=click.Path(path_type=Path, file_okay=False),
+    default=None,
+    help="Workspace folder for all state [env DVSE_WORKDIR; default ./dvse-work].",
+)
+@click.option(
+    "--config",
+    "config_file",
+    type=click.Path(path_type=Path, dir_okay=False),
+    default=None,
+    help="Settings file [env DVSE_CONFIG; default ./dvse.toml if present].",
+)
+@click.version_option(package_name="dvse-platform", prog_name="dvse")
+@click.pass_context
+def cli(ctx: click.Context, workdir: Path | None, config_file: Path | None) -> None:
+    """DVSE Platform: smartphone drives in, a vehicle-speed model and benchmarks out.
+
+    Settings resolve from flags, then DVSE_* environment variables, then dvse.toml,
+    then defaults; `dvse config show` prints the result.
+    """
+    if config_file is not None:
+        os.environ["DVSE_CONFIG"] = str(config_file)
+    ctx.obj = State(workdir)
+
+
+# ----------------------------------------------------------------------------- config
+@cli.group(context_settings=CONTEXT)
+def config() -> None:
+    """Inspect the resolved settings."""
+
+
+@config.command("show", context_settings=CONTEXT)
+@click.option("--json", "as_json", is_flag=True, help="Print JSON instead of TOML.")
+@click.pass_obj
+def config_show(state: State, as_json: bool) -> None:
+    """Print the resolved settings and where they came from."""
+    import tomli_w
+
+    from pipeline.settings import config_file_path
+
+    settings = state.settings()
+    data = settings.model_dump(mode="json", exclude_none=True)
+    data["resolved"] = {
+        "mlflow_tracking_uri": settings.resolved_mlflow_uri,
+        "workspace": {k: str(v) for k, v in settings.workspace.folders().items()},
+    }
+    if as_json:
+        click.echo(json.dumps(data, indent=2))
+        return
+    src = config_file_path()
+    env = sorted(k for k in os.environ if k.startswith("DVSE_"))
+    click.echo(f"# settings file: {src if src else 'none'}")
+    click.echo(f"# environment: {', '.join(env) if env else 'no DVSE_* variables'}")
+    click.echo(tomli_w.dumps(data), nl=False)
+
+
+# --------------------------------------------------------------------------- simulate
+def _run_simulation(
+    settings,
+    out: Path,
+    drivers: int,
+    hours: float,
+    seed: int,
+    fmt: str,
+    jobs: int,
+    as_zip: bool,
+    imu_rate: float | None,
+    quiet: bool,
+):
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    from pipeline.simulate.fleet import plan_fleet, simulate_fleet
+
+    fleet_cfg = settings.simulate.fleet
+    if imu_rate is not None:
+        fleet_cfg = fleet_cfg.model_copy(
+            update={"sensors": fleet_cfg.sensors.model_copy(update={"imu_rate_hz": imu_rate})}
+        )
+    specs = plan_fleet(drivers, hours, seed, fmt, fleet_cfg)
+    console = Console(stderr=True)
+    # No auto-refresh thread: workers are forked from this process.
+    with Progress(
+        TextColumn("[bold]simulating"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("trips · {task.fields[hours]:.2f} h simulated"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=console,
+        auto_refresh=False,
+        disable=quiet,
+    ) as progress:
+        task = progress.add_task("sim", total=len(specs), hours=0.0)
+        done_h = [0.0]
+
+        def tick(res) -> None:
+            done_h[0] += res.duration_s / 3600.0
+            progress.update(task, advance=1, hours=done_h[0])
+            progress.refresh()
+
+        return simulate_fleet(specs, fleet_cfg, out, as_zip=as_zip, jobs=jobs, on_trip=tick)
+
+
+def _print_summary(summary, out: Path, as_json: bool) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    written = summary.written
+    data = {
+        "out": str(out),
+        "uploads": len(summary.trips),
+        "written": len(written),
+        "skipped_existing": len(summary.trips) - len(written),
+        "drivers": len(summary.counts("driver_id")),
+        "devices": len(summary.counts("device_id")),
+        "hours": round(summary.hours, 3),
+        "bytes": summary.bytes,
+        "wall_s": round(summary.wall_s, 2),
+        "formats": dict(summary.counts("format")),
+        "device_models": dict(summary.counts("device_model")),
+        "placements": dict(summary.counts("placement")),
+        "imu_rates_hz": {f"{k:g}": v for k, v in summary.counts("imu_rate_hz").items()},
+        "gnss_outages": sum(t.gnss_outages for t in summary.trips),
+        "handling_events": sum(t.handling_events for t in summary.trips),
+    }
+    if as_json:
+        click.echo(json.dumps(data, indent=2))
+        return
+    table = Table(title=f"Simulated fleet → {out}", show_header=False, title_justify="left")
+    table.add_column(style="bold")
+    table.add_column()
+    for key in (
+        "uploads",
+        "written",
+        "skipped_existing",
+        "drivers",
+        "devices",
+        "hours",
+        "gnss_outages",
+        "handling_events",
+    ):
+        table.add_row(key.replace("_", " "), str(data[key]))
+    table.add_row("bytes", f"{data['bytes'] / 1e6:.1f} MB")
+    rate = summary.hours / summary.wall_s if summary.wall_s > 0 and written else 0.0
+    table.add_row("wall time", f"{data['wall_s']:.1f} s ({rate:.2f} simulated h/s)")
+    for key in ("formats", "device_models", "placements", "imu_rates_hz"):
+        table.add_row(
+            key.replace("_", " "), ", ".join(f"{k}: {v}" for k, v in sorted(data[key].items()))
+        )
+    Console().print(table)
+
+
+@cli.command(context_settings=CONTEXT)
+@click.option(
+    "--out",
+    type=click.Path(path_type=Path, file_okay=False),
+    default=None,
+    help="Folder for the uploads [default: the workspace inbox].",
+)
+@click.option(
+    "--drivers",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Number of drivers [settings: simulate.drivers].",
+)
+@click.option(
+    "--hours",
+    type=click.FloatRange(min=0, min_open=True),
+    default=None,
+    help="Driving hours per driver, split into trips [settings: simulate.hours].",
+)
+@click.option(
+    "--seed",
+    type=click.IntRange(min=0),
+    default=None,
+    help="Seed of every random choice: same seed, same bytes.",
+)
+@click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(FORMATS),
+    default=None,
+    help="Upload format; 'mixed' gives each phone one app at random.",
+)
+@click.option(
+    "--zip",
+    "as_zip",
+    is_flag=True,
+    help="Zip folder uploads (canonical, sensorlogger) as the apps' share sheets do.",
+)
+@click.option(
+    "--imu-rate",
+    type=click.FloatRange(min=20, max=1000),
+    default=None,
+    help="Force one IMU rate (Hz) for every phone [default: per device].",
+)
+@click.option(
+    "--jobs",
+    type=click.IntRange(min=0),
+    default=None,
+    help="Worker processes (0: one per CPU core).",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
+@click.pass_obj
+def simulate(
+    state: State, out, drivers, hours, seed, fmt, as_zip, imu_rate, jobs, as_json, quiet
+) -> None:
+    """Simulate a fleet of drivers and write one upload per trip, as phone apps would.
+
+    Each upload gets an evaluation-only sidecar NAME.truth.parquet (true speed and
+    phone pose at IMU rate); GnssLogger and Sensor Logger uploads also get the
+    uploader's envelope NAME.upload.json (driver and device ids). Uploads already
+    present are kept. See docs/upload-format.md and docs/simulator.md.
+    """
+    settings = state.settings()
+    sim = settings.simulate
+    out = out or settings.workspace.ensure().inbox
+    summary = _run_simulation(
+        settings,
+        out,
+        drivers or sim.drivers,
+        hours or sim.hours,
+        sim.seed if seed is None else seed,
+        fmt or sim.format,
+        sim.jobs if jobs is None else jobs,
+        as_zip,
+        imu_rate,
+        quiet or as_json,
+    )
+    _print_summary(summary, out, as_json)
+
+
+# ------------------------------------------------------------------------------- demo
+@cli.command(context_settings=CONTEXT)
+@click.option("--drivers", type=click.IntRange(min=1), default=3, show_default=True)
+@click.option(
+    "--hours",
+    type=click.FloatRange(min=0, min_open=True),
+    default=0.2,
+    show_default=True,
+    help="Driving hours per driver.",
+)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
+@click.pass_obj
+def demo(state: State, drivers: int, hours: float, seed: int, quiet: bool) -> None:
+    """Run the whole platform once on the embedded default (local files only).
+
+    Stage 1: simulate a small mixed-format fleet into the workspace inbox.
+    Later stages (ingest, dataset, train, evaluate) join as they are built.
+    """
+    settings = state.settings()
+    ws = settings.workspace.ensure()
+    click.echo(f"workspace: {ws.root.resolve()}")
+    summary = _run_simulation(
+        settings, ws.inbox, drivers, hours, seed, "mixed", 0, False, None, quiet
+    )
+    _print_summary(summary, ws.inbox, False)
+    click.echo("demo: stage 1/1 done (simulate). Ingestion and later stages are not built yet.")
+
+
+# ------------------------------------------------------------------------------- main
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: user errors print one line and exit non-zero, without a traceback."""
+    args = sys.argv[1:] if argv is None else argv
+    try:
+        rv = cli.main(args=args, prog_name="dvse", standalone_mode=False)
+    except click.exceptions.NoArgsIsHelpError as exc:
+        click.echo(exc.ctx.get_help() if exc.ctx else str(exc))
+        return 0
+    except click.UsageError as exc:
+        cmd = exc.ctx.command_path if exc.ctx else "dvse"
+        hint = f" (see '{cmd} --help')"
+        click.echo(f"{cmd}: error: {exc.format_message()}{hint}", err=True)
+        return exc.exit_code
+    except click.ClickException as exc:
+        click.echo(f"dvse: error: {exc.format_message()}", err=True)
+        return exc.exit_code
+    except click.exceptions.Abort:
+        click.echo("dvse: aborted", err=True)
+        return 130
+    except DvseError as exc:
+        click.echo(f"dvse: error: {exc}", err=True)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        click.echo("dvse: interrupted", err=True)
+        return 130
+    return rv if isinstance(rv, int) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,74 @@
+"""Atomic writes: write beside the target under a hidden temporary name, then rename.
+
+A reader (or a crash) sees either nothing or the complete file or folder.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+
+def _tmp_sibling(target: Path) -> Path:
+    return target.with_name(f".tmp-{uuid.uuid4().hex[:12]}-{target.name}")
+
+
+def _fsync_dir(path: Path) -> None:
+    with contextlib.suppress(OSError):
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def write_bytes(target: Path, data: bytes) -> None:
+    """Write ``data`` to ``target`` atomically (replacing an existing file)."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _tmp_sibling(target)
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, target)
+    finally:
+        tmp.unlink(missing_ok=True)
+    _fsync_dir(target.parent)
+
+
+@contextlib.contextmanager
+def file(target: Path) -> Iterator[Path]:
+    """Yield a temporary path to write; it becomes ``target`` when the block succeeds."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _tmp_sibling(target)
+    try:
+        yield tmp
+        os.replace(tmp, target)
+    finally:
+        tmp.unlink(missing_ok=True)
+    _fsync_dir(target.parent)
+
+
+@contextlib.contextmanager
+def directory(target: Path) -> Iterator[Path]:
+    """Yield a temporary folder to fill; it is renamed to ``target`` when the block succeeds.
+
+    ``target`` must not exist yet (folders are not replaced, so nothing is lost).
+    """
+    if target.exists():
+        raise FileExistsError(f"{target} already exists")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _tmp_sibling(target)
+    tmp.mkdir()
+    try:
+        yield tmp
+        os.rename(tmp, target)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    _fsync_dir(target.parent)

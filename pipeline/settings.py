@@ -1,0 +1,173 @@
+"""Typed settings and the workspace layout.
+
+Resolution order (highest first): explicit overrides (CLI flags), environment
+variables (``DVSE_*``; nested fields with ``__``, e.g. ``DVSE_SIMULATE__DRIVERS=8``),
+the TOML file (``DVSE_CONFIG`` or ``./dvse.toml``), then defaults.
+
+The workspace is one folder holding all state; :class:`Workspace` is the only code
+that knows its layout.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, Field, field_validator
+from pydantic_settings import (
+    BaseSettings,
+    PydanticBaseSettingsSource,
+    SettingsConfigDict,
+    TomlConfigSettingsSource,
+)
+
+from pipeline.errors import ConfigError
+from pipeline.simulate.config import FleetConfig
+
+DEFAULT_CONFIG_FILE = "dvse.toml"
+
+
+class SimulateSettings(BaseModel):
+    """Defaults for ``dvse simulate`` (flags override them)."""
+
+    drivers: int = Field(4, ge=1, description="number of drivers in the fleet")
+    hours: float = Field(0.25, gt=0, description="driving hours per driver")
+    seed: int = Field(0, ge=0, description="seed of every random choice")
+    format: Literal["canonical", "gnsslogger", "sensorlogger", "mixed"] = "canonical"
+    jobs: int = Field(0, ge=0, description="worker processes (0: one per CPU core)")
+    fleet: FleetConfig = Field(default_factory=FleetConfig)
+
+
+class Settings(BaseSettings):
+    """Resolved platform settings."""
+
+    model_config = SettingsConfigDict(
+        env_prefix="DVSE_",
+        env_nested_delimiter="__",
+        extra="forbid",
+        validate_default=True,
+    )
+
+    workdir: Path = Field(Path("dvse-work"), description="root folder of all state")
+    profile: Literal["embedded", "production"] = Field(
+        "embedded", description="embedded: local files, SQLite, ephemeral Prefect"
+    )
+    mlflow_tracking_uri: str | None = Field(
+        None, description="default: sqlite:///<workdir>/mlflow.db"
+    )
+    prefect_api_url: str | None = Field(
+        None, description="default: Prefect's ephemeral server with PREFECT_HOME in the workspace"
+    )
+    simulate: SimulateSettings = Field(default_factory=SimulateSettings)
+
+    @field_validator("workdir")
+    @classmethod
+    def _expand(cls, v: Path) -> Path:
+        return Path(os.path.expanduser(str(v)))
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        toml_file = config_file_path()
+        sources: list[PydanticBaseSettingsSource] = [init_settings, env_settings]
+        if toml_file is not None:
+            sources.append(TomlConfigSettingsSource(settings_cls, toml_file=toml_file))
+        return tuple(sources)
+
+    @property
+    def workspace(self) -> Workspace:
+        return Workspace(self.workdir)
+
+    @property
+    def resolved_mlflow_uri(self) -> str:
+        return self.mlflow_tracking_uri or f"sqlite:///{self.workspace.mlflow_db.resolve()}"
+
+
+def config_file_path() -> Path | None:
+    """The TOML file in force: ``$DVSE_CONFIG`` (must exist) or ``./dvse.toml`` if present."""
+    explicit = os.environ.get("DVSE_CONFIG")
+    if explicit:
+        path = Path(explicit)
+        if not path.is_file():
+            raise ConfigError(f"DVSE_CONFIG={explicit}: no such file (expected a TOML file)")
+        return path
+    default = Path(DEFAULT_CONFIG_FILE)
+    return default if default.is_file() else None
+
+
+def load_settings(**overrides: Any) -> Settings:
+    """Resolve settings; overrides with value ``None`` are ignored.
+
+    Raises :class:`ConfigError` with one readable line per invalid field.
+    """
+    from pydantic import ValidationError
+
+    given = {k: v for k, v in overrides.items() if v is not None}
+    try:
+        return Settings(**given)
+    except ValidationError as exc:
+        src = config_file_path()
+        where = f" (from environment, {src} or flags)" if src else " (from environment or flags)"
+        problems = "; ".join(
+            f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors()
+        )
+        raise ConfigError(f"invalid settings{where}: {problems}") from None
+    except Exception as exc:  # malformed TOML, unreadable file
+        raise ConfigError(f"cannot read settings: {exc}") from None
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """The on-disk layout of one workspace; every path of platform state comes from here."""
+
+    root: Path
+
+    @property
+    def inbox(self) -> Path:
+        return self.root / "inbox"
+
+    @property
+    def lake(self) -> Path:
+        return self.root / "lake"
+
+    @property
+    def quarantine(self) -> Path:
+        return self.root / "quarantine"
+
+    @property
+    def mlflow_db(self) -> Path:
+        return self.root / "mlflow.db"
+
+    @property
+    def mlartifacts(self) -> Path:
+        return self.root / "mlartifacts"
+
+    @property
+    def prefect_home(self) -> Path:
+        return self.root / "prefect"
+
+    def folders(self) -> dict[str, Path]:
+        return {
+            "inbox": self.inbox,
+            "lake": self.lake,
+            "quarantine": self.quarantine,
+            "mlartifacts": self.mlartifacts,
+            "prefect": self.prefect_home,
+        }
+
+    def ensure(self) -> Workspace:
+        """Create the workspace folders (idempotent)."""
+        try:
+            for path in self.folders().values():
+                path.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ConfigError(f"cannot create workspace {self.root}: {exc.strerror}") from None
+        return self

@@ -1,0 +1,111 @@
+"""The CLI as a user meets it: help everywhere, one-line errors, working commands."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from flows.cli import cli, main
+
+
+def _commands(group, prefix=()):
+    for name, cmd in group.commands.items():
+        yield (*prefix, name)
+        if hasattr(cmd, "commands"):
+            yield from _commands(cmd, (*prefix, name))
+
+
+@pytest.mark.parametrize("path", [(), *_commands(cli)], ids=lambda p: " ".join(p) or "dvse")
+def test_help_everywhere(path, capsys):
+    assert main([*path, "--help"]) == 0
+    out = capsys.readouterr().out
+    assert "Usage: dvse" in out and len(out.splitlines()) > 3
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["simulate", "--bogus"],
+        ["simulate", "--drivers", "0"],
+        ["simulate", "--hours", "abc"],
+        ["simulate", "--format", "csv"],
+        ["no-such-command"],
+        ["config", "show", "--what"],
+    ],
+)
+def test_bad_input_is_one_line_and_nonzero(argv, capsys):
+    code = main(argv)
+    err = capsys.readouterr().err
+    assert code == 2
+    assert len(err.strip().splitlines()) == 1 and "error:" in err and "Traceback" not in err
+
+
+def test_bad_settings_are_one_line(monkeypatch, capsys):
+    monkeypatch.setenv("DVSE_SIMULATE__HOURS", "-1")
+    assert main(["config", "show"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("dvse: error: invalid settings") and "simulate.hours" in err
+
+
+def test_config_show_reports_sources(tmp_path, monkeypatch, capsys):
+    (tmp_path / "dvse.toml").write_text("[simulate]\ndrivers = 5\n")
+    monkeypatch.setenv("DVSE_WORKDIR", str(tmp_path / "ws"))
+    assert main(["config", "show"]) == 0
+    out = capsys.readouterr().out
+    assert "# settings file: dvse.toml" in out and "DVSE_WORKDIR" in out and "drivers = 5" in out
+    assert main(["config", "show", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["workdir"] == str(tmp_path / "ws")
+    assert data["resolved"]["workspace"]["inbox"] == str(tmp_path / "ws" / "inbox")
+
+
+def test_simulate_writes_into_the_workspace_inbox(tmp_path, capsys):
+    code = main(
+        [
+            "--workdir",
+            str(tmp_path / "ws"),
+            "simulate",
+            "--drivers",
+            "2",
+            "--hours",
+            "0.02",
+            "--format",
+            "mixed",
+            "--seed",
+            "3",
+            "--json",
+        ]
+    )
+    assert code == 0
+    data = json.loads(capsys.readouterr().out)
+    inbox = tmp_path / "ws" / "inbox"
+    assert data["uploads"] == data["written"] == 2 and data["drivers"] == 2
+    assert len(list(inbox.glob("*.truth.parquet"))) == 2
+    assert data["bytes"] > 0 and sum(data["formats"].values()) == 2
+
+
+def test_console_script_runs_demo(tmp_path):
+    exe = [sys.executable, "-m", "flows.cli"]
+    res = subprocess.run(
+        [
+            *exe,
+            "--workdir",
+            str(tmp_path / "ws"),
+            "demo",
+            "--drivers",
+            "1",
+            "--hours",
+            "0.02",
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert res.returncode == 0, res.stderr
+    assert "Simulated fleet" in res.stdout and "stage 1" in res.stdout
+    assert any((tmp_path / "ws" / "inbox").iterdir())
+    for sub in ("lake", "quarantine", "mlartifacts", "prefect"):
+        assert (tmp_path / "ws" / sub).is_dir()
