@@ -122,7 +122,7 @@ def plan_fleet(
     """Draw drivers, their phones and vehicles, and every trip's schedule.
 
     ``hours`` is each driver's total driving time; ``fmt`` is an upload format or
-    ``mixed`` (each phone records with one app, drawn at random).
+    ``mixed`` (each phone records with one app, the apps taking turns over the fleet).
     """
     cfg = cfg or FleetConfig()
     if fmt != "mixed" and fmt not in FORMATS:
@@ -135,9 +135,9 @@ def plan_fleet(
         lo, hi = cfg.devices_per_driver
         n_dev = int(rng.integers(int(lo), int(hi) + 1))
         devices = []
-        for _ in range(n_dev):
+        for k in range(n_dev):
             model = CATALOGUE[int(rng.integers(len(CATALOGUE)))]
-            app = str(rng.choice(FORMATS)) if fmt == "mixed" else fmt
+            app = FORMATS[(i + k) % len(FORMATS)] if fmt == "mixed" else fmt
             devices.append(Device(_uuid(rng), model, draw_device_constants(rng, model), app))
         lengths = _trip_lengths(rng, hours, cfg)
         days = np.sort(rng.integers(0, cfg.trips.days, len(lengths)))

@@ -158,11 +158,12 @@ def plan_speed(
     p = _Planner(rng, style)
     p.code = ROADS[legs[0][0]].code
     p.hold(rng.uniform(3.0, 15.0))  # engine on, phone being placed
+    t_end = 0.0
     for road, seconds in legs:
         prof = ROADS[road]
         p.code = prof.code
         cruise = rng.uniform(*prof.cruise)
-        t_end = p.t + seconds
+        t_end += seconds  # leg ends on the trip's clock: overshoots do not add up
         while p.t < t_end:
             if p.v == 0.0:
                 if rng.random() < prof.turn_probability:
