@@ -379,7 +379,7 @@ def simulate_gnss(
     return GnssStream(
         t=t,
         speed=speed,
-        speed_accuracy=sig * rng.uniform(1.0, 2.0, t.size),
+        speed_accuracy=0.05 + sig * rng.uniform(1.5, 3.0, t.size),  # phones over-report
         horizontal_accuracy=hacc,
         vertical_accuracy=vacc,
         bearing=bearing,

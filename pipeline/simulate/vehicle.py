@@ -142,6 +142,13 @@ class _Planner:
     def hold(self, seconds: float) -> None:
         self._push(max(1, round(seconds / DT)), 0.0)
 
+    def cruise(self, seconds: float, wander: float) -> None:
+        """Hold a speed the way people do: small, slow corrections around it."""
+        end = self.t + seconds
+        while self.t < end - 0.5:
+            self.ramp(max(1.0, self.v + self.rng.normal(0.0, wander)), self.rng.uniform(0.1, 0.4))
+            self.hold(min(self.rng.uniform(1.0, 6.0), max(0.5, end - self.t)))
+
     def accel_for(self, v_to: float) -> float:
         r = self.rng
         if v_to > self.v:
@@ -199,7 +206,7 @@ def plan_speed(
                 ev = CurveEvent(p.s, radius * abs(angle), float(angle))
                 p.events.append(ev)
                 hold = max(hold, ev.length / max(p.v, 0.1) + 1.0)
-            p.hold(hold)
+            p.cruise(hold, 0.3 * prof.wander)
     p.ramp(0.0, style.decel * 0.8)
     p.hold(rng.uniform(5.0, 20.0))  # parked, recording still on
     steps = np.asarray(p.steps)
