@@ -273,6 +273,132 @@ def simulate(
     _print_summary(summary, out, as_json)
 
 
+# ----------------------------------------------------------------------------- ingest
+def _run_ingest(settings, paths: list[Path], quiet: bool):
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from pipeline.ingest import discover, ingest_path
+    from pipeline.lake import Lake
+    from pipeline.segment import SegmentConfig
+
+    ws = settings.workspace.ensure()
+    secret = settings.secret_bytes()
+    lake = Lake(ws.lake).init()
+    lake.sweep()
+    cfg = SegmentConfig(**settings.ingest.model_dump())
+    try:
+        uploads = discover(paths or [ws.inbox])
+    except FileNotFoundError as exc:
+        raise DvseError(str(exc)) from None
+    results = []
+    with Progress(TextColumn("[bold]ingesting"), BarColumn(), MofNCompleteColumn(),
+                  TextColumn("{task.fields[name]}"), TimeElapsedColumn(),
+                  console=Console(stderr=True), disable=quiet) as progress:
+        task = progress.add_task("ingest", total=len(uploads), name="")
+        for path in uploads:
+            progress.update(task, name=path.name[:40])
+            results.append(ingest_path(path, lake, ws.quarantine, secret, cfg))
+            progress.advance(task)
+    return results
+
+
+def _print_ingest(results, as_json: bool) -> None:
+    from collections import Counter
+
+    from rich.console import Console
+    from rich.table import Table
+
+    counts = Counter(r.status for r in results)
+    rows = [{"upload": r.path.name, "status": r.status, "format": r.source_format,
+             "trajectories": r.n_trajectories, "seconds": r.n_seconds,
+             "reason_code": r.reason_code, "reason": (r.reason or "").splitlines()[0] if
+             r.reason else None, "dropped": dict(r.dropped)} for r in results]
+    if as_json:
+        click.echo(json.dumps({"counts": dict(counts), "uploads": rows}, indent=2))
+        return
+    table = Table(title=f"Ingestion: {counts.get('ingested', 0)} ingested, "
+                  f"{counts.get('duplicate', 0)} duplicate, "
+                  f"{counts.get('quarantined', 0)} quarantined", title_justify="left")
+    for col in ("upload", "status", "format", "trajectories", "seconds", "reason / dropped"):
+        table.add_column(col, overflow="fold")
+    style = {"ingested": "green", "duplicate": "dim", "quarantined": "red"}
+    for r in rows:
+        note = (f"{r['reason_code']}: {r['reason']}" if r["reason_code"] else
+                ", ".join(f"{k} ({v})" for k, v in r["dropped"].items()))
+        table.add_row(r["upload"], f"[{style[r['status']]}]{r['status']}", r["format"] or "?",
+                      str(r["trajectories"]), str(r["seconds"]), note)
+    Console().print(table)
+
+
+@cli.command(context_settings=CONTEXT)
+@click.argument("paths", nargs=-1, type=click.Path(path_type=Path, exists=True))
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
+@click.pass_obj
+def ingest(state: State, paths: tuple[Path, ...], as_json: bool, quiet: bool) -> None:
+    """Ingest uploads into the lake; bad ones go to quarantine with their reason.
+
+    PATHS are uploads or folders of uploads (default: the workspace inbox). An upload
+    is identified by its content hash: ingesting it again does nothing. See docs/lake.md.
+    """
+    results = _run_ingest(state.settings(), list(paths), quiet or as_json)
+    _print_ingest(results, as_json)
+
+
+# ------------------------------------------------------------------------------ query
+@cli.command(context_settings=CONTEXT)
+@click.argument("sql")
+@click.option("--format", "fmt", type=click.Choice(["table", "csv", "json"]), default="table",
+              show_default=True, help="Output format.")
+@click.option("--limit", type=click.IntRange(min=1), default=1000, show_default=True,
+              help="Most rows printed in table format.")
+@click.pass_obj
+def query(state: State, sql: str, fmt: str, limit: int) -> None:
+    """Run SQL against the lake's catalog views and print the result.
+
+    Views: uploads, trajectories, imu, gnss, quarantine (sql/catalog.sql), e.g.
+
+        dvse query "SELECT source_format, count(*) FROM trajectories GROUP BY 1"
+    """
+    import duckdb
+
+    from pipeline.lake import Lake
+
+    lake = Lake(state.settings().workspace.ensure().lake).init()
+    con = lake.connect()
+    try:
+        rel = con.sql(sql)
+    except duckdb.Error as exc:
+        raise DvseError(f"query failed: {str(exc).splitlines()[0]}") from None
+    if rel is None:
+        return
+    cols = rel.columns
+    rows = rel.fetchall()
+    if fmt == "json":
+        click.echo(json.dumps([dict(zip(cols, r, strict=True)) for r in rows], default=str,
+                              indent=2))
+    elif fmt == "csv":
+        import csv
+        import io
+
+        buf = io.StringIO()
+        w = csv.writer(buf)
+        w.writerow(cols)
+        w.writerows(rows)
+        click.echo(buf.getvalue(), nl=False)
+    else:
+        from rich.console import Console
+        from rich.table import Table
+
+        table = Table(*cols)
+        for r in rows[:limit]:
+            table.add_row(*("" if v is None else str(v) for v in r))
+        Console().print(table)
+        if len(rows) > limit:
+            click.echo(f"({len(rows) - limit} more rows; use --format csv for all)")
+
+
 # ------------------------------------------------------------------------------- demo
 @cli.command(context_settings=CONTEXT)
 @click.option("--drivers", type=click.IntRange(min=1), default=3, show_default=True)
@@ -289,17 +415,28 @@ def simulate(
 def demo(state: State, drivers: int, hours: float, seed: int, quiet: bool) -> None:
     """Run the whole platform once on the embedded default (local files only).
 
-    Stage 1: simulate a small mixed-format fleet into the workspace inbox.
-    Later stages (ingest, dataset, train, evaluate) join as they are built.
+    Stage 1: simulate a small fleet (all three upload formats) into the workspace inbox.
+    Stage 2: ingest the inbox into the lake and show what landed.
+    Later stages (dataset, train, evaluate) join as they are built.
     """
     settings = state.settings()
     ws = settings.workspace.ensure()
     click.echo(f"workspace: {ws.root.resolve()}")
-    summary = _run_simulation(
-        settings, ws.inbox, drivers, hours, seed, "mixed", 0, False, None, quiet
-    )
+    summary = _run_simulation(settings, ws.inbox, drivers, hours, seed, "mixed", 0, False,
+                              None, quiet)
     _print_summary(summary, ws.inbox, False)
-    click.echo("demo: stage 1/1 done (simulate). Ingestion and later stages are not built yet.")
+    results = _run_ingest(settings, [ws.inbox], quiet)
+    _print_ingest(results, False)
+    from pipeline.lake import Lake
+
+    con = Lake(ws.lake).connect()
+    hours_in_lake = con.sql("SELECT coalesce(sum(n_seconds), 0) / 3600.0 FROM trajectories"
+                            ).fetchall()[0][0]
+    click.echo(f"lake: {hours_in_lake:.2f} h of trajectories in {ws.lake}")
+    click.echo("demo: stages 1-2 done (simulate, ingest). Dataset, training and evaluation "
+               "are not built yet.")
+    click.echo('try: dvse query "SELECT source_format, count(*), sum(n_seconds) '
+               'FROM trajectories GROUP BY 1"')
 
 
 # ------------------------------------------------------------------------------- main

@@ -14,7 +14,8 @@ from pathlib import Path
 
 
 def _tmp_sibling(target: Path) -> Path:
-    return target.with_name(f".tmp-{uuid.uuid4().hex[:12]}-{target.name}")
+    # hidden and without the target's suffix: no glob such as *.parquet ever matches it
+    return target.with_name(f".tmp-{uuid.uuid4().hex[:12]}-{target.name}.partial")
 
 
 def _fsync_dir(path: Path) -> None:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, Field, field_validator
+from pydantic import BaseModel, Field, SecretStr, field_validator
 from pydantic_settings import (
     BaseSettings,
     PydanticBaseSettingsSource,
@@ -40,6 +40,18 @@ class SimulateSettings(BaseModel):
     fleet: FleetConfig = Field(default_factory=FleetConfig)
 
 
+class IngestSettings(BaseModel):
+    """Segmentation and privacy knobs of ``dvse ingest``."""
+
+    privacy_zone_m: float = Field(200.0, ge=0, description="cut this far from trip ends")
+    privacy_zone_s: float = Field(30.0, ge=0, description="and at least this long")
+    imu_gap_s: float = Field(1.0, gt=0, description="an IMU gap longer than this cuts")
+    max_gnss_gap_s: float = Field(20.0, gt=0, description="longer GNSS outages cut; shorter "
+                                  "ones stay as unlabeled seconds")
+    min_trajectory_s: int = Field(30, ge=1, description="shorter pieces are dropped")
+    handling_rad_s: float = Field(0.25, gt=0, description="tilt rate that means phone handling")
+
+
 class Settings(BaseSettings):
     """Resolved platform settings."""
 
@@ -60,7 +72,11 @@ class Settings(BaseSettings):
     prefect_api_url: str | None = Field(
         None, description="default: Prefect's ephemeral server with PREFECT_HOME in the workspace"
     )
+    secret: SecretStr | None = Field(
+        None, description="pseudonymisation key (embedded default: generated in the workspace)"
+    )
     simulate: SimulateSettings = Field(default_factory=SimulateSettings)
+    ingest: IngestSettings = Field(default_factory=IngestSettings)
 
     @field_validator("workdir")
     @classmethod
@@ -85,6 +101,12 @@ class Settings(BaseSettings):
     @property
     def workspace(self) -> Workspace:
         return Workspace(self.workdir)
+
+    def secret_bytes(self) -> bytes:
+        from pipeline.anonymize import load_secret
+
+        raw = self.secret.get_secret_value() if self.secret else None
+        return load_secret(raw, self.profile, self.workspace.secret_file)
 
     @property
     def resolved_mlflow_uri(self) -> str:
@@ -149,6 +171,10 @@ class Workspace:
     @property
     def mlartifacts(self) -> Path:
         return self.root / "mlartifacts"
+
+    @property
+    def secret_file(self) -> Path:
+        return self.root / "secret.key"
 
     @property
     def prefect_home(self) -> Path:

@@ -1,0 +1,73 @@
+"""The DVSE Recorder upload (docs/upload-format.md), version 1: a folder or a zip."""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+
+import numpy as np
+import pyarrow as pa
+
+from pipeline.errors import Rejected
+from pipeline.formats.source import Upload
+from pipeline.formats.tables import read_csv
+from pipeline.recording import Fixes, Recording, Stream
+
+NAME = "canonical"
+FILES = ("metadata.json", "accelerometer.csv", "gyroscope.csv", "gnss.csv")
+XYZ = {"t_ns": pa.int64(), "x": pa.float64(), "y": pa.float64(), "z": pa.float64()}
+GNSS = {"t_ns": pa.int64(), "speed_mps": pa.float64(), "speed_accuracy_mps": pa.float64(),
+        "horizontal_accuracy_m": pa.float64()}
+
+
+def sniff(up: Upload) -> bool:
+    if up.kind == "file" or "metadata.json" not in up.basenames():
+        return False
+    try:
+        meta = json.loads(up.read(up.basenames()["metadata.json"]))
+    except (ValueError, UnicodeDecodeError, Rejected):
+        return False
+    return isinstance(meta, dict) and meta.get("format") == "dvse-upload"
+
+
+def _stream(up: Upload, name: str, dropped: Counter) -> Stream:
+    cols = read_csv(up.read(up.basenames()[name]), name, XYZ, dropped)
+    return Stream(cols["t_ns"], np.stack([cols["x"], cols["y"], cols["z"]], axis=-1))
+
+
+def read(up: Upload) -> Recording:
+    names = up.basenames()
+    missing = [f for f in FILES if f not in names]
+    if missing:
+        raise Rejected("missing_stream", f"canonical upload: files {missing} missing "
+                       f"(expected {', '.join(FILES)})")
+    try:
+        meta = json.loads(up.read(names["metadata.json"]))
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise Rejected("parse_error", f"metadata.json: not valid JSON ({exc})") from None
+    version = meta.get("format_version")
+    if version != 1:
+        raise Rejected("unsupported_version", f"metadata.json: field format_version is "
+                       f"{version!r}, expected 1")
+    dropped: Counter = Counter()
+    acc = _stream(up, "accelerometer.csv", dropped)
+    gyro = _stream(up, "gyroscope.csv", dropped)
+    mag = _stream(up, "magnetometer.csv", dropped) if "magnetometer.csv" in names else None
+    g = read_csv(up.read(names["gnss.csv"]), "gnss.csv", GNSS, dropped,
+                 nullable=("speed_accuracy_mps", "horizontal_accuracy_m"))
+    recording = meta.get("recording", {})
+    device = meta.get("device", {})
+    return Recording(
+        source_format=NAME,
+        acc=acc,
+        gyro=gyro,
+        mag=mag,
+        gnss=Fixes(g["t_ns"], g["speed_mps"], g["speed_accuracy_mps"],
+                   g["horizontal_accuracy_m"]),
+        driver_id=(meta.get("driver") or {}).get("id"),
+        device_id=device.get("id"),
+        manufacturer=device.get("manufacturer"),
+        model=device.get("model"),
+        start_utc_ms=recording.get("start_utc_ms"),
+        dropped=dropped,
+    )

@@ -1,0 +1,94 @@
+"""KITTI raw OXTS drives (``data/*.txt`` and ``timestamps.txt``): a public benchmark.
+
+The OXTS RT3003 is rigidly mounted in the car (x forward, y left, z up); its axes are
+turned into the platform's vehicle frame (x right, y forward, z up). ``af al au`` are
+specific force (gravity included), ``wf wl wu`` angular rates. The GNSS-like speed is the
+horizontal speed ``|(vn, ve)|`` sampled at whole seconds; ``vf`` is kept apart as the
+ground-truth forward speed.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from collections import Counter
+
+import numpy as np
+
+from pipeline.errors import Rejected
+from pipeline.formats.source import Upload
+from pipeline.recording import Fixes, Recording, Stream
+
+NAME = "kitti"
+N_FIELDS = 30
+VN, VE, VF, AF, AL, AU, WF, WL, WU = 6, 7, 8, 14, 15, 16, 20, 21, 22
+
+
+def _layout(up: Upload) -> tuple[str, list[str]] | None:
+    names = up.names()
+    for prefix in ("", "oxts/"):
+        if prefix + "timestamps.txt" in names:
+            data = sorted(n for n in names if n.startswith(prefix + "data/")
+                          and n.endswith(".txt"))
+            if data:
+                return prefix + "timestamps.txt", data
+    return None
+
+
+def sniff(up: Upload) -> bool:
+    return up.kind != "file" and _layout(up) is not None
+
+
+def _time_ns(text: str) -> int:
+    day, clock = text.strip().split(" ")
+    whole, _, frac = clock.partition(".")
+    base = dt.datetime.fromisoformat(f"{day}T{whole}").replace(tzinfo=dt.UTC)
+    return int(base.timestamp()) * 1_000_000_000 + int((frac + "000000000")[:9])
+
+
+def read(up: Upload) -> Recording:
+    layout = _layout(up)
+    if layout is None:
+        raise Rejected("missing_stream", "KITTI drive: expected timestamps.txt and data/*.txt")
+    ts_name, data_names = layout
+    stamps = [s for s in up.read(ts_name).decode().splitlines() if s.strip()]
+    if len(stamps) != len(data_names):
+        raise Rejected("parse_error", f"{ts_name}: {len(stamps)} timestamps for "
+                       f"{len(data_names)} data files (expected one each)")
+    dropped: Counter = Counter()
+    t, rows = [], []
+    for stamp, name in zip(stamps, data_names, strict=True):
+        try:
+            values = [float(x) for x in up.read(name).split()]
+            ns = _time_ns(stamp)
+        except ValueError:
+            dropped[f"{name}: malformed row"] += 1
+            continue
+        if len(values) != N_FIELDS:
+            dropped[f"{name}: malformed row"] += 1
+            continue
+        t.append(ns)
+        rows.append(values)
+    if not rows:
+        raise Rejected("empty", "KITTI drive: no readable OXTS record")
+    t_ns = np.asarray(t, dtype=np.int64)
+    v = np.asarray(rows)
+    # vehicle frame: x right = -left, y forward, z up
+    acc = np.stack([-v[:, AL], v[:, AF], v[:, AU]], axis=-1)
+    gyro = np.stack([-v[:, WL], v[:, WF], v[:, WU]], axis=-1)
+    horiz = np.hypot(v[:, VN], v[:, VE])
+    # GNSS-like epochs: the sample nearest each whole second
+    sec = (t_ns - t_ns[0]) // 1_000_000_000
+    first = np.flatnonzero(np.diff(sec, prepend=-1) > 0)
+    nan = np.full(first.size, np.nan)
+    return Recording(
+        source_format=NAME,
+        acc=Stream(t_ns, acc),
+        gyro=Stream(t_ns, gyro),
+        gnss=Fixes(t_ns[first], horiz[first], nan, nan),
+        truth_speed=Stream(t_ns, np.stack([v[:, VF], np.zeros(len(v)), np.zeros(len(v))], -1)),
+        frame="vehicle",
+        start_utc_ms=int(t_ns[0] // 1_000_000),
+        public_benchmark=True,
+        dropped=dropped,
+        model="OXTS RT3003",
+    )

@@ -1,0 +1,155 @@
+"""Reading an upload safely: a file, a folder, or a zip (without trusting the zip)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import stat
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path, PurePosixPath
+
+from pipeline.errors import Rejected
+
+MAX_UPLOAD_BYTES = 4 << 30  # 4 GiB uncompressed in all
+MAX_MEMBER_BYTES = 2 << 30
+MAX_ZIP_RATIO = 200  # compression ratio beyond which a large member is a zip bomb
+MAX_MEMBERS = 10_000
+SIDE_SUFFIXES = (".upload.json", ".truth.parquet")
+
+
+def stem(path: Path) -> str:
+    """The upload's name without ``.zip``: what its side files are named after."""
+    return path.name[:-4] if path.name.lower().endswith(".zip") else path.name
+
+
+def side_file(path: Path, suffix: str) -> Path:
+    return path.parent / f"{stem(path)}{suffix}"
+
+
+def read_envelope(path: Path) -> dict:
+    """The uploader's envelope beside ``path`` (``{}`` when there is none)."""
+    env = side_file(path, ".upload.json")
+    if not env.is_file():
+        return {}
+    try:
+        data = json.loads(env.read_text())
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise Rejected("parse_error", f"{env.name}: envelope is not valid JSON ({exc})") from None
+    return data if isinstance(data, dict) else {}
+
+
+def is_side_file(path: Path) -> bool:
+    return path.name.endswith(SIDE_SUFFIXES)
+
+
+@dataclass
+class Upload:
+    """The files of one upload, by relative POSIX name, read on demand."""
+
+    path: Path
+    kind: str  # file | dir | zip
+    _names: list[str]
+    _zip: zipfile.ZipFile | None = None
+    _prefix: str = ""
+
+    @classmethod
+    def open(cls, path: Path) -> Upload:
+        if path.is_dir():
+            names = sorted(str(p.relative_to(path).as_posix()) for p in path.rglob("*")
+                           if p.is_file() and not p.is_symlink())
+            return cls(path, "dir", names)
+        if not path.is_file():
+            raise Rejected("not_found", f"{path.name}: no such file or folder")
+        if path.stat().st_size == 0:
+            raise Rejected("empty", f"{path.name}: the upload is empty (0 bytes)")
+        if zipfile.is_zipfile(path):
+            return cls._open_zip(path)
+        return cls(path, "file", [path.name])
+
+    @classmethod
+    def _open_zip(cls, path: Path) -> Upload:
+        try:
+            zf = zipfile.ZipFile(path)
+            infos = zf.infolist()
+        except (zipfile.BadZipFile, OSError) as exc:
+            raise Rejected("corrupt_archive", f"{path.name}: not a readable zip ({exc})") from None
+        if len(infos) > MAX_MEMBERS:
+            raise Rejected("unsafe_archive", f"{path.name}: {len(infos)} entries (at most "
+                           f"{MAX_MEMBERS} expected)")
+        total = 0
+        names = []
+        for info in infos:
+            p = PurePosixPath(info.filename)
+            if info.filename.startswith(("/", "\\")) or ".." in p.parts or "\\" in info.filename \
+                    or (len(info.filename) > 1 and info.filename[1] == ":"):
+                raise Rejected("unsafe_archive", f"{path.name}: entry {info.filename!r} points "
+                               "outside the archive (expected relative paths)")
+            mode = info.external_attr >> 16
+            if stat.S_ISLNK(mode):
+                raise Rejected("unsafe_archive", f"{path.name}: entry {info.filename!r} is a "
+                               "symbolic link (expected plain files)")
+            if info.is_dir():
+                continue
+            total += info.file_size
+            ratio = info.file_size / max(info.compress_size, 1)
+            if info.file_size > MAX_MEMBER_BYTES or (ratio > MAX_ZIP_RATIO
+                                                     and info.file_size > 50 << 20):
+                raise Rejected("zip_bomb", f"{path.name}: entry {info.filename!r} expands to "
+                               f"{info.file_size} bytes (ratio {ratio:.0f}:1; expected at most "
+                               f"{MAX_ZIP_RATIO}:1 for members over 50 MiB)")
+            names.append(info.filename)
+        if total > MAX_UPLOAD_BYTES:
+            raise Rejected("zip_bomb", f"{path.name}: expands to {total} bytes (at most "
+                           f"{MAX_UPLOAD_BYTES} expected)")
+        if not names:
+            raise Rejected("empty", f"{path.name}: the archive holds no files")
+        # A zip of one folder (as share sheets make): strip that folder.
+        tops = {n.split("/", 1)[0] for n in names}
+        prefix = ""
+        if len(tops) == 1 and all("/" in n for n in names):
+            prefix = tops.pop() + "/"
+        return cls(path, "zip", sorted(n[len(prefix):] for n in names), zf, prefix)
+
+    def names(self) -> list[str]:
+        return list(self._names)
+
+    def basenames(self) -> dict[str, str]:
+        """Files at the upload's top level (a zipped folder's top level is its content)."""
+        return {n: n for n in self._names if "/" not in n}
+
+    def read(self, name: str) -> bytes:
+        if self.kind == "file":
+            return self.path.read_bytes()
+        if self.kind == "dir":
+            return (self.path / name).read_bytes()
+        assert self._zip is not None
+        info = self._zip.getinfo(self._prefix + name)
+        try:
+            with self._zip.open(info) as fh:
+                data = fh.read(info.file_size + 1)
+        except (zipfile.BadZipFile, EOFError, OSError) as exc:
+            raise Rejected("corrupt_archive", f"{name}: cannot be extracted ({exc})") from None
+        if len(data) > info.file_size:
+            raise Rejected("zip_bomb", f"{name}: expands beyond its declared size")
+        return data
+
+    def content_hash(self) -> str:
+        """SHA-256 of the upload's bytes (for a folder: of its sorted names and contents)."""
+        h = hashlib.sha256()
+        if self.kind in ("file", "zip"):
+            with open(self.path, "rb") as fh:
+                for chunk in iter(lambda: fh.read(1 << 20), b""):
+                    h.update(chunk)
+            return h.hexdigest()
+        for name in self._names:
+            h.update(name.encode() + b"\0")
+            with open(self.path / name, "rb") as fh:
+                for chunk in iter(lambda: fh.read(1 << 20), b""):
+                    h.update(chunk)
+            h.update(b"\0")
+        return h.hexdigest()
+
+    def close(self) -> None:
+        if self._zip is not None:
+            self._zip.close()

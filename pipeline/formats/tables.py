@@ -1,0 +1,108 @@
+"""Vectorised parsing of text tables with malformed rows dropped and counted."""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.csv as pacsv
+
+from pipeline.errors import Rejected
+
+NUMBER = (r"^\s*([-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?|[-+]?(nan|NaN|NAN|inf|Inf|INF|infinity|Infinity))"
+          r"\s*$")
+BLOCK = 8 << 20  # lines longer than this are not sensor data
+
+
+def lines(data: bytes, name: str) -> pa.Array:
+    """The non-empty lines of a text file as one string array (no CSV semantics)."""
+    if b"\0" in data[:4096]:
+        raise Rejected("not_text", f"{name}: binary data where text was expected")
+    try:
+        table = pacsv.read_csv(
+            pa.py_buffer(data),
+            read_options=pacsv.ReadOptions(column_names=["line"], block_size=BLOCK),
+            parse_options=pacsv.ParseOptions(delimiter="\x1f", quote_char=False,
+                                             escape_char=False, newlines_in_values=False),
+            convert_options=pacsv.ConvertOptions(column_types={"line": pa.large_string()}),
+        )
+    except pa.ArrowInvalid as exc:
+        raise Rejected("parse_error", f"{name}: not readable as text lines ({_short(exc)})") \
+            from None
+    return table.column("line").combine_chunks()
+
+
+def _short(exc: Exception) -> str:
+    return str(exc).splitlines()[0][:200]
+
+
+def read_csv(data: bytes, name: str, required: dict[str, pa.DataType],
+             dropped: Counter, nullable: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """Read a headered CSV; ``required`` columns are parsed as numbers.
+
+    Rows with the wrong number of fields or an unparsable number are dropped and counted
+    under ``dropped[f"{name}: malformed row"]``. A file cut off mid-row is ``truncated``.
+    """
+    if not data.strip():
+        raise Rejected("empty", f"{name}: the file is empty")
+    if b"\0" in data[:4096]:
+        raise Rejected("not_text", f"{name}: binary data where CSV text was expected")
+    bad = [0]
+
+    def skip(_row) -> str:
+        bad[0] += 1
+        return "skip"
+
+    try:
+        table = pacsv.read_csv(
+            pa.py_buffer(data),
+            read_options=pacsv.ReadOptions(block_size=BLOCK),
+            parse_options=pacsv.ParseOptions(invalid_row_handler=skip),
+            convert_options=pacsv.ConvertOptions(
+                column_types={c: pa.large_string() for c in required}, strings_can_be_null=True),
+        )
+    except pa.ArrowInvalid as exc:
+        raise Rejected("parse_error", f"{name}: not a readable CSV ({_short(exc)})") from None
+    missing = [c for c in required if c not in table.column_names]
+    if missing:
+        raise Rejected("missing_field", f"{name}: columns {missing} missing (found "
+                       f"{table.column_names[:12]})")
+    if bad[0] and not data.rstrip(b"\r").endswith(b"\n"):
+        raise Rejected("truncated", f"{name}: the file ends mid-row (truncated upload?)")
+    cols = {c: table.column(c).combine_chunks() for c in required}
+    return parse_numbers(cols, required, name, dropped, extra_bad=bad[0], nullable=nullable)
+
+
+def parse_numbers(cols: dict[str, pa.Array], types: dict[str, pa.DataType], name: str,
+                  dropped: Counter, extra_bad: int = 0, nullable: tuple[str, ...] = (),
+                  passthrough: dict[str, pa.Array] | None = None) -> dict[str, np.ndarray]:
+    """String columns to NumPy numbers; rows with an unparsable value are dropped.
+
+    ``passthrough`` string columns are kept as they are, filtered like the others.
+    """
+    n = len(next(iter(cols.values()))) if cols else 0
+    ok = np.ones(n, dtype=bool)
+    for c, arr in cols.items():
+        valid = pc.match_substring_regex(arr, NUMBER).fill_null(False)
+        if c in nullable:
+            valid = pc.or_(valid, pc.or_(pc.is_null(arr), pc.equal(pc.utf8_trim_whitespace(
+                arr), "")).fill_null(True))
+        ok &= np.asarray(valid, dtype=bool)
+    n_bad = int((~ok).sum()) + extra_bad
+    if n_bad:
+        dropped[f"{name}: malformed row"] += n_bad
+    keep = pa.array(ok)
+    out = {k: np.asarray(v.filter(keep).to_pylist(), dtype=object)
+           for k, v in (passthrough or {}).items()}
+    for c, arr in cols.items():
+        arr = arr.filter(keep)
+        if c in nullable:
+            arr = pc.if_else(pc.equal(pc.utf8_trim_whitespace(arr), ""), None, arr)
+        typed = pc.cast(pc.utf8_trim_whitespace(arr), types[c])
+        if pa.types.is_floating(types[c]):
+            out[c] = typed.to_numpy(zero_copy_only=False).astype(np.float64)
+        else:
+            out[c] = np.asarray(typed.fill_null(0).to_numpy(zero_copy_only=False))
+    return out

@@ -1,0 +1,238 @@
+"""Ingestion: uploads in, lake rows or quarantine out, exactly once per upload content.
+
+``ingest_path`` handles one upload end to end: hash its bytes (its identity), skip it if
+the lake already committed that hash, else detect the format, parse, validate, cut out
+the privacy zones, segment, pseudonymise and commit; anything that cannot land is copied
+byte for byte to ``quarantine/<hash>/`` with its reason, and committed as quarantined.
+Nothing an upload contains can crash a run: unexpected errors quarantine it too.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import hashlib
+import json
+import shutil
+import traceback
+from collections import Counter
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from pipeline import atomic
+from pipeline.anonymize import device_class, pseudonym
+from pipeline.errors import Rejected
+from pipeline.formats import ADAPTERS, detect
+from pipeline.formats.source import Upload, is_side_file, side_file
+from pipeline.lake import SCHEMA_VERSION, Lake
+from pipeline.recording import Recording, Stream
+from pipeline.segment import SegmentConfig, bins, labels, segment
+from pipeline.validate import Limits, validate
+
+
+@dataclass
+class IngestResult:
+    path: Path
+    upload_hash: str
+    status: str  # ingested | duplicate | quarantined
+    source_format: str | None = None
+    n_trajectories: int = 0
+    n_seconds: int = 0
+    reason_code: str | None = None
+    reason: str | None = None
+    dropped: Counter = field(default_factory=Counter)
+
+
+def upload_hash(path: Path) -> str:
+    """SHA-256 identity of an upload's bytes, readable or not."""
+    try:
+        up = Upload.open(path)
+    except Rejected:
+        h = hashlib.sha256()
+        if path.is_file():
+            h.update(path.read_bytes())
+        return h.hexdigest()
+    try:
+        return up.content_hash()
+    finally:
+        up.close()
+
+
+def discover(paths: Iterable[Path]) -> list[Path]:
+    """Uploads named by ``paths``: an upload itself, or a folder of uploads (an inbox)."""
+    found: list[Path] = []
+    for p in paths:
+        if not p.exists():
+            raise FileNotFoundError(f"{p}: no such file or folder")
+        if p.is_dir() and not _is_upload_dir(p):
+            found += sorted(c for c in p.iterdir()
+                            if not c.name.startswith(".") and not is_side_file(c))
+        else:
+            found.append(p)
+    return found
+
+
+def _is_upload_dir(p: Path) -> bool:
+    try:
+        up = Upload.open(p)
+    except Rejected:
+        return False
+    return any(a.sniff(up) for a in ADAPTERS if a.NAME != "gnsslogger")
+
+
+def _day(rec: Recording) -> str:
+    if rec.start_utc_ms is None:
+        return "unknown"
+    return dt.datetime.fromtimestamp(rec.start_utc_ms / 1000, tz=dt.UTC).strftime("%Y-%m-%d")
+
+
+def _truth_sidecar(path: Path) -> Stream | None:
+    sidecar = side_file(path, ".truth.parquet")
+    if not sidecar.is_file():
+        return None
+    t = pq.read_table(sidecar, columns=["t_ns", "speed_mps"])
+    speed = t.column("speed_mps").to_numpy().astype(np.float64)
+    z = np.zeros_like(speed)
+    return Stream(t.column("t_ns").to_numpy(), np.stack([speed, z, z], axis=-1))
+
+
+def _tables(rec: Recording, h: str, day: str, secret: bytes, cfg: SegmentConfig):
+    pieces = segment(rec, cfg)
+    rate = 1e9 / float(np.median(np.diff(rec.acc.t_ns)))
+    driver = pseudonym(secret, "driver", rec.driver_id)
+    device = pseudonym(secret, "device", rec.device_id)
+    dclass = device_class(rec.frame, rate)
+    traj = {k: [] for k in ("trajectory_id", "upload_hash", "day", "segment_index",
+                            "driver_pseudonym", "device_pseudonym", "device_class",
+                            "source_format", "frame", "imu_rate_hz", "n_seconds", "n_labeled",
+                            "has_truth", "cut_before", "cut_after")}
+    imu_parts, gnss_parts = [], []
+    for piece in pieces:
+        tid = hashlib.sha256(f"{h}:{piece.index}".encode()).hexdigest()[:20]
+        lab = labels(rec, piece)
+        for key, value in (("trajectory_id", tid), ("upload_hash", h), ("day", day),
+                           ("segment_index", piece.index), ("driver_pseudonym", driver),
+                           ("device_pseudonym", device), ("device_class", dclass),
+                           ("source_format", rec.source_format), ("frame", rec.frame),
+                           ("imu_rate_hz", rate), ("n_seconds", piece.n_seconds),
+                           ("n_labeled", int(lab["labeled"].sum())),
+                           ("has_truth", bool(np.isfinite(lab["truth_speed_mps"]).any())),
+                           ("cut_before", piece.cut_before), ("cut_after", piece.cut_after)):
+            traj[key].append(value)
+        for sensor, stream in rec.streams().items():
+            idx, rel, sec = bins(stream, piece)
+            imu_parts.append({"trajectory_id": np.full(idx.size, tid),
+                              "sensor": np.full(idx.size, sensor),
+                              "t_ns": rel, "sec": sec,
+                              "x": stream.xyz[idx, 0].astype(np.float32),
+                              "y": stream.xyz[idx, 1].astype(np.float32),
+                              "z": stream.xyz[idx, 2].astype(np.float32)})
+        lab["trajectory_id"] = np.full(piece.n_seconds, tid)
+        gnss_parts.append(lab)
+
+    def concat(parts: list[dict], keys: list[str]) -> dict:
+        out = {k: np.concatenate([p[k] for p in parts]) if parts else [] for k in keys}
+        n = len(out[keys[0]])
+        out["day"] = np.full(n, day)
+        return out
+
+    imu = concat(imu_parts, ["trajectory_id", "sensor", "t_ns", "sec", "x", "y", "z"])
+    gnss = concat(gnss_parts, ["trajectory_id", "sec", "labeled", "speed_mps",
+                               "speed_accuracy_mps", "horizontal_accuracy_m", "fix_offset_ms",
+                               "truth_speed_mps"])
+    for k in ("speed_mps", "speed_accuracy_mps", "horizontal_accuracy_m", "truth_speed_mps"):
+        gnss[k] = np.asarray(gnss[k], dtype=np.float32)
+    return {"trajectories": traj, "imu": imu, "gnss": gnss}, pieces
+
+
+def _manifest(h: str, day: str, status: str, fmt: str | None, rec: Recording | None,
+              n_traj: int, n_sec: int, dropped: Counter, code=None, reason=None) -> dict:
+    return {
+        "upload_hash": h, "day": day, "status": status, "source_format": fmt,
+        "n_acc": len(rec.acc) if rec else 0, "n_gyro": len(rec.gyro) if rec else 0,
+        "n_mag": len(rec.mag) if rec and rec.mag is not None else 0,
+        "n_fixes": len(rec.gnss) if rec else 0, "n_trajectories": n_traj, "n_seconds": n_sec,
+        "n_dropped": int(sum(dropped.values())),
+        "dropped": json.dumps(dict(sorted(dropped.items()))),
+        "reason_code": code, "reason": reason, "schema_version": SCHEMA_VERSION,
+    }
+
+
+def _quarantine(path: Path, h: str, quarantine_dir: Path, lake: Lake, code: str, reason: str,
+                fmt: str | None) -> None:
+    target = quarantine_dir / h
+    if not target.exists():
+        with atomic.directory(target) as tmp:
+            originals = tmp / "original"
+            originals.mkdir()
+            for p in [path, side_file(path, ".upload.json"), side_file(path, ".truth.parquet")]:
+                if p.is_dir():
+                    shutil.copytree(p, originals / p.name, symlinks=True)
+                elif p.is_file():
+                    shutil.copy2(p, originals / p.name)
+            (tmp / "reason.json").write_text(json.dumps(
+                {"upload_hash": h, "reason_code": code, "reason": reason, "format": fmt,
+                 "original": path.name}, indent=2) + "\n")
+    kind = "dir" if path.is_dir() else "file"
+    size = sum(p.stat().st_size for p in path.rglob("*") if p.is_file()) if path.is_dir() \
+        else (path.stat().st_size if path.exists() else 0)
+    lake.commit(h, "unknown", _manifest(h, "unknown", "quarantined", fmt, None, 0, 0, Counter(),
+                                        code, reason),
+                {"quarantine": {"upload_hash": [h], "day": ["unknown"], "reason_code": [code],
+                                "reason": [reason], "original_kind": [kind],
+                                "original_bytes": [size]}})
+
+
+def ingest_path(path: Path, lake: Lake, quarantine_dir: Path, secret: bytes,
+                cfg: SegmentConfig | None = None, limits: Limits | None = None) -> IngestResult:
+    cfg = cfg or SegmentConfig()
+    h = upload_hash(path)
+    if lake.status(h):
+        return IngestResult(path, h, "duplicate")
+    with lake.lock(h):
+        if lake.status(h):  # another process committed it while we waited
+            return IngestResult(path, h, "duplicate")
+        fmt = None
+        try:
+            up = Upload.open(path)
+            try:
+                adapter = detect(up)
+                fmt = adapter.NAME
+                rec = adapter.read(up)
+            finally:
+                up.close()
+            if rec.truth_speed is None:
+                rec.truth_speed = _truth_sidecar(path)
+            rec = validate(rec, limits)
+            day = _day(rec)
+            tables, pieces = _tables(rec, h, day, secret, cfg)
+        except Rejected as exc:
+            _quarantine(path, h, quarantine_dir, lake, exc.code, str(exc), fmt)
+            return IngestResult(path, h, "quarantined", fmt, reason_code=exc.code,
+                                reason=str(exc))
+        except Exception as exc:  # a bug must not lose the upload or stop the run
+            reason = f"internal error: {type(exc).__name__}: {exc}"
+            _quarantine(path, h, quarantine_dir, lake, "internal_error", reason, fmt)
+            return IngestResult(path, h, "quarantined", fmt, reason_code="internal_error",
+                                reason=reason + "\n" + traceback.format_exc(limit=3))
+        n_sec = sum(p.n_seconds for p in pieces)
+        lake.commit(h, day, _manifest(h, day, "ingested", fmt, rec, len(pieces), n_sec,
+                                      rec.dropped), tables)
+        return IngestResult(path, h, "ingested", fmt, len(pieces), n_sec, dropped=rec.dropped)
+
+
+def ingest(paths: Iterable[Path], lake: Lake, quarantine_dir: Path, secret: bytes,
+           cfg: SegmentConfig | None = None,
+           on_result: Callable[[IngestResult], None] | None = None) -> list[IngestResult]:
+    lake.init()
+    lake.sweep()
+    results = []
+    for path in discover(paths):
+        res = ingest_path(path, lake, quarantine_dir, secret, cfg)
+        results.append(res)
+        if on_result:
+            on_result(res)
+    return results

@@ -1,0 +1,147 @@
+"""The lake: the one module that knows its layout, schemas and commit protocol.
+
+Layout (``docs/lake.md``)::
+
+    lake/_meta.json                          {"schema_version": 1}
+    lake/<table>/_schema.parquet             zero rows: the table's schema
+    lake/<table>/day=<YYYY-MM-DD>/<upload_hash>.parquet
+
+Commit protocol for one upload: data files first (each by atomic rename), the
+``uploads`` manifest row last. Readers see only uploads whose manifest exists (the
+catalog views join on it), so a crash at any point leaves nothing partial visible, and a
+rerun rewrites the same files byte for byte. A per-upload lock (``flock``, released by
+the kernel if the process dies) keeps two processes off the same upload.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from pipeline import atomic
+
+SCHEMA_VERSION = 1
+SQL_DIR = Path(__file__).resolve().parents[1] / "sql"
+f32, i32, i64, s = pa.float32(), pa.int32(), pa.int64(), pa.string()
+
+SCHEMAS: dict[str, pa.Schema] = {
+    "uploads": pa.schema([
+        ("upload_hash", s), ("day", s), ("status", s), ("source_format", s),
+        ("n_acc", i64), ("n_gyro", i64), ("n_mag", i64), ("n_fixes", i64),
+        ("n_trajectories", i32), ("n_seconds", i64), ("n_dropped", i64), ("dropped", s),
+        ("reason_code", s), ("reason", s), ("schema_version", i32),
+    ]),
+    "trajectories": pa.schema([
+        ("trajectory_id", s), ("upload_hash", s), ("day", s), ("segment_index", i32),
+        ("driver_pseudonym", s), ("device_pseudonym", s), ("device_class", s),
+        ("source_format", s), ("frame", s), ("imu_rate_hz", f32), ("n_seconds", i32),
+        ("n_labeled", i32), ("has_truth", pa.bool_()), ("cut_before", s), ("cut_after", s),
+    ]),
+    "imu": pa.schema([
+        ("trajectory_id", s), ("day", s), ("sensor", s), ("t_ns", i64), ("sec", i32),
+        ("x", f32), ("y", f32), ("z", f32),
+    ]),
+    "gnss": pa.schema([
+        ("trajectory_id", s), ("day", s), ("sec", i32), ("labeled", pa.bool_()),
+        ("speed_mps", f32), ("speed_accuracy_mps", f32), ("horizontal_accuracy_m", f32),
+        ("fix_offset_ms", i32), ("truth_speed_mps", f32),
+    ]),
+    "quarantine": pa.schema([
+        ("upload_hash", s), ("day", s), ("reason_code", s), ("reason", s),
+        ("original_kind", s), ("original_bytes", i64),
+    ]),
+}
+DATA_TABLES = ("trajectories", "imu", "gnss")
+
+
+class Lake:
+    def __init__(self, root: Path) -> None:
+        self.root = root
+
+    def init(self) -> Lake:
+        meta = self.root / "_meta.json"
+        if meta.exists():
+            found = json.loads(meta.read_text()).get("schema_version")
+            if found != SCHEMA_VERSION:
+                from pipeline.errors import ConfigError
+
+                raise ConfigError(f"{meta}: schema_version {found}, this code writes "
+                                  f"{SCHEMA_VERSION} (migrate or use a new workspace)")
+        for table, schema in SCHEMAS.items():
+            path = self.root / table / "_schema.parquet"
+            if not path.exists():
+                with atomic.file(path) as tmp:
+                    pq.write_table(schema.empty_table(), tmp)
+        if not meta.exists():
+            atomic.write_bytes(meta, json.dumps({"schema_version": SCHEMA_VERSION}).encode())
+        return self
+
+    def path(self, table: str, day: str, upload_hash: str) -> Path:
+        return self.root / table / f"day={day}" / f"{upload_hash}.parquet"
+
+    def status(self, upload_hash: str) -> str | None:
+        """The committed status of an upload, or ``None`` if it was never committed."""
+        for p in (self.root / "uploads").glob(f"day=*/{upload_hash}.parquet"):
+            return pq.read_table(p, columns=["status"]).column(0)[0].as_py()
+        return None
+
+    @contextlib.contextmanager
+    def lock(self, upload_hash: str) -> Iterator[None]:
+        d = self.root / "_locks"
+        d.mkdir(parents=True, exist_ok=True)
+        fd = os.open(d / f"{upload_hash}.lock", os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            yield
+        finally:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            os.close(fd)
+
+    def _write(self, table: str, day: str, upload_hash: str, columns: dict) -> Path:
+        t = pa.table(columns, schema=SCHEMAS[table]).replace_schema_metadata(
+            {"dvse.schema_version": str(SCHEMA_VERSION)})
+        path = self.path(table, day, upload_hash)
+        with atomic.file(path) as tmp:
+            pq.write_table(t, tmp, compression="zstd", row_group_size=1 << 20)
+        return path
+
+    def commit(self, upload_hash: str, day: str, manifest: dict,
+               tables: dict[str, dict]) -> None:
+        """Write the upload's data files, then its manifest row (the commit point)."""
+        for table in (*DATA_TABLES, "quarantine"):
+            if table in tables:
+                self._write(table, day, upload_hash, tables[table])
+        self._write("uploads", day, upload_hash, {k: [v] for k, v in manifest.items()})
+
+    def sweep(self, older_than_s: float = 600.0) -> int:
+        """Remove temporaries that a killed writer left behind; returns how many."""
+        n = 0
+        now = time.time()
+        for p in self.root.rglob(".tmp-*"):
+            with contextlib.suppress(OSError):
+                if now - p.stat().st_mtime > older_than_s:
+                    if p.is_dir():
+                        import shutil
+
+                        shutil.rmtree(p)
+                    else:
+                        p.unlink()
+                    n += 1
+        return n
+
+    def connect(self, read_only_views: bool = True):
+        """A DuckDB connection with the catalog views of ``sql/catalog.sql``."""
+        import duckdb
+
+        con = duckdb.connect()
+        lake = str(self.root.resolve()).replace("'", "''")
+        con.execute((SQL_DIR / "catalog.sql").read_text().replace("{lake}", lake))
+        return con

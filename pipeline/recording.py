@@ -1,0 +1,79 @@
+"""The in-memory recording every format adapter returns: SI units, one clock, no files."""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class Stream:
+    """Samples of one three-axis sensor: ``t_ns`` int64 on the recording clock, ``xyz`` (N, 3)."""
+
+    t_ns: np.ndarray
+    xyz: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.t_ns = np.asarray(self.t_ns, dtype=np.int64)
+        self.xyz = np.asarray(self.xyz, dtype=np.float64).reshape(-1, 3)
+
+    def __len__(self) -> int:
+        return int(self.t_ns.size)
+
+    def take(self, idx: np.ndarray) -> Stream:
+        return Stream(self.t_ns[idx], self.xyz[idx])
+
+
+@dataclass
+class Fixes:
+    """GNSS fixes: time on the recording clock and what the receiver reported (SI units).
+
+    Positions are kept only as long as adapters need them; nothing here reaches the lake
+    but speed and accuracies.
+    """
+
+    t_ns: np.ndarray
+    speed: np.ndarray  # m/s
+    speed_accuracy: np.ndarray  # m/s, NaN when not reported
+    horizontal_accuracy: np.ndarray  # m, NaN when not reported
+
+    def __post_init__(self) -> None:
+        self.t_ns = np.asarray(self.t_ns, dtype=np.int64)
+        for name in ("speed", "speed_accuracy", "horizontal_accuracy"):
+            setattr(self, name, np.asarray(getattr(self, name), dtype=np.float64))
+
+    def __len__(self) -> int:
+        return int(self.t_ns.size)
+
+    def take(self, idx: np.ndarray) -> Fixes:
+        return Fixes(self.t_ns[idx], self.speed[idx], self.speed_accuracy[idx],
+                     self.horizontal_accuracy[idx])
+
+
+@dataclass
+class Recording:
+    """One upload, parsed. ``frame`` is ``phone`` (Android axes) or ``vehicle`` (x right,
+    y forward, z up: public benchmarks whose IMU is mounted in the car)."""
+
+    source_format: str
+    acc: Stream  # specific force, m/s^2 (includes gravity)
+    gyro: Stream  # rad/s
+    gnss: Fixes
+    mag: Stream | None = None  # µT
+    truth_speed: Stream | None = None  # ground-truth forward speed in xyz[:, 0], if known
+    frame: str = "phone"
+    driver_id: str | None = None  # raw identifiers: pseudonymised before the lake
+    device_id: str | None = None
+    manufacturer: str | None = None
+    model: str | None = None
+    start_utc_ms: int | None = None  # wall clock at the start: only the day reaches the lake
+    public_benchmark: bool = False  # published data set: no privacy zones to cut
+    dropped: Counter = field(default_factory=Counter)  # rows dropped while parsing, by reason
+
+    def streams(self) -> dict[str, Stream]:
+        out = {"acc": self.acc, "gyro": self.gyro}
+        if self.mag is not None:
+            out["mag"] = self.mag
+        return out

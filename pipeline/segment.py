@@ -1,0 +1,191 @@
+"""Segmentation: privacy zones, cuts, trajectories and whole-second bins.
+
+A recording becomes zero or more trajectories. First the privacy zones at both trip ends
+are removed (at least ``privacy_zone_m`` metres and ``privacy_zone_s`` seconds, measured
+with the GNSS speed; public benchmarks have none). Then the recording is cut at IMU gaps,
+at GNSS outages longer than ``max_gnss_gap_s`` (shorter ones stay, as unlabeled seconds)
+and where the phone is handled. Each piece is aligned to the GNSS epochs: second ``k`` of
+a trajectory spans ``[start + k s, start + (k + 1) s)`` and ``start`` is a GNSS epoch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.recording import Recording, Stream
+
+NS = 1_000_000_000
+
+
+@dataclass(frozen=True)
+class SegmentConfig:
+    privacy_zone_m: float = 200.0
+    privacy_zone_s: float = 30.0
+    imu_gap_s: float = 1.0
+    max_gnss_gap_s: float = 20.0
+    min_trajectory_s: int = 30
+    handling_rad_s: float = 0.25
+    handling_pad_s: float = 1.0
+
+
+@dataclass(frozen=True)
+class Piece:
+    index: int
+    start_ns: int  # on the recording clock, a GNSS epoch
+    n_seconds: int
+    cut_before: str
+    cut_after: str
+
+    @property
+    def end_ns(self) -> int:
+        return self.start_ns + self.n_seconds * NS
+
+
+def _moving_mean(x: np.ndarray, n: int) -> np.ndarray:
+    n = max(1, min(n, len(x)))
+    c = np.cumsum(np.vstack([np.zeros((1, x.shape[1])), x]), axis=0)
+    out = (c[n:] - c[:-n]) / n
+    pad_lo = (n - 1) // 2
+    return np.vstack([np.repeat(out[:1], pad_lo, 0), out,
+                      np.repeat(out[-1:], len(x) - len(out) - pad_lo, 0)])
+
+
+def handling_intervals(rec: Recording, cfg: SegmentConfig) -> list[tuple[int, int]]:
+    """Times (ns) when the phone is being moved relative to the car.
+
+    A car rotates almost only about the vertical (yaw); a hand tilts the phone. So the
+    gyroscope's rate perpendicular to gravity (gravity from the low-passed accelerometer),
+    smoothed over 0.5 s, above ``handling_rad_s`` marks handling.
+    """
+    acc, gyro = rec.acc, rec.gyro
+    if len(gyro) < 10 or len(acc) < 10:
+        return []
+    rate = 1e9 / np.median(np.diff(acc.t_ns))
+    g = _moving_mean(acc.xyz, int(rate))
+    g_at = np.stack([np.interp(gyro.t_ns, acc.t_ns, g[:, i]) for i in range(3)], axis=-1)
+    g_at /= np.maximum(np.linalg.norm(g_at, axis=1, keepdims=True), 1e-9)
+    w = gyro.xyz - np.median(gyro.xyz, axis=0)
+    perp = np.linalg.norm(w - np.sum(w * g_at, axis=1, keepdims=True) * g_at, axis=1)
+    grate = 1e9 / np.median(np.diff(gyro.t_ns))
+    smooth = _moving_mean(perp[:, None], int(0.5 * grate))[:, 0]
+    return _runs(gyro.t_ns, smooth > cfg.handling_rad_s, int(cfg.handling_pad_s * NS))
+
+
+def _runs(t: np.ndarray, mask: np.ndarray, pad: int) -> list[tuple[int, int]]:
+    if not mask.any():
+        return []
+    edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+    return [(int(t[a]) - pad, int(t[b]) + pad) for a, b in zip(starts, ends, strict=True)]
+
+
+def _gaps(t: np.ndarray, limit_ns: int) -> list[tuple[int, int]]:
+    if len(t) < 2:
+        return []
+    d = np.diff(t)
+    idx = np.flatnonzero(d > limit_ns)
+    return [(int(t[i]), int(t[i + 1])) for i in idx]
+
+
+def _distance(t_fix: np.ndarray, speed: np.ndarray) -> np.ndarray:
+    if len(t_fix) < 2:
+        return np.zeros(len(t_fix))
+    dt = np.diff(t_fix) / NS
+    return np.concatenate([[0.0], np.cumsum(dt * (speed[1:] + speed[:-1]) / 2)])
+
+
+def privacy_window(rec: Recording, lo: int, hi: int, cfg: SegmentConfig) -> tuple[int, int]:
+    """The span left once both privacy zones are cut (``lo >= hi`` when nothing is left)."""
+    if rec.public_benchmark:
+        return lo, hi
+    g = rec.gnss
+    inside = (g.t_ns >= lo) & (g.t_ns <= hi)
+    t, d = g.t_ns[inside], _distance(g.t_ns[inside], g.speed[inside])
+    if len(t) < 2 or d[-1] < 2 * cfg.privacy_zone_m:
+        return hi, hi
+    t_a = int(t[np.searchsorted(d, cfg.privacy_zone_m)])
+    t_b = int(t[np.searchsorted(d, d[-1] - cfg.privacy_zone_m, side="right") - 1])
+    return (max(lo + int(cfg.privacy_zone_s * NS), t_a),
+            min(hi - int(cfg.privacy_zone_s * NS), t_b))
+
+
+def segment(rec: Recording, cfg: SegmentConfig) -> list[Piece]:
+    lo = int(max(rec.acc.t_ns[0], rec.gyro.t_ns[0]))
+    hi = int(min(rec.acc.t_ns[-1], rec.gyro.t_ns[-1]))
+    lo, hi = privacy_window(rec, lo, hi, cfg)
+    if hi - lo < cfg.min_trajectory_s * NS:
+        return []
+    cuts: list[tuple[int, int, str]] = []
+    gap = int(cfg.imu_gap_s * NS)
+    for s in (rec.acc, rec.gyro):
+        cuts += [(a, b, "imu_gap") for a, b in _gaps(s.t_ns, gap)]
+    g = rec.gnss.t_ns
+    outage = int(cfg.max_gnss_gap_s * NS)
+    cuts += [(a, b, "gnss_outage") for a, b in _gaps(g, outage)]
+    if len(g):
+        if g[0] - lo > outage:
+            cuts.append((lo, int(g[0]), "gnss_outage"))
+        if hi - g[-1] > outage:
+            cuts.append((int(g[-1]), hi, "gnss_outage"))
+    cuts += [(a, b, "handling") for a, b in handling_intervals(rec, cfg)]
+    cuts.sort()
+
+    pieces: list[Piece] = []
+    anchor = int(g[0]) if len(g) else lo
+    cursor, reason = lo, "privacy_zone" if not rec.public_benchmark else "start"
+    for a, b, why in [*cuts, (hi, hi, "privacy_zone" if not rec.public_benchmark else "end")]:
+        a, b = min(max(a, lo), hi), min(max(b, lo), hi)  # clamp into the kept span
+        if a > cursor:
+            start = anchor + -((anchor - cursor) // NS) * NS  # ceil to the epoch grid
+            end = anchor + ((a - anchor) // NS) * NS  # floor
+            n = int((end - start) // NS)
+            if n >= cfg.min_trajectory_s:
+                pieces.append(Piece(len(pieces), int(start), n, reason, why))
+        if b > cursor:
+            cursor, reason = b, why
+    return pieces
+
+
+def bins(stream: Stream, piece: Piece) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Samples inside ``piece``: index, time relative to its start (ns), second index."""
+    i0, i1 = np.searchsorted(stream.t_ns, [piece.start_ns, piece.end_ns])
+    rel = stream.t_ns[i0:i1] - piece.start_ns
+    return np.arange(i0, i1), rel, (rel // NS).astype(np.int32)
+
+
+def labels(rec: Recording, piece: Piece) -> dict[str, np.ndarray]:
+    """Per-second GNSS labels: the fix nearest each second's starting epoch (within 0.5 s)."""
+    k = np.arange(piece.n_seconds)
+    epochs = piece.start_ns + k * NS
+    g = rec.gnss
+    out = {
+        "sec": k.astype(np.int32),
+        "labeled": np.zeros(k.size, dtype=bool),
+        "speed_mps": np.full(k.size, np.nan),
+        "speed_accuracy_mps": np.full(k.size, np.nan),
+        "horizontal_accuracy_m": np.full(k.size, np.nan),
+        "fix_offset_ms": np.zeros(k.size, dtype=np.int32),
+    }
+    if len(g):
+        j = np.clip(np.searchsorted(g.t_ns, epochs), 1, len(g) - 1) if len(g) > 1 else \
+            np.zeros(k.size, dtype=int)
+        if len(g) > 1:
+            left_better = np.abs(g.t_ns[j - 1] - epochs) <= np.abs(g.t_ns[j] - epochs)
+            j = np.where(left_better, j - 1, j)
+        off = g.t_ns[j] - epochs
+        ok = np.abs(off) <= NS // 2
+        out["labeled"] = ok
+        out["speed_mps"] = np.where(ok, g.speed[j], np.nan)
+        out["speed_accuracy_mps"] = np.where(ok, g.speed_accuracy[j], np.nan)
+        out["horizontal_accuracy_m"] = np.where(ok, g.horizontal_accuracy[j], np.nan)
+        out["fix_offset_ms"] = np.where(ok, off // 1_000_000, 0).astype(np.int32)
+    if rec.truth_speed is not None and len(rec.truth_speed):
+        ts = rec.truth_speed
+        inside = (epochs >= ts.t_ns[0]) & (epochs <= ts.t_ns[-1])
+        out["truth_speed_mps"] = np.where(inside, np.interp(epochs, ts.t_ns, ts.xyz[:, 0]),
+                                          np.nan)
+    else:
+        out["truth_speed_mps"] = np.full(k.size, np.nan)
+    return out

@@ -1,0 +1,114 @@
+"""Validation of a parsed recording: clean what can be cleaned (and count it), reject the rest.
+
+Each rejection is a :class:`~pipeline.errors.Rejected` with a machine-readable code and a
+message naming the stream, the field and what was expected.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.errors import Rejected
+from pipeline.recording import Fixes, Recording, Stream
+
+G = 9.80665
+
+
+@dataclass(frozen=True)
+class Limits:
+    min_imu_rate_hz: float = 20.0  # phones
+    min_benchmark_rate_hz: float = 5.0  # public data sets (KITTI records at 10 Hz)
+    max_nonfinite_fraction: float = 0.01  # more NaN/inf than this: not a glitch
+    max_speed_mps: float = 70.0
+    max_speed_accuracy_mps: float = 3.0  # accuracy gate for labels
+    max_horizontal_accuracy_m: float = 50.0
+    min_duration_s: float = 30.0
+    gravity_band: tuple[float, float] = (0.8 * G, 1.2 * G)  # median |acc|
+    max_bad_speed_fraction: float = 0.5  # beyond this the GNSS stream is implausible
+
+
+def _clean_stream(s: Stream, name: str, rec: Recording, limits: Limits) -> Stream:
+    if len(s) == 0:
+        raise Rejected("missing_stream", f"{name}: no samples (expected a {name} stream)")
+    finite = np.isfinite(s.xyz).all(axis=1)
+    n_bad = int((~finite).sum())
+    if n_bad > limits.max_nonfinite_fraction * len(s):
+        raise Rejected("non_finite", f"{name}: {n_bad} of {len(s)} samples are NaN or infinite "
+                       f"(at most {limits.max_nonfinite_fraction:.0%} expected)")
+    if n_bad:
+        rec.dropped[f"{name}: non-finite sample"] += n_bad
+        s = s.take(np.flatnonzero(finite))
+    return _order(s, name, rec)
+
+
+def _order(s, name: str, rec: Recording):
+    if len(s) and np.any(np.diff(s.t_ns) < 0):
+        rec.dropped[f"{name}: out-of-order timestamps sorted"] += int(np.sum(np.diff(s.t_ns) < 0))
+        s = s.take(np.argsort(s.t_ns, kind="stable"))
+    if len(s) > 1:
+        dup = np.diff(s.t_ns) == 0
+        if dup.any():
+            rec.dropped[f"{name}: duplicate timestamp"] += int(dup.sum())
+            s = s.take(np.flatnonzero(np.concatenate([[True], ~dup])))
+    return s
+
+
+def _rate(s: Stream) -> float:
+    if len(s) < 3:
+        return 0.0
+    return 1e9 / float(np.median(np.diff(s.t_ns)))
+
+
+def validate(rec: Recording, limits: Limits | None = None) -> Recording:
+    """Return the cleaned recording (sorted, de-duplicated, gated) or raise ``Rejected``."""
+    limits = limits or Limits()
+    rec.acc = _clean_stream(rec.acc, "accelerometer", rec, limits)
+    rec.gyro = _clean_stream(rec.gyro, "gyroscope", rec, limits)
+    if rec.mag is not None:
+        rec.mag = _clean_stream(rec.mag, "magnetometer", rec, limits) if len(rec.mag) else None
+
+    floor = limits.min_benchmark_rate_hz if rec.public_benchmark else limits.min_imu_rate_hz
+    for name, s in (("accelerometer", rec.acc), ("gyroscope", rec.gyro)):
+        rate = _rate(s)
+        if rate < floor:
+            raise Rejected("low_rate", f"{name}: {rate:.1f} Hz (at least {floor:g} Hz expected)")
+    duration = (rec.acc.t_ns[-1] - rec.acc.t_ns[0]) / 1e9
+    if duration < limits.min_duration_s:
+        raise Rejected("too_short", f"accelerometer: {duration:.1f} s of data (at least "
+                       f"{limits.min_duration_s:g} s expected)")
+
+    norm = float(np.median(np.linalg.norm(rec.acc.xyz, axis=1)))
+    lo, hi = limits.gravity_band
+    if not lo <= norm <= hi:
+        hint = " (values in g?)" if 0.8 <= norm <= 1.2 else ""
+        raise Rejected("implausible_units", f"accelerometer: median |acc| is {norm:.2f} m/s^2, "
+                       f"expected about 9.81 (gravity){hint}")
+    gyro_norm = float(np.median(np.linalg.norm(rec.gyro.xyz, axis=1)))
+    if gyro_norm > 10.0:
+        raise Rejected("implausible_units", f"gyroscope: median |w| is {gyro_norm:.1f}, "
+                       "expected rad/s (a car turns at well under 1 rad/s; degrees?)")
+
+    rec.gnss = _gate_gnss(rec.gnss, rec, limits)
+    if rec.truth_speed is not None:
+        rec.truth_speed = _order(rec.truth_speed, "truth", rec)
+    return rec
+
+
+def _gate_gnss(g: Fixes, rec: Recording, limits: Limits) -> Fixes:
+    if len(g) == 0:
+        raise Rejected("missing_stream", "gnss: no fixes with speed (expected GNSS speed labels)")
+    g = _order(g, "gnss", rec)
+    speed_ok = np.isfinite(g.speed) & (g.speed >= 0) & (g.speed <= limits.max_speed_mps)
+    if (~speed_ok).mean() > limits.max_bad_speed_fraction:
+        raise Rejected("implausible_speed", f"gnss: {int((~speed_ok).sum())} of {len(g)} speeds "
+                       f"outside 0 to {limits.max_speed_mps:g} m/s (km/h or mph?)")
+    acc_ok = ~(g.speed_accuracy > limits.max_speed_accuracy_mps) & ~(
+        g.horizontal_accuracy > limits.max_horizontal_accuracy_m)  # NaN (not reported) passes
+    keep = speed_ok & acc_ok
+    if (~speed_ok).any():
+        rec.dropped["gnss: speed out of range"] += int((~speed_ok).sum())
+    if (speed_ok & ~acc_ok).any():
+        rec.dropped["gnss: accuracy gate"] += int((speed_ok & ~acc_ok).sum())
+    return g.take(np.flatnonzero(keep))

@@ -1,0 +1,32 @@
+-- Catalog views over the Parquet lake. `{lake}` is replaced by the lake's path.
+-- Only uploads with a committed manifest row are visible: data files of an upload whose
+-- ingestion was interrupted exist on disk but never show here.
+
+CREATE OR REPLACE VIEW uploads AS
+SELECT *
+FROM read_parquet('{lake}/uploads/**/*.parquet', union_by_name = true,
+                  hive_partitioning = false);
+
+CREATE OR REPLACE VIEW quarantine AS
+SELECT q.*
+FROM read_parquet('{lake}/quarantine/**/*.parquet', union_by_name = true,
+                  hive_partitioning = false) AS q
+SEMI JOIN uploads AS u ON u.upload_hash = q.upload_hash AND u.status = 'quarantined';
+
+CREATE OR REPLACE VIEW trajectories AS
+SELECT t.*
+FROM read_parquet('{lake}/trajectories/**/*.parquet', union_by_name = true,
+                  hive_partitioning = false) AS t
+SEMI JOIN uploads AS u ON u.upload_hash = t.upload_hash AND u.status = 'ingested';
+
+CREATE OR REPLACE VIEW imu AS
+SELECT i.*
+FROM read_parquet('{lake}/imu/**/*.parquet', union_by_name = true,
+                  hive_partitioning = false) AS i
+SEMI JOIN trajectories AS t ON t.trajectory_id = i.trajectory_id;
+
+CREATE OR REPLACE VIEW gnss AS
+SELECT g.*
+FROM read_parquet('{lake}/gnss/**/*.parquet', union_by_name = true,
+                  hive_partitioning = false) AS g
+SEMI JOIN trajectories AS t ON t.trajectory_id = g.trajectory_id;

@@ -1,0 +1,103 @@
+"""The adapters on real third-party recordings (../shared/data/real)."""
+
+import tarfile
+
+import numpy as np
+import pyarrow.csv as pacsv
+import pytest
+
+from pipeline.formats import detect, gnsslogger
+from pipeline.formats.source import Upload
+from tests.conftest import REAL
+
+
+def test_gnsslogger_v3_pixel7(real_data):
+    path = real_data / "gnsslogger" / "pixel7_android14_gnsslogger_v3.txt"
+    up = Upload.open(path)
+    assert detect(up) is gnsslogger
+    rec = gnsslogger.read(up)
+    assert (rec.manufacturer, rec.model) == ("Google", "Pixel 7")
+    assert len(rec.acc) == len(rec.gyro) == len(rec.mag) == 10  # the log holds 10 of each
+    gps = [ln for ln in path.read_text().splitlines() if ln.startswith("Fix,GPS,")]
+    assert len(rec.gnss) == len(gps) == 94  # GPS preferred over the fused FLP provider
+    assert np.all(rec.gnss.speed >= 0) and np.all(np.isfinite(rec.gnss.t_ns))
+    norm = np.linalg.norm(rec.acc.xyz, axis=1)
+    assert 8.5 < np.median(norm) < 11.5
+
+
+def test_gnsslogger_v2_pixel4_malformed_fix_is_dropped_and_counted(real_data):
+    up = Upload.open(real_data / "gnsslogger" / "pixel4_gnsslogger_v2_malformed_fix.txt")
+    rec = gnsslogger.read(up)
+    assert rec.model == "Pixel 4" and len(rec.acc) == 22 and len(rec.gyro) == 22
+    assert rec.dropped["Fix: malformed row"] == 1  # the "-29co.199999" altitude
+    assert len(rec.gnss) == 2  # its two GPS fixes; v2 has no elapsedRealtimeNanos
+    # v2 fixes are mapped onto the sensor clock through utcTimeMillis
+    assert abs(rec.gnss.t_ns[0] - rec.acc.t_ns[0]) < 10e9
+
+
+def test_real_gnsslogger_excerpts_are_quarantined_with_reasons(real_data, ws):
+    logs = sorted((real_data / "gnsslogger").glob("*.txt"))
+    res = {r.path.name: r for r in ws.ingest(*logs)}
+    assert res["pixel7_android14_gnsslogger_v3.txt"].reason_code == "low_rate"  # 10 samples
+    assert res["pixel4_gnsslogger_v2_malformed_fix.txt"].reason_code == "too_short"  # 0.1 s
+    for r in res.values():
+        assert r.status == "quarantined"
+        kept = ws.quarantine / r.upload_hash / "original" / r.path.name
+        assert kept.read_bytes() == r.path.read_bytes()
+
+
+def test_sensorlogger_car_export_lake_speeds_match_location_csv(real_data, ws):
+    src = real_data / "sensorlogger" / "android_s24_test_car"
+    (res,) = ws.ingest(src)
+    assert res.status == "ingested" and res.n_trajectories == 1, res.reason
+    loc = pacsv.read_csv(src / "Location.csv").to_pydict()
+    t_loc, v_loc = np.asarray(loc["time"]), np.asarray(loc["speed"], dtype=np.float32)
+    rows = ws.sql("SELECT sec, speed_mps, fix_offset_ms FROM gnss WHERE labeled ORDER BY sec")
+    # 203 s trip; 200 m and 30 s privacy zones at both ends leave the middle 88 s
+    assert 60 < len(rows) < 120
+    # every labeled second carries a speed that Location.csv reported, unchanged
+    assert all(np.any(v_loc == np.float32(v)) for _, v, _ in rows)
+    # and it is the fix nearest the second's epoch, in time order
+    picked = [int(np.flatnonzero(v_loc == np.float32(v))[0]) for _, v, _ in rows]
+    assert np.all(np.diff(picked) >= 0)
+    assert all(abs(off) <= 500 for _, _, off in rows)
+    speeds = np.array([v for _, v, _ in rows])
+    assert speeds.max() == pytest.approx(v_loc.max(), abs=1.0)
+    assert t_loc.size > len(rows)  # privacy zones cut the trip ends
+    (fmt, dclass, rate) = ws.sql("SELECT source_format, device_class, imu_rate_hz "
+                                 "FROM trajectories")[0]
+    assert fmt == "sensorlogger" and dclass == "phone-50hz" and 55 < rate < 62
+
+
+@pytest.fixture(scope="module")
+def kitti_drives(tmp_path_factory):
+    tar = REAL / "kitti_oxts" / "kitti_raw_oxts_sync_2011_09_26_28.tar.gz"
+    if not tar.exists():
+        pytest.skip(f"{tar} not found")
+    out = tmp_path_factory.mktemp("kitti")
+    wanted = ("2011_09_26_drive_0001_oxts", "2011_09_26_drive_0005_oxts",
+              "2011_09_26_drive_0009_oxts", "2011_09_28_drive_0016_oxts")
+    with tarfile.open(tar) as tf:
+        members = [m for m in tf.getmembers() if m.name.split("/")[1:2]
+                   and m.name.split("/")[1] in wanted]
+        tf.extractall(out, members=members, filter="data")
+    return sorted(p for p in out.iterdir() if p.is_dir())
+
+
+def test_kitti_drives_import_as_vehicle_frame_benchmark_with_truth(kitti_drives, ws):
+    assert len(kitti_drives) >= 3
+    results = ws.ingest(*kitti_drives)
+    ok = [r for r in results if r.status == "ingested"]
+    assert ok and all(r.source_format == "kitti" for r in results)
+    for r in results:
+        assert r.status == "ingested" or r.reason_code in ("too_short",), r.reason
+    frames = ws.sql("SELECT DISTINCT frame, device_class, has_truth FROM trajectories")
+    assert frames == [("vehicle", "vehicle-10hz", True)]
+    rows = np.array(ws.sql("SELECT speed_mps, truth_speed_mps FROM gnss WHERE labeled"))
+    moving = rows[:, 1] > 2.0
+    assert moving.sum() > 20
+    # horizontal GNSS-like speed and the forward ground truth agree in a car
+    assert np.abs(rows[moving, 0] - rows[moving, 1]).mean() < 0.3
+    # the vehicle-frame accelerometer reads gravity on z (up)
+    z = np.array(ws.sql("SELECT avg(z) FROM imu WHERE sensor = 'acc'"))[0, 0]
+    assert z == pytest.approx(9.8, abs=0.3)

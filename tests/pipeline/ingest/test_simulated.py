@@ -1,0 +1,124 @@
+"""Simulated uploads in every format land identically; duplicates are no-ops."""
+
+import numpy as np
+
+from pipeline.formats.source import Upload
+from pipeline.recording import Recording
+from pipeline.segment import SegmentConfig, handling_intervals
+from pipeline.simulate.config import PlacementConfig, SensorConfig
+from tests.pipeline.ingest.conftest import simulate
+from tests.pipeline.simulate.helpers import config, trip
+
+
+def _summary(ws):
+    return ws.sql("SELECT count(*), sum(n_seconds), sum(n_labeled), count(DISTINCT "
+                  "driver_pseudonym), count(DISTINCT device_pseudonym) FROM trajectories")[0]
+
+
+def test_all_three_formats_of_the_same_fleet_give_the_same_lake(sim_inboxes, tmp_path):
+    from tests.pipeline.ingest.conftest import Workspace
+
+    summaries, speeds = {}, {}
+    for fmt, inbox in sim_inboxes.items():
+        ws = Workspace(tmp_path / fmt)
+        results = ws.ingest(inbox)
+        assert results and all(r.status == "ingested" for r in results), [
+            r.reason for r in results]
+        summaries[fmt] = _summary(ws)
+        speeds[fmt] = np.array(ws.sql("SELECT speed_mps FROM gnss JOIN trajectories USING "
+                                      "(trajectory_id, day) WHERE labeled ORDER BY day, "
+                                      "driver_pseudonym, segment_index, sec"))[:, 0]
+    n_traj, n_sec, n_lab, drivers, devices = summaries["canonical"]
+    assert n_traj >= 2 and n_sec > 300 and 0.8 * n_sec < n_lab <= n_sec and drivers == 2
+    assert summaries["canonical"] == summaries["gnsslogger"] == summaries["sensorlogger"]
+    np.testing.assert_allclose(speeds["canonical"], speeds["gnsslogger"], atol=1e-5)
+    np.testing.assert_allclose(speeds["canonical"], speeds["sensorlogger"], atol=1e-5)
+
+
+def test_zipped_uploads_and_truth_sidecars(tmp_path, ws):
+    inbox = simulate(tmp_path / "zips", "sensorlogger", drivers=1, hours=0.08, seed=4,
+                     as_zip=True)
+    results = ws.ingest(inbox)
+    assert all(r.status == "ingested" for r in results) and results
+    assert all(r.path.suffix == ".zip" for r in results)
+    rows = np.array(ws.sql("SELECT speed_mps, truth_speed_mps FROM gnss WHERE labeled"))
+    assert np.isfinite(rows[:, 1]).all()
+    assert np.abs(rows[:, 0] - rows[:, 1]).mean() < 1.0  # GNSS noise and delay, no more
+
+
+def test_ingesting_again_is_a_no_op(sim_inboxes, ws):
+    first = ws.ingest(sim_inboxes["canonical"])
+    files = sorted(p.relative_to(ws.root) for p in ws.root.rglob("*.parquet"))
+    again = ws.ingest(sim_inboxes["canonical"])
+    assert [r.status for r in again] == ["duplicate"] * len(first)
+    assert [r.upload_hash for r in again] == [r.upload_hash for r in first]
+    assert sorted(p.relative_to(ws.root) for p in ws.root.rglob("*.parquet")) == files
+
+
+def test_seconds_align_to_gnss_epochs_and_bins_hold_their_samples(sim_inboxes, ws):
+    ws.ingest(sim_inboxes["canonical"])
+    bad = ws.sql("SELECT count(*) FROM imu WHERE sec != t_ns // 1000000000 OR t_ns < 0")
+    assert bad == [(0,)]
+    offsets = np.array(ws.sql("SELECT fix_offset_ms FROM gnss WHERE labeled"))[:, 0]
+    assert np.abs(offsets).max() <= 10  # fixes sit on the epochs (latency jitter only)
+    per_sec = ws.sql("SELECT min(n), max(n) FROM (SELECT trajectory_id, sec, count(*) n "
+                     "FROM imu WHERE sensor = 'acc' GROUP BY ALL)")[0]
+    assert per_sec[0] >= 45  # every second has its samples (50 Hz phones and up)
+
+
+def test_short_outages_stay_unlabeled_long_ones_cut(tmp_path, ws):
+    import dataclasses
+
+    from pipeline.simulate.config import GnssConfig
+    from pipeline.simulate.fleet import plan_fleet, simulate_fleet
+    from tests.pipeline.ingest.conftest import FLEET
+
+    cfg = FLEET.model_copy(update={"gnss": GnssConfig(dropouts_per_hour=60.0, dropout_s=(
+        3.0, 6.0), outages_per_hour=20.0, outage_s=(40.0, 50.0))})
+    specs = [dataclasses.replace(s, duration_s=900.0) for s in plan_fleet(1, 0.1, 5,
+                                                                         "canonical", cfg)]
+    simulate_fleet(specs[:1], cfg, tmp_path / "in", jobs=1)
+    (res,) = ws.ingest(tmp_path / "in")
+    assert res.status == "ingested" and res.n_trajectories >= 2
+    cuts = [c for (c,) in ws.sql("SELECT cut_after FROM trajectories ORDER BY segment_index")]
+    assert "gnss_outage" in cuts and cuts[-1] == "privacy_zone"
+    unlabeled = ws.sql("SELECT count(*) FROM gnss WHERE NOT labeled")[0][0]
+    assert unlabeled >= 3  # dropouts shorter than max_gnss_gap_s stay in, unlabeled
+
+
+def test_handling_detection_finds_simulated_pose_changes():
+    placement = PlacementConfig(place_at_start_probability=0.0, handling_per_hour=20.0)
+    cfg = config(minutes=15.0, placement=placement, sensors=SensorConfig(imu_rate_hz=100.0))
+    n_events = 0
+    for seed in (1, 2, 3):
+        tr = trip(cfg, seed=seed)
+        rec = Recording("canonical", acc=_stream(tr, "acc"), gyro=_stream(tr, "gyro"),
+                        gnss=None)  # type: ignore[arg-type]
+        found = handling_intervals(rec, SegmentConfig())
+        events = [(tr.imu_ns(np.array([e.t0]))[0], tr.imu_ns(np.array([e.t1]))[0])
+                  for e in tr.poses.events]
+        n_events += len(events)
+        hit = [any(a <= e1 and b >= e0 for a, b in found) for e0, e1 in events]
+        assert all(hit), f"seed {seed}: missed {hit.count(False)} of {len(events)} events"
+        handled = sum(b - a for a, b in found) / 1e9
+        assert handled < sum(e.duration + 4 for e in tr.poses.events) + 20  # few false alarms
+    assert n_events >= 5
+
+
+def _stream(tr, which):
+    from pipeline.recording import Stream
+
+    if which == "acc":
+        return Stream(tr.imu_ns(tr.imu.t), tr.imu.acc)
+    return Stream(tr.imu_ns(tr.imu.gyro_t), tr.imu.gyro)
+
+
+def test_upload_hash_is_content_not_name(tmp_path):
+    from pipeline.ingest import upload_hash
+
+    a = tmp_path / "a.txt"
+    b = tmp_path / "b.txt"
+    a.write_bytes(b"same")
+    b.write_bytes(b"same")
+    assert upload_hash(a) == upload_hash(b)
+    assert Upload.open(a).content_hash() == upload_hash(a)
