@@ -14,6 +14,8 @@ from pipeline.errors import Rejected
 NUMBER = (r"^\s*([-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?|[-+]?(nan|NaN|NAN|inf|Inf|INF|infinity|Infinity))"
           r"\s*$")
 BLOCK = 8 << 20  # lines longer than this are not sensor data
+MAX_BAD_ROWS = 10  # a few corrupt rows are dropped and counted ...
+MAX_BAD_FRACTION = 0.01  # ... but a file with more than this is rejected
 
 
 def lines(data: bytes, name: str) -> pa.Array:
@@ -61,7 +63,8 @@ def read_csv(data: bytes, name: str, required: dict[str, pa.DataType],
             read_options=pacsv.ReadOptions(block_size=BLOCK),
             parse_options=pacsv.ParseOptions(invalid_row_handler=skip),
             convert_options=pacsv.ConvertOptions(
-                column_types={c: pa.large_string() for c in required}, strings_can_be_null=True),
+                column_types={c: pa.large_string() for c in required}, strings_can_be_null=True,
+                null_values=[""]),  # "nan" is a value (validation judges it), not a null
         )
     except pa.ArrowInvalid as exc:
         raise Rejected("parse_error", f"{name}: not a readable CSV ({_short(exc)})") from None
@@ -91,6 +94,10 @@ def parse_numbers(cols: dict[str, pa.Array], types: dict[str, pa.DataType], name
                 arr), "")).fill_null(True))
         ok &= np.asarray(valid, dtype=bool)
     n_bad = int((~ok).sum()) + extra_bad
+    if n_bad > max(MAX_BAD_ROWS, MAX_BAD_FRACTION * (n + extra_bad)):
+        raise Rejected("malformed_rows", f"{name}: {n_bad} of {n + extra_bad} rows malformed "
+                       f"(expected numbers in {', '.join(cols)}; at most "
+                       f"{MAX_BAD_FRACTION:.0%} bad rows are repaired)")
     if n_bad:
         dropped[f"{name}: malformed row"] += n_bad
     keep = pa.array(ok)

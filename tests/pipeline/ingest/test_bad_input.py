@@ -1,0 +1,144 @@
+"""Every kind of broken upload gets its reason, nothing crashes, nothing partial lands."""
+
+import hashlib
+import io
+import shutil
+import zipfile
+
+import numpy as np
+import pytest
+
+from tests.pipeline.ingest.conftest import simulate
+
+
+def _tree_digest(p):
+    if p.is_file():
+        return hashlib.sha256(p.read_bytes()).hexdigest()
+    return {str(f.relative_to(p)): hashlib.sha256(f.read_bytes()).hexdigest()
+            for f in sorted(p.rglob("*")) if f.is_file()}
+
+
+def _csv_rewrite(path, fn):
+    lines = path.read_text().splitlines(keepends=True)
+    path.write_text("".join(fn(lines[:1], lines[1:])))
+
+
+@pytest.fixture(scope="module")
+def canonical_upload(tmp_path_factory):
+    out = simulate(tmp_path_factory.mktemp("good"), "canonical", drivers=1, hours=0.06, seed=7)
+    return next(p for p in out.iterdir() if p.is_dir())
+
+
+def _variant(src, inbox, name, edit=None):
+    dst = inbox / name
+    shutil.copytree(src, dst)
+    if edit:
+        edit(dst)
+    return dst
+
+
+def _build_bad_inbox(src, inbox):
+    inbox.mkdir()
+    expect = {}
+    (inbox / "empty.txt").write_bytes(b"")
+    expect["empty.txt"] = "empty"
+    (inbox / "garbage.bin").write_bytes(np.random.default_rng(0).bytes(50_000))
+    expect["garbage.bin"] = "unknown_format"
+    (inbox / "not-a-zip.zip").write_text("this is text, not an archive\n")
+    expect["not-a-zip.zip"] = "unknown_format"
+
+    def truncate(d):
+        data = (d / "accelerometer.csv").read_bytes()
+        (d / "accelerometer.csv").write_bytes(data[: len(data) // 2 + 7])
+    _variant(src, inbox, "truncated", truncate)
+    expect["truncated"] = "truncated"
+
+    def in_g(d):
+        _csv_rewrite(d / "accelerometer.csv", lambda h, rows: h + [
+            ",".join([r.split(",")[0]] + [f"{float(v) / 9.80665:.6f}" for v in
+                                          r.strip().split(",")[1:]]) + "\n" for r in rows])
+    _variant(src, inbox, "units-in-g", in_g)
+    expect["units-in-g"] = "implausible_units"
+
+    def nan_run(d):
+        _csv_rewrite(d / "gyroscope.csv", lambda h, rows: h + [
+            (r.split(",")[0] + ",nan,nan,nan\n" if 0.30 <= i / len(rows) < 0.35 else r)
+            for i, r in enumerate(rows)])  # a 5 % run: a dead sensor, not a glitch
+    _variant(src, inbox, "nan-run", nan_run)
+    expect["nan-run"] = "non_finite"
+
+    _variant(src, inbox, "no-gnss", lambda d: (d / "gnss.csv").unlink())
+    expect["no-gnss"] = "missing_stream"
+
+    def huge_line(d):
+        with open(d / "accelerometer.csv", "a") as fh:
+            fh.write("1," + "9" * (20 << 20) + ",1,1\n")
+    _variant(src, inbox, "huge-line", huge_line)
+    expect["huge-line"] = "parse_error"
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as zf:
+        zf.writestr("trip/metadata.json", (src / "metadata.json").read_bytes())
+        zf.writestr("../../etc/evil.csv", b"t_ns,x,y,z\n")
+    (inbox / "traversal.zip").write_bytes(buf.getvalue())
+    expect["traversal.zip"] = "unsafe_archive"
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("trip/metadata.json", (src / "metadata.json").read_bytes())
+        zf.writestr("trip/accelerometer.csv", b"\0" * (64 << 20))
+    (inbox / "bomb.zip").write_bytes(buf.getvalue())
+    expect["bomb.zip"] = "zip_bomb"
+    return expect
+
+
+def test_bad_inputs_are_quarantined_with_their_reasons(canonical_upload, tmp_path, ws):
+    inbox = tmp_path / "inbox"
+    expect = _build_bad_inbox(canonical_upload, inbox)
+    originals = {name: _tree_digest(inbox / name) for name in expect}
+    results = {r.path.name: r for r in ws.ingest(inbox)}
+    assert set(results) == set(expect)
+    for name, code in expect.items():
+        r = results[name]
+        assert (r.status, r.reason_code) == ("quarantined", code), (name, r.reason)
+        assert r.reason and "\n" not in r.reason
+        kept = ws.quarantine / r.upload_hash / "original" / name
+        assert _tree_digest(kept) == originals[name], name  # every original kept, byte for byte
+    # none left partial rows: the lake holds quarantine rows only
+    assert ws.sql("SELECT count(*) FROM trajectories") == [(0,)]
+    assert ws.sql("SELECT count(*) FROM imu") == [(0,)]
+    assert ws.sql("SELECT count(*) FROM quarantine") == [(len(expect),)]
+    reasons = dict(ws.sql("SELECT reason_code, count(*) FROM uploads GROUP BY 1"))
+    assert sum(reasons.values()) == len(expect)
+    assert not list((tmp_path / "etc").glob("*")) if (tmp_path / "etc").exists() else True
+
+
+def test_shuffled_duplicated_and_single_bad_rows_are_repaired_and_counted(
+        canonical_upload, tmp_path, ws):
+    inbox = tmp_path / "inbox"
+    inbox.mkdir()
+    rng = np.random.default_rng(1)
+
+    def shuffle_and_duplicate(d):
+        def edit(h, rows):
+            rows = rows + rows[100:150]  # 50 exact duplicates
+            order = rng.permutation(len(rows))
+            return h + [rows[i] for i in order]
+        _csv_rewrite(d / "accelerometer.csv", edit)
+
+    def one_bad_row(d):
+        _csv_rewrite(d / "gyroscope.csv", lambda h, rows: h + rows[:500] + [
+            "1234,0.1,abc,0.3\n", "9,9\n"] + rows[500:])
+    _variant(canonical_upload, inbox, "shuffled", shuffle_and_duplicate)
+    _variant(canonical_upload, inbox, "bad-rows", one_bad_row)
+    _variant(canonical_upload, inbox, "clean")
+    res = {r.path.name: r for r in ws.ingest(inbox)}
+    assert {r.status for r in res.values()} == {"ingested"}, {k: r.reason for k, r in res.items()}
+    d = res["shuffled"].dropped
+    assert d["accelerometer: duplicate timestamp"] == 50
+    assert d["accelerometer: out-of-order timestamps sorted"] > 1000
+    assert res["bad-rows"].dropped["gyroscope.csv: malformed row"] == 2
+    assert res["shuffled"].n_seconds == res["clean"].n_seconds == res["bad-rows"].n_seconds
+    counts = ws.sql("SELECT u.n_dropped, t.n_seconds FROM uploads u JOIN trajectories t "
+                    "USING (upload_hash) ORDER BY 1")
+    assert counts[0][0] == 0 and counts[-1][0] >= 52
