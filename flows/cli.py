@@ -292,9 +292,15 @@ def _run_ingest(settings, paths: list[Path], quiet: bool):
     except FileNotFoundError as exc:
         raise DvseError(str(exc)) from None
     results = []
-    with Progress(TextColumn("[bold]ingesting"), BarColumn(), MofNCompleteColumn(),
-                  TextColumn("{task.fields[name]}"), TimeElapsedColumn(),
-                  console=Console(stderr=True), disable=quiet) as progress:
+    with Progress(
+        TextColumn("[bold]ingesting"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[name]}"),
+        TimeElapsedColumn(),
+        console=Console(stderr=True),
+        disable=quiet,
+    ) as progress:
         task = progress.add_task("ingest", total=len(uploads), name="")
         for path in uploads:
             progress.update(task, name=path.name[:40])
@@ -310,24 +316,45 @@ def _print_ingest(results, as_json: bool) -> None:
     from rich.table import Table
 
     counts = Counter(r.status for r in results)
-    rows = [{"upload": r.path.name, "status": r.status, "format": r.source_format,
-             "trajectories": r.n_trajectories, "seconds": r.n_seconds,
-             "reason_code": r.reason_code, "reason": (r.reason or "").splitlines()[0] if
-             r.reason else None, "dropped": dict(r.dropped)} for r in results]
+    rows = [
+        {
+            "upload": r.path.name,
+            "status": r.status,
+            "format": r.source_format,
+            "trajectories": r.n_trajectories,
+            "seconds": r.n_seconds,
+            "reason_code": r.reason_code,
+            "reason": (r.reason or "").splitlines()[0] if r.reason else None,
+            "dropped": dict(r.dropped),
+        }
+        for r in results
+    ]
     if as_json:
         click.echo(json.dumps({"counts": dict(counts), "uploads": rows}, indent=2))
         return
-    table = Table(title=f"Ingestion: {counts.get('ingested', 0)} ingested, "
-                  f"{counts.get('duplicate', 0)} duplicate, "
-                  f"{counts.get('quarantined', 0)} quarantined", title_justify="left")
+    table = Table(
+        title=f"Ingestion: {counts.get('ingested', 0)} ingested, "
+        f"{counts.get('duplicate', 0)} duplicate, "
+        f"{counts.get('quarantined', 0)} quarantined",
+        title_justify="left",
+    )
     for col in ("upload", "status", "format", "trajectories", "seconds", "reason / dropped"):
         table.add_column(col, overflow="fold")
     style = {"ingested": "green", "duplicate": "dim", "quarantined": "red"}
     for r in rows:
-        note = (f"{r['reason_code']}: {r['reason']}" if r["reason_code"] else
-                ", ".join(f"{k} ({v})" for k, v in r["dropped"].items()))
-        table.add_row(r["upload"], f"[{style[r['status']]}]{r['status']}", r["format"] or "?",
-                      str(r["trajectories"]), str(r["seconds"]), note)
+        note = (
+            f"{r['reason_code']}: {r['reason']}"
+            if r["reason_code"]
+            else ", ".join(f"{k} ({v})" for k, v in r["dropped"].items())
+        )
+        table.add_row(
+            r["upload"],
+            f"[{style[r['status']]}]{r['status']}",
+            r["format"] or "?",
+            str(r["trajectories"]),
+            str(r["seconds"]),
+            note,
+        )
     Console().print(table)
 
 
@@ -349,10 +376,21 @@ def ingest(state: State, paths: tuple[Path, ...], as_json: bool, quiet: bool) ->
 # ------------------------------------------------------------------------------ query
 @cli.command(context_settings=CONTEXT)
 @click.argument("sql")
-@click.option("--format", "fmt", type=click.Choice(["table", "csv", "json"]), default="table",
-              show_default=True, help="Output format.")
-@click.option("--limit", type=click.IntRange(min=1), default=1000, show_default=True,
-              help="Most rows printed in table format.")
+@click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(["table", "csv", "json"]),
+    default="table",
+    show_default=True,
+    help="Output format.",
+)
+@click.option(
+    "--limit",
+    type=click.IntRange(min=1),
+    default=1000,
+    show_default=True,
+    help="Most rows printed in table format.",
+)
 @click.pass_obj
 def query(state: State, sql: str, fmt: str, limit: int) -> None:
     """Run SQL against the lake's catalog views and print the result.
@@ -376,8 +414,9 @@ def query(state: State, sql: str, fmt: str, limit: int) -> None:
     cols = rel.columns
     rows = rel.fetchall()
     if fmt == "json":
-        click.echo(json.dumps([dict(zip(cols, r, strict=True)) for r in rows], default=str,
-                              indent=2))
+        click.echo(
+            json.dumps([dict(zip(cols, r, strict=True)) for r in rows], default=str, indent=2)
+        )
     elif fmt == "csv":
         import csv
         import io
@@ -422,21 +461,27 @@ def demo(state: State, drivers: int, hours: float, seed: int, quiet: bool) -> No
     settings = state.settings()
     ws = settings.workspace.ensure()
     click.echo(f"workspace: {ws.root.resolve()}")
-    summary = _run_simulation(settings, ws.inbox, drivers, hours, seed, "mixed", 0, False,
-                              None, quiet)
+    summary = _run_simulation(
+        settings, ws.inbox, drivers, hours, seed, "mixed", 0, False, None, quiet
+    )
     _print_summary(summary, ws.inbox, False)
     results = _run_ingest(settings, [ws.inbox], quiet)
     _print_ingest(results, False)
     from pipeline.lake import Lake
 
     con = Lake(ws.lake).connect()
-    hours_in_lake = con.sql("SELECT coalesce(sum(n_seconds), 0) / 3600.0 FROM trajectories"
-                            ).fetchall()[0][0]
+    hours_in_lake = con.sql(
+        "SELECT coalesce(sum(n_seconds), 0) / 3600.0 FROM trajectories"
+    ).fetchall()[0][0]
     click.echo(f"lake: {hours_in_lake:.2f} h of trajectories in {ws.lake}")
-    click.echo("demo: stages 1-2 done (simulate, ingest). Dataset, training and evaluation "
-               "are not built yet.")
-    click.echo('try: dvse query "SELECT source_format, count(*), sum(n_seconds) '
-               'FROM trajectories GROUP BY 1"')
+    click.echo(
+        "demo: stages 1-2 done (simulate, ingest). Dataset, training and evaluation "
+        "are not built yet."
+    )
+    click.echo(
+        'try: dvse query "SELECT source_format, count(*), sum(n_seconds) '
+        'FROM trajectories GROUP BY 1"'
+    )
 
 
 # ------------------------------------------------------------------------------- main

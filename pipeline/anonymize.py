@@ -31,12 +31,15 @@ def load_secret(explicit: str | None, profile: str, secret_file: Path) -> bytes:
     """The pseudonymisation key: explicit setting, else (embedded only) the workspace's."""
     if explicit:
         if len(explicit.encode()) < MIN_SECRET_BYTES:
-            raise ConfigError(f"secret: {len(explicit.encode())} bytes, at least "
-                              f"{MIN_SECRET_BYTES} expected")
+            raise ConfigError(
+                f"secret: {len(explicit.encode())} bytes, at least {MIN_SECRET_BYTES} expected"
+            )
         return explicit.encode()
     if profile == "production":
-        raise ConfigError("secret: the production profile needs DVSE_SECRET (a random string "
-                          "of at least 16 bytes); it is never generated or stored for you")
+        raise ConfigError(
+            "secret: the production profile needs DVSE_SECRET (a random string "
+            "of at least 16 bytes); it is never generated or stored for you"
+        )
     if not secret_file.exists():
         secret_file.parent.mkdir(parents=True, exist_ok=True)
         try:  # O_EXCL: two processes starting at once agree on one secret
@@ -48,8 +51,10 @@ def load_secret(explicit: str | None, profile: str, secret_file: Path) -> bytes:
                 fh.write(secrets.token_hex(32) + "\n")
     value = secret_file.read_text().strip()
     if len(value) < MIN_SECRET_BYTES:
-        raise ConfigError(f"{secret_file}: secret too short or empty (delete it to regenerate "
-                          "only if the lake is new: pseudonyms would change)")
+        raise ConfigError(
+            f"{secret_file}: secret too short or empty (delete it to regenerate "
+            "only if the lake is new: pseudonyms would change)"
+        )
     return value.encode()
 
 

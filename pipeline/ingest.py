@@ -68,8 +68,9 @@ def discover(paths: Iterable[Path]) -> list[Path]:
         if not p.exists():
             raise FileNotFoundError(f"{p}: no such file or folder")
         if p.is_dir() and not _is_upload_dir(p):
-            found += sorted(c for c in p.iterdir()
-                            if not c.name.startswith(".") and not is_side_file(c))
+            found += sorted(
+                c for c in p.iterdir() if not c.name.startswith(".") and not is_side_file(c)
+            )
         else:
             found.append(p)
     return found
@@ -105,31 +106,61 @@ def _tables(rec: Recording, h: str, day: str, secret: bytes, cfg: SegmentConfig)
     driver = pseudonym(secret, "driver", rec.driver_id)
     device = pseudonym(secret, "device", rec.device_id)
     dclass = device_class(rec.frame, rate)
-    traj = {k: [] for k in ("trajectory_id", "upload_hash", "day", "segment_index",
-                            "driver_pseudonym", "device_pseudonym", "device_class",
-                            "source_format", "frame", "imu_rate_hz", "n_seconds", "n_labeled",
-                            "has_truth", "cut_before", "cut_after")}
+    traj = {
+        k: []
+        for k in (
+            "trajectory_id",
+            "upload_hash",
+            "day",
+            "segment_index",
+            "driver_pseudonym",
+            "device_pseudonym",
+            "device_class",
+            "source_format",
+            "frame",
+            "imu_rate_hz",
+            "n_seconds",
+            "n_labeled",
+            "has_truth",
+            "cut_before",
+            "cut_after",
+        )
+    }
     imu_parts, gnss_parts = [], []
     for piece in pieces:
         tid = hashlib.sha256(f"{h}:{piece.index}".encode()).hexdigest()[:20]
         lab = labels(rec, piece)
-        for key, value in (("trajectory_id", tid), ("upload_hash", h), ("day", day),
-                           ("segment_index", piece.index), ("driver_pseudonym", driver),
-                           ("device_pseudonym", device), ("device_class", dclass),
-                           ("source_format", rec.source_format), ("frame", rec.frame),
-                           ("imu_rate_hz", rate), ("n_seconds", piece.n_seconds),
-                           ("n_labeled", int(lab["labeled"].sum())),
-                           ("has_truth", bool(np.isfinite(lab["truth_speed_mps"]).any())),
-                           ("cut_before", piece.cut_before), ("cut_after", piece.cut_after)):
+        for key, value in (
+            ("trajectory_id", tid),
+            ("upload_hash", h),
+            ("day", day),
+            ("segment_index", piece.index),
+            ("driver_pseudonym", driver),
+            ("device_pseudonym", device),
+            ("device_class", dclass),
+            ("source_format", rec.source_format),
+            ("frame", rec.frame),
+            ("imu_rate_hz", rate),
+            ("n_seconds", piece.n_seconds),
+            ("n_labeled", int(lab["labeled"].sum())),
+            ("has_truth", bool(np.isfinite(lab["truth_speed_mps"]).any())),
+            ("cut_before", piece.cut_before),
+            ("cut_after", piece.cut_after),
+        ):
             traj[key].append(value)
         for sensor, stream in rec.streams().items():
             idx, rel, sec = bins(stream, piece)
-            imu_parts.append({"trajectory_id": np.full(idx.size, tid),
-                              "sensor": np.full(idx.size, sensor),
-                              "t_ns": rel, "sec": sec,
-                              "x": stream.xyz[idx, 0].astype(np.float32),
-                              "y": stream.xyz[idx, 1].astype(np.float32),
-                              "z": stream.xyz[idx, 2].astype(np.float32)})
+            imu_parts.append(
+                {
+                    "trajectory_id": np.full(idx.size, tid),
+                    "sensor": np.full(idx.size, sensor),
+                    "t_ns": rel,
+                    "sec": sec,
+                    "x": stream.xyz[idx, 0].astype(np.float32),
+                    "y": stream.xyz[idx, 1].astype(np.float32),
+                    "z": stream.xyz[idx, 2].astype(np.float32),
+                }
+            )
         lab["trajectory_id"] = np.full(piece.n_seconds, tid)
         gnss_parts.append(lab)
 
@@ -140,29 +171,58 @@ def _tables(rec: Recording, h: str, day: str, secret: bytes, cfg: SegmentConfig)
         return out
 
     imu = concat(imu_parts, ["trajectory_id", "sensor", "t_ns", "sec", "x", "y", "z"])
-    gnss = concat(gnss_parts, ["trajectory_id", "sec", "labeled", "speed_mps",
-                               "speed_accuracy_mps", "horizontal_accuracy_m", "fix_offset_ms",
-                               "truth_speed_mps"])
+    gnss = concat(
+        gnss_parts,
+        [
+            "trajectory_id",
+            "sec",
+            "labeled",
+            "speed_mps",
+            "speed_accuracy_mps",
+            "horizontal_accuracy_m",
+            "fix_offset_ms",
+            "truth_speed_mps",
+        ],
+    )
     for k in ("speed_mps", "speed_accuracy_mps", "horizontal_accuracy_m", "truth_speed_mps"):
         gnss[k] = np.asarray(gnss[k], dtype=np.float32)
     return {"trajectories": traj, "imu": imu, "gnss": gnss}, pieces
 
 
-def _manifest(h: str, day: str, status: str, fmt: str | None, rec: Recording | None,
-              n_traj: int, n_sec: int, dropped: Counter, code=None, reason=None) -> dict:
+def _manifest(
+    h: str,
+    day: str,
+    status: str,
+    fmt: str | None,
+    rec: Recording | None,
+    n_traj: int,
+    n_sec: int,
+    dropped: Counter,
+    code=None,
+    reason=None,
+) -> dict:
     return {
-        "upload_hash": h, "day": day, "status": status, "source_format": fmt,
-        "n_acc": len(rec.acc) if rec else 0, "n_gyro": len(rec.gyro) if rec else 0,
+        "upload_hash": h,
+        "day": day,
+        "status": status,
+        "source_format": fmt,
+        "n_acc": len(rec.acc) if rec else 0,
+        "n_gyro": len(rec.gyro) if rec else 0,
         "n_mag": len(rec.mag) if rec and rec.mag is not None else 0,
-        "n_fixes": len(rec.gnss) if rec else 0, "n_trajectories": n_traj, "n_seconds": n_sec,
+        "n_fixes": len(rec.gnss) if rec else 0,
+        "n_trajectories": n_traj,
+        "n_seconds": n_sec,
         "n_dropped": int(sum(dropped.values())),
         "dropped": json.dumps(dict(sorted(dropped.items()))),
-        "reason_code": code, "reason": reason, "schema_version": SCHEMA_VERSION,
+        "reason_code": code,
+        "reason": reason,
+        "schema_version": SCHEMA_VERSION,
     }
 
 
-def _quarantine(path: Path, h: str, quarantine_dir: Path, lake: Lake, code: str, reason: str,
-                fmt: str | None) -> None:
+def _quarantine(
+    path: Path, h: str, quarantine_dir: Path, lake: Lake, code: str, reason: str, fmt: str | None
+) -> None:
     target = quarantine_dir / h
     if not target.exists():
         with atomic.directory(target) as tmp:
@@ -173,21 +233,50 @@ def _quarantine(path: Path, h: str, quarantine_dir: Path, lake: Lake, code: str,
                     shutil.copytree(p, originals / p.name, symlinks=True)
                 elif p.is_file():
                     shutil.copy2(p, originals / p.name)
-            (tmp / "reason.json").write_text(json.dumps(
-                {"upload_hash": h, "reason_code": code, "reason": reason, "format": fmt,
-                 "original": path.name}, indent=2) + "\n")
+            (tmp / "reason.json").write_text(
+                json.dumps(
+                    {
+                        "upload_hash": h,
+                        "reason_code": code,
+                        "reason": reason,
+                        "format": fmt,
+                        "original": path.name,
+                    },
+                    indent=2,
+                )
+                + "\n"
+            )
     kind = "dir" if path.is_dir() else "file"
-    size = sum(p.stat().st_size for p in path.rglob("*") if p.is_file()) if path.is_dir() \
+    size = (
+        sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+        if path.is_dir()
         else (path.stat().st_size if path.exists() else 0)
-    lake.commit(h, "unknown", _manifest(h, "unknown", "quarantined", fmt, None, 0, 0, Counter(),
-                                        code, reason),
-                {"quarantine": {"upload_hash": [h], "day": ["unknown"], "reason_code": [code],
-                                "reason": [reason], "original_kind": [kind],
-                                "original_bytes": [size]}})
+    )
+    lake.commit(
+        h,
+        "unknown",
+        _manifest(h, "unknown", "quarantined", fmt, None, 0, 0, Counter(), code, reason),
+        {
+            "quarantine": {
+                "upload_hash": [h],
+                "day": ["unknown"],
+                "reason_code": [code],
+                "reason": [reason],
+                "original_kind": [kind],
+                "original_bytes": [size],
+            }
+        },
+    )
 
 
-def ingest_path(path: Path, lake: Lake, quarantine_dir: Path, secret: bytes,
-                cfg: SegmentConfig | None = None, limits: Limits | None = None) -> IngestResult:
+def ingest_path(
+    path: Path,
+    lake: Lake,
+    quarantine_dir: Path,
+    secret: bytes,
+    cfg: SegmentConfig | None = None,
+    limits: Limits | None = None,
+) -> IngestResult:
     cfg = cfg or SegmentConfig()
     h = upload_hash(path)
     if lake.status(h):
@@ -211,22 +300,33 @@ def ingest_path(path: Path, lake: Lake, quarantine_dir: Path, secret: bytes,
             tables, pieces = _tables(rec, h, day, secret, cfg)
         except Rejected as exc:
             _quarantine(path, h, quarantine_dir, lake, exc.code, str(exc), fmt)
-            return IngestResult(path, h, "quarantined", fmt, reason_code=exc.code,
-                                reason=str(exc))
+            return IngestResult(path, h, "quarantined", fmt, reason_code=exc.code, reason=str(exc))
         except Exception as exc:  # a bug must not lose the upload or stop the run
             reason = f"internal error: {type(exc).__name__}: {exc}"
             _quarantine(path, h, quarantine_dir, lake, "internal_error", reason, fmt)
-            return IngestResult(path, h, "quarantined", fmt, reason_code="internal_error",
-                                reason=reason + "\n" + traceback.format_exc(limit=3))
+            return IngestResult(
+                path,
+                h,
+                "quarantined",
+                fmt,
+                reason_code="internal_error",
+                reason=reason + "\n" + traceback.format_exc(limit=3),
+            )
         n_sec = sum(p.n_seconds for p in pieces)
-        lake.commit(h, day, _manifest(h, day, "ingested", fmt, rec, len(pieces), n_sec,
-                                      rec.dropped), tables)
+        lake.commit(
+            h, day, _manifest(h, day, "ingested", fmt, rec, len(pieces), n_sec, rec.dropped), tables
+        )
         return IngestResult(path, h, "ingested", fmt, len(pieces), n_sec, dropped=rec.dropped)
 
 
-def ingest(paths: Iterable[Path], lake: Lake, quarantine_dir: Path, secret: bytes,
-           cfg: SegmentConfig | None = None,
-           on_result: Callable[[IngestResult], None] | None = None) -> list[IngestResult]:
+def ingest(
+    paths: Iterable[Path],
+    lake: Lake,
+    quarantine_dir: Path,
+    secret: bytes,
+    cfg: SegmentConfig | None = None,
+    on_result: Callable[[IngestResult], None] | None = None,
+) -> list[IngestResult]:
     lake.init()
     lake.sweep()
     results = []

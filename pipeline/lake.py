@@ -33,31 +33,79 @@ SQL_DIR = Path(__file__).resolve().parents[1] / "sql"
 f32, i32, i64, s = pa.float32(), pa.int32(), pa.int64(), pa.string()
 
 SCHEMAS: dict[str, pa.Schema] = {
-    "uploads": pa.schema([
-        ("upload_hash", s), ("day", s), ("status", s), ("source_format", s),
-        ("n_acc", i64), ("n_gyro", i64), ("n_mag", i64), ("n_fixes", i64),
-        ("n_trajectories", i32), ("n_seconds", i64), ("n_dropped", i64), ("dropped", s),
-        ("reason_code", s), ("reason", s), ("schema_version", i32),
-    ]),
-    "trajectories": pa.schema([
-        ("trajectory_id", s), ("upload_hash", s), ("day", s), ("segment_index", i32),
-        ("driver_pseudonym", s), ("device_pseudonym", s), ("device_class", s),
-        ("source_format", s), ("frame", s), ("imu_rate_hz", f32), ("n_seconds", i32),
-        ("n_labeled", i32), ("has_truth", pa.bool_()), ("cut_before", s), ("cut_after", s),
-    ]),
-    "imu": pa.schema([
-        ("trajectory_id", s), ("day", s), ("sensor", s), ("t_ns", i64), ("sec", i32),
-        ("x", f32), ("y", f32), ("z", f32),
-    ]),
-    "gnss": pa.schema([
-        ("trajectory_id", s), ("day", s), ("sec", i32), ("labeled", pa.bool_()),
-        ("speed_mps", f32), ("speed_accuracy_mps", f32), ("horizontal_accuracy_m", f32),
-        ("fix_offset_ms", i32), ("truth_speed_mps", f32),
-    ]),
-    "quarantine": pa.schema([
-        ("upload_hash", s), ("day", s), ("reason_code", s), ("reason", s),
-        ("original_kind", s), ("original_bytes", i64),
-    ]),
+    "uploads": pa.schema(
+        [
+            ("upload_hash", s),
+            ("day", s),
+            ("status", s),
+            ("source_format", s),
+            ("n_acc", i64),
+            ("n_gyro", i64),
+            ("n_mag", i64),
+            ("n_fixes", i64),
+            ("n_trajectories", i32),
+            ("n_seconds", i64),
+            ("n_dropped", i64),
+            ("dropped", s),
+            ("reason_code", s),
+            ("reason", s),
+            ("schema_version", i32),
+        ]
+    ),
+    "trajectories": pa.schema(
+        [
+            ("trajectory_id", s),
+            ("upload_hash", s),
+            ("day", s),
+            ("segment_index", i32),
+            ("driver_pseudonym", s),
+            ("device_pseudonym", s),
+            ("device_class", s),
+            ("source_format", s),
+            ("frame", s),
+            ("imu_rate_hz", f32),
+            ("n_seconds", i32),
+            ("n_labeled", i32),
+            ("has_truth", pa.bool_()),
+            ("cut_before", s),
+            ("cut_after", s),
+        ]
+    ),
+    "imu": pa.schema(
+        [
+            ("trajectory_id", s),
+            ("day", s),
+            ("sensor", s),
+            ("t_ns", i64),
+            ("sec", i32),
+            ("x", f32),
+            ("y", f32),
+            ("z", f32),
+        ]
+    ),
+    "gnss": pa.schema(
+        [
+            ("trajectory_id", s),
+            ("day", s),
+            ("sec", i32),
+            ("labeled", pa.bool_()),
+            ("speed_mps", f32),
+            ("speed_accuracy_mps", f32),
+            ("horizontal_accuracy_m", f32),
+            ("fix_offset_ms", i32),
+            ("truth_speed_mps", f32),
+        ]
+    ),
+    "quarantine": pa.schema(
+        [
+            ("upload_hash", s),
+            ("day", s),
+            ("reason_code", s),
+            ("reason", s),
+            ("original_kind", s),
+            ("original_bytes", i64),
+        ]
+    ),
 }
 DATA_TABLES = ("trajectories", "imu", "gnss")
 
@@ -73,8 +121,10 @@ class Lake:
             if found != SCHEMA_VERSION:
                 from pipeline.errors import ConfigError
 
-                raise ConfigError(f"{meta}: schema_version {found}, this code writes "
-                                  f"{SCHEMA_VERSION} (migrate or use a new workspace)")
+                raise ConfigError(
+                    f"{meta}: schema_version {found}, this code writes "
+                    f"{SCHEMA_VERSION} (migrate or use a new workspace)"
+                )
         for table, schema in SCHEMAS.items():
             path = self.root / table / "_schema.parquet"
             if not path.exists():
@@ -107,14 +157,14 @@ class Lake:
 
     def _write(self, table: str, day: str, upload_hash: str, columns: dict) -> Path:
         t = pa.table(columns, schema=SCHEMAS[table]).replace_schema_metadata(
-            {"dvse.schema_version": str(SCHEMA_VERSION)})
+            {"dvse.schema_version": str(SCHEMA_VERSION)}
+        )
         path = self.path(table, day, upload_hash)
         with atomic.file(path) as tmp:
             pq.write_table(t, tmp, compression="zstd", row_group_size=1 << 20)
         return path
 
-    def commit(self, upload_hash: str, day: str, manifest: dict,
-               tables: dict[str, dict]) -> None:
+    def commit(self, upload_hash: str, day: str, manifest: dict, tables: dict[str, dict]) -> None:
         """Write the upload's data files, then its manifest row (the commit point)."""
         for table in (*DATA_TABLES, "quarantine"):
             if table in tables:

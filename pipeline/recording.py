@@ -48,8 +48,9 @@ class Fixes:
         return int(self.t_ns.size)
 
     def take(self, idx: np.ndarray) -> Fixes:
-        return Fixes(self.t_ns[idx], self.speed[idx], self.speed_accuracy[idx],
-                     self.horizontal_accuracy[idx])
+        return Fixes(
+            self.t_ns[idx], self.speed[idx], self.speed_accuracy[idx], self.horizontal_accuracy[idx]
+        )
 
 
 @dataclass

@@ -48,8 +48,9 @@ def _moving_mean(x: np.ndarray, n: int) -> np.ndarray:
     c = np.cumsum(np.vstack([np.zeros((1, x.shape[1])), x]), axis=0)
     out = (c[n:] - c[:-n]) / n
     pad_lo = (n - 1) // 2
-    return np.vstack([np.repeat(out[:1], pad_lo, 0), out,
-                      np.repeat(out[-1:], len(x) - len(out) - pad_lo, 0)])
+    return np.vstack(
+        [np.repeat(out[:1], pad_lo, 0), out, np.repeat(out[-1:], len(x) - len(out) - pad_lo, 0)]
+    )
 
 
 def handling_intervals(rec: Recording, cfg: SegmentConfig) -> list[tuple[int, int]]:
@@ -107,8 +108,10 @@ def privacy_window(rec: Recording, lo: int, hi: int, cfg: SegmentConfig) -> tupl
         return hi, hi
     t_a = int(t[np.searchsorted(d, cfg.privacy_zone_m)])
     t_b = int(t[np.searchsorted(d, d[-1] - cfg.privacy_zone_m, side="right") - 1])
-    return (max(lo + int(cfg.privacy_zone_s * NS), t_a),
-            min(hi - int(cfg.privacy_zone_s * NS), t_b))
+    return (
+        max(lo + int(cfg.privacy_zone_s * NS), t_a),
+        min(hi - int(cfg.privacy_zone_s * NS), t_b),
+    )
 
 
 def segment(rec: Recording, cfg: SegmentConfig) -> list[Piece]:
@@ -169,8 +172,11 @@ def labels(rec: Recording, piece: Piece) -> dict[str, np.ndarray]:
         "fix_offset_ms": np.zeros(k.size, dtype=np.int32),
     }
     if len(g):
-        j = np.clip(np.searchsorted(g.t_ns, epochs), 1, len(g) - 1) if len(g) > 1 else \
-            np.zeros(k.size, dtype=int)
+        j = (
+            np.clip(np.searchsorted(g.t_ns, epochs), 1, len(g) - 1)
+            if len(g) > 1
+            else np.zeros(k.size, dtype=int)
+        )
         if len(g) > 1:
             left_better = np.abs(g.t_ns[j - 1] - epochs) <= np.abs(g.t_ns[j] - epochs)
             j = np.where(left_better, j - 1, j)
@@ -184,8 +190,7 @@ def labels(rec: Recording, piece: Piece) -> dict[str, np.ndarray]:
     if rec.truth_speed is not None and len(rec.truth_speed):
         ts = rec.truth_speed
         inside = (epochs >= ts.t_ns[0]) & (epochs <= ts.t_ns[-1])
-        out["truth_speed_mps"] = np.where(inside, np.interp(epochs, ts.t_ns, ts.xyz[:, 0]),
-                                          np.nan)
+        out["truth_speed_mps"] = np.where(inside, np.interp(epochs, ts.t_ns, ts.xyz[:, 0]), np.nan)
     else:
         out["truth_speed_mps"] = np.full(k.size, np.nan)
     return out

@@ -46,8 +46,9 @@ class IngestSettings(BaseModel):
     privacy_zone_m: float = Field(200.0, ge=0, description="cut this far from trip ends")
     privacy_zone_s: float = Field(30.0, ge=0, description="and at least this long")
     imu_gap_s: float = Field(1.0, gt=0, description="an IMU gap longer than this cuts")
-    max_gnss_gap_s: float = Field(20.0, gt=0, description="longer GNSS outages cut; shorter "
-                                  "ones stay as unlabeled seconds")
+    max_gnss_gap_s: float = Field(
+        20.0, gt=0, description="longer GNSS outages cut; shorter ones stay as unlabeled seconds"
+    )
     min_trajectory_s: int = Field(30, ge=1, description="shorter pieces are dropped")
     handling_rad_s: float = Field(0.25, gt=0, description="tilt rate that means phone handling")
 

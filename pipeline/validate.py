@@ -35,8 +35,11 @@ def _clean_stream(s: Stream, name: str, rec: Recording, limits: Limits) -> Strea
     finite = np.isfinite(s.xyz).all(axis=1)
     n_bad = int((~finite).sum())
     if n_bad > limits.max_nonfinite_fraction * len(s):
-        raise Rejected("non_finite", f"{name}: {n_bad} of {len(s)} samples are NaN or infinite "
-                       f"(at most {limits.max_nonfinite_fraction:.0%} expected)")
+        raise Rejected(
+            "non_finite",
+            f"{name}: {n_bad} of {len(s)} samples are NaN or infinite "
+            f"(at most {limits.max_nonfinite_fraction:.0%} expected)",
+        )
     if n_bad:
         rec.dropped[f"{name}: non-finite sample"] += n_bad
         s = s.take(np.flatnonzero(finite))
@@ -76,19 +79,27 @@ def validate(rec: Recording, limits: Limits | None = None) -> Recording:
             raise Rejected("low_rate", f"{name}: {rate:.1f} Hz (at least {floor:g} Hz expected)")
     duration = (rec.acc.t_ns[-1] - rec.acc.t_ns[0]) / 1e9
     if duration < limits.min_duration_s:
-        raise Rejected("too_short", f"accelerometer: {duration:.1f} s of data (at least "
-                       f"{limits.min_duration_s:g} s expected)")
+        raise Rejected(
+            "too_short",
+            f"accelerometer: {duration:.1f} s of data (at least "
+            f"{limits.min_duration_s:g} s expected)",
+        )
 
     norm = float(np.median(np.linalg.norm(rec.acc.xyz, axis=1)))
     lo, hi = limits.gravity_band
     if not lo <= norm <= hi:
         hint = " (values in g?)" if 0.8 <= norm <= 1.2 else ""
-        raise Rejected("implausible_units", f"accelerometer: median |acc| is {norm:.2f} m/s^2, "
-                       f"expected about 9.81 (gravity){hint}")
+        raise Rejected(
+            "implausible_units",
+            f"accelerometer: median |acc| is {norm:.2f} m/s^2, expected about 9.81 (gravity){hint}",
+        )
     gyro_norm = float(np.median(np.linalg.norm(rec.gyro.xyz, axis=1)))
     if gyro_norm > 10.0:
-        raise Rejected("implausible_units", f"gyroscope: median |w| is {gyro_norm:.1f}, "
-                       "expected rad/s (a car turns at well under 1 rad/s; degrees?)")
+        raise Rejected(
+            "implausible_units",
+            f"gyroscope: median |w| is {gyro_norm:.1f}, "
+            "expected rad/s (a car turns at well under 1 rad/s; degrees?)",
+        )
 
     rec.gnss = _gate_gnss(rec.gnss, rec, limits)
     if rec.truth_speed is not None:
@@ -102,10 +113,14 @@ def _gate_gnss(g: Fixes, rec: Recording, limits: Limits) -> Fixes:
     g = _order(g, "gnss", rec)
     speed_ok = np.isfinite(g.speed) & (g.speed >= 0) & (g.speed <= limits.max_speed_mps)
     if (~speed_ok).mean() > limits.max_bad_speed_fraction:
-        raise Rejected("implausible_speed", f"gnss: {int((~speed_ok).sum())} of {len(g)} speeds "
-                       f"outside 0 to {limits.max_speed_mps:g} m/s (km/h or mph?)")
+        raise Rejected(
+            "implausible_speed",
+            f"gnss: {int((~speed_ok).sum())} of {len(g)} speeds "
+            f"outside 0 to {limits.max_speed_mps:g} m/s (km/h or mph?)",
+        )
     acc_ok = ~(g.speed_accuracy > limits.max_speed_accuracy_mps) & ~(
-        g.horizontal_accuracy > limits.max_horizontal_accuracy_m)  # NaN (not reported) passes
+        g.horizontal_accuracy > limits.max_horizontal_accuracy_m
+    )  # NaN (not reported) passes
     keep = speed_ok & acc_ok
     if (~speed_ok).any():
         rec.dropped["gnss: speed out of range"] += int((~speed_ok).sum())

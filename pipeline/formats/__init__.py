@@ -13,13 +13,19 @@ from pipeline.formats import canonical, gnsslogger, kitti, sensorlogger
 from pipeline.formats.source import Upload
 
 ADAPTERS: tuple[ModuleType, ...] = (canonical, sensorlogger, kitti, gnsslogger)
-SUPPORTED = ("canonical (DVSE Recorder folder or zip)", "GnssLogger .txt (v2, v3)",
-             "Sensor Logger export (folder or zip)", "KITTI raw OXTS drive folder")
+SUPPORTED = (
+    "canonical (DVSE Recorder folder or zip)",
+    "GnssLogger .txt (v2, v3)",
+    "Sensor Logger export (folder or zip)",
+    "KITTI raw OXTS drive folder",
+)
 
 
 def detect(up: Upload) -> ModuleType:
     for adapter in ADAPTERS:
         if adapter.sniff(up):
             return adapter
-    raise Rejected("unknown_format", f"{up.path.name}: not a supported upload format "
-                   f"(supported: {'; '.join(SUPPORTED)})")
+    raise Rejected(
+        "unknown_format",
+        f"{up.path.name}: not a supported upload format (supported: {'; '.join(SUPPORTED)})",
+    )

@@ -16,8 +16,12 @@ from pipeline.recording import Fixes, Recording, Stream
 NAME = "canonical"
 FILES = ("metadata.json", "accelerometer.csv", "gyroscope.csv", "gnss.csv")
 XYZ = {"t_ns": pa.int64(), "x": pa.float64(), "y": pa.float64(), "z": pa.float64()}
-GNSS = {"t_ns": pa.int64(), "speed_mps": pa.float64(), "speed_accuracy_mps": pa.float64(),
-        "horizontal_accuracy_m": pa.float64()}
+GNSS = {
+    "t_ns": pa.int64(),
+    "speed_mps": pa.float64(),
+    "speed_accuracy_mps": pa.float64(),
+    "horizontal_accuracy_m": pa.float64(),
+}
 
 
 def sniff(up: Upload) -> bool:
@@ -39,22 +43,30 @@ def read(up: Upload) -> Recording:
     names = up.basenames()
     missing = [f for f in FILES if f not in names]
     if missing:
-        raise Rejected("missing_stream", f"canonical upload: files {missing} missing "
-                       f"(expected {', '.join(FILES)})")
+        raise Rejected(
+            "missing_stream",
+            f"canonical upload: files {missing} missing (expected {', '.join(FILES)})",
+        )
     try:
         meta = json.loads(up.read(names["metadata.json"]))
     except (ValueError, UnicodeDecodeError) as exc:
         raise Rejected("parse_error", f"metadata.json: not valid JSON ({exc})") from None
     version = meta.get("format_version")
     if version != 1:
-        raise Rejected("unsupported_version", f"metadata.json: field format_version is "
-                       f"{version!r}, expected 1")
+        raise Rejected(
+            "unsupported_version", f"metadata.json: field format_version is {version!r}, expected 1"
+        )
     dropped: Counter = Counter()
     acc = _stream(up, "accelerometer.csv", dropped)
     gyro = _stream(up, "gyroscope.csv", dropped)
     mag = _stream(up, "magnetometer.csv", dropped) if "magnetometer.csv" in names else None
-    g = read_csv(up.read(names["gnss.csv"]), "gnss.csv", GNSS, dropped,
-                 nullable=("speed_accuracy_mps", "horizontal_accuracy_m"))
+    g = read_csv(
+        up.read(names["gnss.csv"]),
+        "gnss.csv",
+        GNSS,
+        dropped,
+        nullable=("speed_accuracy_mps", "horizontal_accuracy_m"),
+    )
     recording = meta.get("recording", {})
     device = meta.get("device", {})
     return Recording(
@@ -62,8 +74,7 @@ def read(up: Upload) -> Recording:
         acc=acc,
         gyro=gyro,
         mag=mag,
-        gnss=Fixes(g["t_ns"], g["speed_mps"], g["speed_accuracy_mps"],
-                   g["horizontal_accuracy_m"]),
+        gnss=Fixes(g["t_ns"], g["speed_mps"], g["speed_accuracy_mps"], g["horizontal_accuracy_m"]),
         driver_id=(meta.get("driver") or {}).get("id"),
         device_id=device.get("id"),
         manufacturer=device.get("manufacturer"),

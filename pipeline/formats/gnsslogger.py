@@ -22,10 +22,15 @@ from pipeline.formats.tables import lines, parse_numbers
 from pipeline.recording import Fixes, Recording, Stream
 
 NAME = "gnsslogger"
-VERSION = re.compile(r"Version:\s*(v[\d.]+)\s+Platform:\s*(\S+)\s+Manufacturer:\s*(\S+)\s+"
-                     r"Model:\s*(.+?)\s*$")
-SENSORS = {"acc": ("UncalAccel", "Accel"), "gyro": ("UncalGyro", "Gyro"),
-           "mag": ("UncalMag", "Mag")}
+VERSION = re.compile(
+    r"Version:\s*(v[\d.]+)\s+Platform:\s*(\S+)\s+Manufacturer:\s*(\S+)\s+"
+    r"Model:\s*(.+?)\s*$"
+)
+SENSORS = {
+    "acc": ("UncalAccel", "Accel"),
+    "gyro": ("UncalGyro", "Gyro"),
+    "mag": ("UncalMag", "Mag"),
+}
 
 
 def sniff(up: Upload) -> bool:
@@ -51,8 +56,14 @@ def _header(text_lines: list[str]) -> tuple[dict[str, list[str]], re.Match | Non
     return cols, version
 
 
-def _records(all_lines: pa.Array, kind: str, columns: list[str], wanted: list[str],
-             dropped: Counter, nullable: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+def _records(
+    all_lines: pa.Array,
+    kind: str,
+    columns: list[str],
+    wanted: list[str],
+    dropped: Counter,
+    nullable: tuple[str, ...] = (),
+) -> dict[str, np.ndarray]:
     rows = all_lines.filter(pc.starts_with(all_lines, kind + ","))
     if len(rows) == 0:
         return {}
@@ -73,12 +84,17 @@ def _sensor(all_lines, header, names, dropped) -> tuple[Stream | None, str | Non
         if kind not in header:
             continue
         cols = header[kind]
-        xyz = [c for c in cols if re.search(r"[XYZ](Mps2|RadPerSec|MicroT|microT)$", c)
-               and not c.startswith(("Bias", "Drift"))]
+        xyz = [
+            c
+            for c in cols
+            if re.search(r"[XYZ](Mps2|RadPerSec|MicroT|microT)$", c)
+            and not c.startswith(("Bias", "Drift"))
+        ]
         if len(xyz) != 3 or "elapsedRealtimeNanos" not in cols:
             continue
-        rec = _records(all_lines, kind, cols, ["utcTimeMillis", "elapsedRealtimeNanos", *xyz],
-                       dropped)
+        rec = _records(
+            all_lines, kind, cols, ["utcTimeMillis", "elapsedRealtimeNanos", *xyz], dropped
+        )
         if rec and rec["elapsedRealtimeNanos"].size:
             s = Stream(rec["elapsedRealtimeNanos"], np.stack([rec[c] for c in xyz], axis=-1))
             s.utc_ms = rec["utcTimeMillis"]  # type: ignore[attr-defined]
@@ -92,15 +108,21 @@ def read(up: Upload) -> Recording:
     comments = all_lines.filter(pc.starts_with(all_lines, "#"))
     header, version = _header(comments.to_pylist()[:400])
     if version is None:
-        raise Rejected("parse_error", f"{up.path.name}: header has no 'Version: … Manufacturer: …"
-                       " Model: …' line (expected a GnssLogger log)")
+        raise Rejected(
+            "parse_error",
+            f"{up.path.name}: header has no 'Version: … Manufacturer: …"
+            " Model: …' line (expected a GnssLogger log)",
+        )
     dropped: Counter = Counter()
     streams = {}
     for key, kinds in SENSORS.items():
         streams[key], _ = _sensor(all_lines, header, kinds, dropped)
     if streams["acc"] is None or streams["gyro"] is None:
-        raise Rejected("missing_stream", f"{up.path.name}: no accelerometer or gyroscope "
-                       "records (expected UncalAccel/Accel and UncalGyro/Gyro lines)")
+        raise Rejected(
+            "missing_stream",
+            f"{up.path.name}: no accelerometer or gyroscope "
+            "records (expected UncalAccel/Accel and UncalGyro/Gyro lines)",
+        )
     fixes = _fixes(all_lines, header, streams["acc"], dropped, up.path.name)
     envelope = read_envelope(up.path)
     return Recording(
@@ -137,11 +159,21 @@ def _fixes(all_lines, header, acc: Stream, dropped: Counter, name: str) -> Fixes
     # every numeric field is checked: one corrupt field means a corrupt row
     numeric = [c for c in cols if c != "Provider"]
     numbers = {c: pc.list_element(parts, cols.index(c) + 1) for c in numeric}
-    types = {c: pa.int64() if c.endswith(("Nanos", "Millis")) or c in (
-        "MockLocation", "NumberOfUsedSignals", "SolutionType") else pa.float64() for c in numeric}
-    rec = parse_numbers(numbers, types, "Fix", dropped,
-                        nullable=tuple(c for c in numeric if c not in wanted[3:]),
-                        passthrough={"Provider": pc.list_element(parts, 1)})
+    types = {
+        c: pa.int64()
+        if c.endswith(("Nanos", "Millis"))
+        or c in ("MockLocation", "NumberOfUsedSignals", "SolutionType")
+        else pa.float64()
+        for c in numeric
+    }
+    rec = parse_numbers(
+        numbers,
+        types,
+        "Fix",
+        dropped,
+        nullable=tuple(c for c in numeric if c not in wanted[3:]),
+        passthrough={"Provider": pc.list_element(parts, 1)},
+    )
     providers = set(rec["Provider"])
     chosen = next((p for p in ("GPS", "FLP") if p in providers), None)
     if chosen is None:
@@ -156,5 +188,9 @@ def _fixes(all_lines, header, acc: Stream, dropped: Counter, name: str) -> Fixes
     has_speed = np.isfinite(speed)
     if (~has_speed).any():
         dropped["Fix: no speed"] += int((~has_speed).sum())
-    return Fixes(t[has_speed], speed[has_speed], rec["SpeedAccuracyMps"][sel][has_speed],
-                 rec["AccuracyMeters"][sel][has_speed])
+    return Fixes(
+        t[has_speed],
+        speed[has_speed],
+        rec["SpeedAccuracyMps"][sel][has_speed],
+        rec["AccuracyMeters"][sel][has_speed],
+    )

@@ -27,8 +27,7 @@ def _layout(up: Upload) -> tuple[str, list[str]] | None:
     names = up.names()
     for prefix in ("", "oxts/"):
         if prefix + "timestamps.txt" in names:
-            data = sorted(n for n in names if n.startswith(prefix + "data/")
-                          and n.endswith(".txt"))
+            data = sorted(n for n in names if n.startswith(prefix + "data/") and n.endswith(".txt"))
             if data:
                 return prefix + "timestamps.txt", data
     return None
@@ -52,8 +51,11 @@ def read(up: Upload) -> Recording:
     ts_name, data_names = layout
     stamps = [s for s in up.read(ts_name).decode().splitlines() if s.strip()]
     if len(stamps) != len(data_names):
-        raise Rejected("parse_error", f"{ts_name}: {len(stamps)} timestamps for "
-                       f"{len(data_names)} data files (expected one each)")
+        raise Rejected(
+            "parse_error",
+            f"{ts_name}: {len(stamps)} timestamps for "
+            f"{len(data_names)} data files (expected one each)",
+        )
     dropped: Counter = Counter()
     t, rows = [], []
     for stamp, name in zip(stamps, data_names, strict=True):

@@ -16,8 +16,12 @@ from pipeline.recording import Fixes, Recording, Stream
 
 NAME = "sensorlogger"
 ZYX = {"time": pa.int64(), "z": pa.float64(), "y": pa.float64(), "x": pa.float64()}
-LOCATION = {"time": pa.int64(), "speed": pa.float64(), "speedAccuracy": pa.float64(),
-            "horizontalAccuracy": pa.float64()}
+LOCATION = {
+    "time": pa.int64(),
+    "speed": pa.float64(),
+    "speedAccuracy": pa.float64(),
+    "horizontalAccuracy": pa.float64(),
+}
 CHOICES = {
     "acc": ("AccelerometerUncalibrated.csv", "TotalAcceleration.csv"),
     "gyro": ("GyroscopeUncalibrated.csv", "Gyroscope.csv"),
@@ -53,11 +57,19 @@ def read(up: Upload) -> Recording:
     acc = _stream(up, "acc", dropped)
     gyro = _stream(up, "gyro", dropped)
     if acc is None or gyro is None:
-        raise Rejected("missing_stream", "Sensor Logger export: no accelerometer or gyroscope "
-                       "file (expected AccelerometerUncalibrated.csv or TotalAcceleration.csv, "
-                       "and GyroscopeUncalibrated.csv or Gyroscope.csv)")
-    loc = read_csv(up.read(up.basenames()["Location.csv"]), "Location.csv", LOCATION, dropped,
-                   nullable=("speedAccuracy", "horizontalAccuracy"))
+        raise Rejected(
+            "missing_stream",
+            "Sensor Logger export: no accelerometer or gyroscope "
+            "file (expected AccelerometerUncalibrated.csv or TotalAcceleration.csv, "
+            "and GyroscopeUncalibrated.csv or Gyroscope.csv)",
+        )
+    loc = read_csv(
+        up.read(up.basenames()["Location.csv"]),
+        "Location.csv",
+        LOCATION,
+        dropped,
+        nullable=("speedAccuracy", "horizontalAccuracy"),
+    )
     envelope = read_envelope(up.path)
     try:
         start = int(meta.get("recording epoch time", ""))

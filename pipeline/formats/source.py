@@ -56,8 +56,11 @@ class Upload:
     @classmethod
     def open(cls, path: Path) -> Upload:
         if path.is_dir():
-            names = sorted(str(p.relative_to(path).as_posix()) for p in path.rglob("*")
-                           if p.is_file() and not p.is_symlink())
+            names = sorted(
+                str(p.relative_to(path).as_posix())
+                for p in path.rglob("*")
+                if p.is_file() and not p.is_symlink()
+            )
             return cls(path, "dir", names)
         if not path.is_file():
             raise Rejected("not_found", f"{path.name}: no such file or folder")
@@ -75,33 +78,51 @@ class Upload:
         except (zipfile.BadZipFile, OSError) as exc:
             raise Rejected("corrupt_archive", f"{path.name}: not a readable zip ({exc})") from None
         if len(infos) > MAX_MEMBERS:
-            raise Rejected("unsafe_archive", f"{path.name}: {len(infos)} entries (at most "
-                           f"{MAX_MEMBERS} expected)")
+            raise Rejected(
+                "unsafe_archive",
+                f"{path.name}: {len(infos)} entries (at most {MAX_MEMBERS} expected)",
+            )
         total = 0
         names = []
         for info in infos:
             p = PurePosixPath(info.filename)
-            if info.filename.startswith(("/", "\\")) or ".." in p.parts or "\\" in info.filename \
-                    or (len(info.filename) > 1 and info.filename[1] == ":"):
-                raise Rejected("unsafe_archive", f"{path.name}: entry {info.filename!r} points "
-                               "outside the archive (expected relative paths)")
+            if (
+                info.filename.startswith(("/", "\\"))
+                or ".." in p.parts
+                or "\\" in info.filename
+                or (len(info.filename) > 1 and info.filename[1] == ":")
+            ):
+                raise Rejected(
+                    "unsafe_archive",
+                    f"{path.name}: entry {info.filename!r} points "
+                    "outside the archive (expected relative paths)",
+                )
             mode = info.external_attr >> 16
             if stat.S_ISLNK(mode):
-                raise Rejected("unsafe_archive", f"{path.name}: entry {info.filename!r} is a "
-                               "symbolic link (expected plain files)")
+                raise Rejected(
+                    "unsafe_archive",
+                    f"{path.name}: entry {info.filename!r} is a "
+                    "symbolic link (expected plain files)",
+                )
             if info.is_dir():
                 continue
             total += info.file_size
             ratio = info.file_size / max(info.compress_size, 1)
-            if info.file_size > MAX_MEMBER_BYTES or (ratio > MAX_ZIP_RATIO
-                                                     and info.file_size > 50 << 20):
-                raise Rejected("zip_bomb", f"{path.name}: entry {info.filename!r} expands to "
-                               f"{info.file_size} bytes (ratio {ratio:.0f}:1; expected at most "
-                               f"{MAX_ZIP_RATIO}:1 for members over 50 MiB)")
+            if info.file_size > MAX_MEMBER_BYTES or (
+                ratio > MAX_ZIP_RATIO and info.file_size > 50 << 20
+            ):
+                raise Rejected(
+                    "zip_bomb",
+                    f"{path.name}: entry {info.filename!r} expands to "
+                    f"{info.file_size} bytes (ratio {ratio:.0f}:1; expected at most "
+                    f"{MAX_ZIP_RATIO}:1 for members over 50 MiB)",
+                )
             names.append(info.filename)
         if total > MAX_UPLOAD_BYTES:
-            raise Rejected("zip_bomb", f"{path.name}: expands to {total} bytes (at most "
-                           f"{MAX_UPLOAD_BYTES} expected)")
+            raise Rejected(
+                "zip_bomb",
+                f"{path.name}: expands to {total} bytes (at most {MAX_UPLOAD_BYTES} expected)",
+            )
         if not names:
             raise Rejected("empty", f"{path.name}: the archive holds no files")
         # A zip of one folder (as share sheets make): strip that folder.
@@ -109,7 +130,7 @@ class Upload:
         prefix = ""
         if len(tops) == 1 and all("/" in n for n in names):
             prefix = tops.pop() + "/"
-        return cls(path, "zip", sorted(n[len(prefix):] for n in names), zf, prefix)
+        return cls(path, "zip", sorted(n[len(prefix) :] for n in names), zf, prefix)
 
     def names(self) -> list[str]:
         return list(self._names)

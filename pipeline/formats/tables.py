@@ -11,8 +11,10 @@ import pyarrow.csv as pacsv
 
 from pipeline.errors import Rejected
 
-NUMBER = (r"^\s*([-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?|[-+]?(nan|NaN|NAN|inf|Inf|INF|infinity|Infinity))"
-          r"\s*$")
+NUMBER = (
+    r"^\s*([-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?"
+    r"|[-+]?(nan|NaN|NAN|inf|Inf|INF|infinity|Infinity))\s*$"
+)
 BLOCK = 8 << 20  # lines longer than this are not sensor data
 MAX_BAD_ROWS = 10  # a few corrupt rows are dropped and counted ...
 MAX_BAD_FRACTION = 0.01  # ... but a file with more than this is rejected
@@ -26,13 +28,15 @@ def lines(data: bytes, name: str) -> pa.Array:
         table = pacsv.read_csv(
             pa.py_buffer(data),
             read_options=pacsv.ReadOptions(column_names=["line"], block_size=BLOCK),
-            parse_options=pacsv.ParseOptions(delimiter="\x1f", quote_char=False,
-                                             escape_char=False, newlines_in_values=False),
+            parse_options=pacsv.ParseOptions(
+                delimiter="\x1f", quote_char=False, escape_char=False, newlines_in_values=False
+            ),
             convert_options=pacsv.ConvertOptions(column_types={"line": pa.large_string()}),
         )
     except pa.ArrowInvalid as exc:
-        raise Rejected("parse_error", f"{name}: not readable as text lines ({_short(exc)})") \
-            from None
+        raise Rejected(
+            "parse_error", f"{name}: not readable as text lines ({_short(exc)})"
+        ) from None
     return table.column("line").combine_chunks()
 
 
@@ -40,8 +44,13 @@ def _short(exc: Exception) -> str:
     return str(exc).splitlines()[0][:200]
 
 
-def read_csv(data: bytes, name: str, required: dict[str, pa.DataType],
-             dropped: Counter, nullable: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+def read_csv(
+    data: bytes,
+    name: str,
+    required: dict[str, pa.DataType],
+    dropped: Counter,
+    nullable: tuple[str, ...] = (),
+) -> dict[str, np.ndarray]:
     """Read a headered CSV; ``required`` columns are parsed as numbers.
 
     Rows with the wrong number of fields or an unparsable number are dropped and counted
@@ -63,24 +72,33 @@ def read_csv(data: bytes, name: str, required: dict[str, pa.DataType],
             read_options=pacsv.ReadOptions(block_size=BLOCK),
             parse_options=pacsv.ParseOptions(invalid_row_handler=skip),
             convert_options=pacsv.ConvertOptions(
-                column_types={c: pa.large_string() for c in required}, strings_can_be_null=True,
-                null_values=[""]),  # "nan" is a value (validation judges it), not a null
+                column_types={c: pa.large_string() for c in required},
+                strings_can_be_null=True,
+                null_values=[""],
+            ),  # "nan" is a value (validation judges it), not a null
         )
     except pa.ArrowInvalid as exc:
         raise Rejected("parse_error", f"{name}: not a readable CSV ({_short(exc)})") from None
     missing = [c for c in required if c not in table.column_names]
     if missing:
-        raise Rejected("missing_field", f"{name}: columns {missing} missing (found "
-                       f"{table.column_names[:12]})")
+        raise Rejected(
+            "missing_field", f"{name}: columns {missing} missing (found {table.column_names[:12]})"
+        )
     if bad[0] and not data.rstrip(b"\r").endswith(b"\n"):
         raise Rejected("truncated", f"{name}: the file ends mid-row (truncated upload?)")
     cols = {c: table.column(c).combine_chunks() for c in required}
     return parse_numbers(cols, required, name, dropped, extra_bad=bad[0], nullable=nullable)
 
 
-def parse_numbers(cols: dict[str, pa.Array], types: dict[str, pa.DataType], name: str,
-                  dropped: Counter, extra_bad: int = 0, nullable: tuple[str, ...] = (),
-                  passthrough: dict[str, pa.Array] | None = None) -> dict[str, np.ndarray]:
+def parse_numbers(
+    cols: dict[str, pa.Array],
+    types: dict[str, pa.DataType],
+    name: str,
+    dropped: Counter,
+    extra_bad: int = 0,
+    nullable: tuple[str, ...] = (),
+    passthrough: dict[str, pa.Array] | None = None,
+) -> dict[str, np.ndarray]:
     """String columns to NumPy numbers; rows with an unparsable value are dropped.
 
     ``passthrough`` string columns are kept as they are, filtered like the others.
@@ -90,19 +108,26 @@ def parse_numbers(cols: dict[str, pa.Array], types: dict[str, pa.DataType], name
     for c, arr in cols.items():
         valid = pc.match_substring_regex(arr, NUMBER).fill_null(False)
         if c in nullable:
-            valid = pc.or_(valid, pc.or_(pc.is_null(arr), pc.equal(pc.utf8_trim_whitespace(
-                arr), "")).fill_null(True))
+            valid = pc.or_(
+                valid,
+                pc.or_(pc.is_null(arr), pc.equal(pc.utf8_trim_whitespace(arr), "")).fill_null(True),
+            )
         ok &= np.asarray(valid, dtype=bool)
     n_bad = int((~ok).sum()) + extra_bad
     if n_bad > max(MAX_BAD_ROWS, MAX_BAD_FRACTION * (n + extra_bad)):
-        raise Rejected("malformed_rows", f"{name}: {n_bad} of {n + extra_bad} rows malformed "
-                       f"(expected numbers in {', '.join(cols)}; at most "
-                       f"{MAX_BAD_FRACTION:.0%} bad rows are repaired)")
+        raise Rejected(
+            "malformed_rows",
+            f"{name}: {n_bad} of {n + extra_bad} rows malformed "
+            f"(expected numbers in {', '.join(cols)}; at most "
+            f"{MAX_BAD_FRACTION:.0%} bad rows are repaired)",
+        )
     if n_bad:
         dropped[f"{name}: malformed row"] += n_bad
     keep = pa.array(ok)
-    out = {k: np.asarray(v.filter(keep).to_pylist(), dtype=object)
-           for k, v in (passthrough or {}).items()}
+    out = {
+        k: np.asarray(v.filter(keep).to_pylist(), dtype=object)
+        for k, v in (passthrough or {}).items()
+    }
     for c, arr in cols.items():
         arr = arr.filter(keep)
         if c in nullable:

@@ -86,6 +86,8 @@ def test_simulate_writes_into_the_workspace_inbox(tmp_path, capsys):
 
 
 def test_console_script_runs_demo(tmp_path):
+    import re
+
     exe = [sys.executable, "-m", "flows.cli"]
     res = subprocess.run(
         [
@@ -94,9 +96,9 @@ def test_console_script_runs_demo(tmp_path):
             str(tmp_path / "ws"),
             "demo",
             "--drivers",
-            "1",
+            "2",
             "--hours",
-            "0.02",
+            "0.06",
             "--quiet",
         ],
         capture_output=True,
@@ -105,7 +107,9 @@ def test_console_script_runs_demo(tmp_path):
         check=False,
     )
     assert res.returncode == 0, res.stderr
-    assert "Simulated fleet" in res.stdout and "stage 1" in res.stdout
-    assert any((tmp_path / "ws" / "inbox").iterdir())
-    for sub in ("lake", "quarantine", "mlartifacts", "prefect"):
+    assert "Simulated fleet" in res.stdout and "Ingestion: 2 ingested" in res.stdout
+    hours = float(re.search(r"lake: ([\d.]+) h of trajectories", res.stdout).group(1))
+    assert hours > 0.02
+    assert "stages 1-2 done" in res.stdout
+    for sub in ("inbox", "lake", "quarantine", "mlartifacts", "prefect"):
         assert (tmp_path / "ws" / sub).is_dir()

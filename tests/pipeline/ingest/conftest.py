@@ -13,14 +13,15 @@ from pipeline.simulate.config import FleetConfig, GnssConfig, TripConfig
 from pipeline.simulate.fleet import plan_fleet, simulate_fleet
 
 SECRET = b"test-secret-0123456789abcdef"
-FLEET = FleetConfig(trips=TripConfig(minutes=(4.0, 6.0), min_minutes=2.0),
-                    gnss=GnssConfig(outages_per_hour=6.0))
+FLEET = FleetConfig(
+    trips=TripConfig(minutes=(4.0, 6.0), min_minutes=2.0), gnss=GnssConfig(outages_per_hour=6.0)
+)
 
 
-def simulate(out: Path, fmt: str, drivers: int = 2, hours: float = 0.1, seed: int = 0,
-             as_zip: bool = False) -> Path:
-    simulate_fleet(plan_fleet(drivers, hours, seed, fmt, FLEET), FLEET, out, jobs=1,
-                   as_zip=as_zip)
+def simulate(
+    out: Path, fmt: str, drivers: int = 2, hours: float = 0.1, seed: int = 0, as_zip: bool = False
+) -> Path:
+    simulate_fleet(plan_fleet(drivers, hours, seed, fmt, FLEET), FLEET, out, jobs=1, as_zip=as_zip)
     return out
 
 

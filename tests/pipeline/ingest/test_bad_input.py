@@ -14,8 +14,11 @@ from tests.pipeline.ingest.conftest import simulate
 def _tree_digest(p):
     if p.is_file():
         return hashlib.sha256(p.read_bytes()).hexdigest()
-    return {str(f.relative_to(p)): hashlib.sha256(f.read_bytes()).hexdigest()
-            for f in sorted(p.rglob("*")) if f.is_file()}
+    return {
+        str(f.relative_to(p)): hashlib.sha256(f.read_bytes()).hexdigest()
+        for f in sorted(p.rglob("*"))
+        if f.is_file()
+    }
 
 
 def _csv_rewrite(path, fn):
@@ -50,20 +53,41 @@ def _build_bad_inbox(src, inbox):
     def truncate(d):
         data = (d / "accelerometer.csv").read_bytes()
         (d / "accelerometer.csv").write_bytes(data[: len(data) // 2 + 7])
+
     _variant(src, inbox, "truncated", truncate)
     expect["truncated"] = "truncated"
 
     def in_g(d):
-        _csv_rewrite(d / "accelerometer.csv", lambda h, rows: h + [
-            ",".join([r.split(",")[0]] + [f"{float(v) / 9.80665:.6f}" for v in
-                                          r.strip().split(",")[1:]]) + "\n" for r in rows])
+        _csv_rewrite(
+            d / "accelerometer.csv",
+            lambda h, rows: (
+                h
+                + [
+                    ",".join(
+                        [r.split(",")[0]]
+                        + [f"{float(v) / 9.80665:.6f}" for v in r.strip().split(",")[1:]]
+                    )
+                    + "\n"
+                    for r in rows
+                ]
+            ),
+        )
+
     _variant(src, inbox, "units-in-g", in_g)
     expect["units-in-g"] = "implausible_units"
 
     def nan_run(d):
-        _csv_rewrite(d / "gyroscope.csv", lambda h, rows: h + [
-            (r.split(",")[0] + ",nan,nan,nan\n" if 0.30 <= i / len(rows) < 0.35 else r)
-            for i, r in enumerate(rows)])  # a 5 % run: a dead sensor, not a glitch
+        _csv_rewrite(
+            d / "gyroscope.csv",
+            lambda h, rows: (
+                h
+                + [
+                    (r.split(",")[0] + ",nan,nan,nan\n" if 0.30 <= i / len(rows) < 0.35 else r)
+                    for i, r in enumerate(rows)
+                ]
+            ),
+        )  # a 5 % run: a dead sensor, not a glitch
+
     _variant(src, inbox, "nan-run", nan_run)
     expect["nan-run"] = "non_finite"
 
@@ -73,6 +97,7 @@ def _build_bad_inbox(src, inbox):
     def huge_line(d):
         with open(d / "accelerometer.csv", "a") as fh:
             fh.write("1," + "9" * (20 << 20) + ",1,1\n")
+
     _variant(src, inbox, "huge-line", huge_line)
     expect["huge-line"] = "parse_error"
 
@@ -114,7 +139,8 @@ def test_bad_inputs_are_quarantined_with_their_reasons(canonical_upload, tmp_pat
 
 
 def test_shuffled_duplicated_and_single_bad_rows_are_repaired_and_counted(
-        canonical_upload, tmp_path, ws):
+    canonical_upload, tmp_path, ws
+):
     inbox = tmp_path / "inbox"
     inbox.mkdir()
     rng = np.random.default_rng(1)
@@ -124,11 +150,15 @@ def test_shuffled_duplicated_and_single_bad_rows_are_repaired_and_counted(
             rows = rows + rows[100:150]  # 50 exact duplicates
             order = rng.permutation(len(rows))
             return h + [rows[i] for i in order]
+
         _csv_rewrite(d / "accelerometer.csv", edit)
 
     def one_bad_row(d):
-        _csv_rewrite(d / "gyroscope.csv", lambda h, rows: h + rows[:500] + [
-            "1234,0.1,abc,0.3\n", "9,9\n"] + rows[500:])
+        _csv_rewrite(
+            d / "gyroscope.csv",
+            lambda h, rows: h + rows[:500] + ["1234,0.1,abc,0.3\n", "9,9\n"] + rows[500:],
+        )
+
     _variant(canonical_upload, inbox, "shuffled", shuffle_and_duplicate)
     _variant(canonical_upload, inbox, "bad-rows", one_bad_row)
     _variant(canonical_upload, inbox, "clean")
@@ -139,6 +169,8 @@ def test_shuffled_duplicated_and_single_bad_rows_are_repaired_and_counted(
     assert d["accelerometer: out-of-order timestamps sorted"] > 1000
     assert res["bad-rows"].dropped["gyroscope.csv: malformed row"] == 2
     assert res["shuffled"].n_seconds == res["clean"].n_seconds == res["bad-rows"].n_seconds
-    counts = ws.sql("SELECT u.n_dropped, t.n_seconds FROM uploads u JOIN trajectories t "
-                    "USING (upload_hash) ORDER BY 1")
+    counts = ws.sql(
+        "SELECT u.n_dropped, t.n_seconds FROM uploads u JOIN trajectories t "
+        "USING (upload_hash) ORDER BY 1"
+    )
     assert counts[0][0] == 0 and counts[-1][0] >= 52

@@ -64,8 +64,9 @@ def test_sensorlogger_car_export_lake_speeds_match_location_csv(real_data, ws):
     speeds = np.array([v for _, v, _ in rows])
     assert speeds.max() == pytest.approx(v_loc.max(), abs=1.0)
     assert t_loc.size > len(rows)  # privacy zones cut the trip ends
-    (fmt, dclass, rate) = ws.sql("SELECT source_format, device_class, imu_rate_hz "
-                                 "FROM trajectories")[0]
+    (fmt, dclass, rate) = ws.sql(
+        "SELECT source_format, device_class, imu_rate_hz FROM trajectories"
+    )[0]
     assert fmt == "sensorlogger" and dclass == "phone-50hz" and 55 < rate < 62
 
 
@@ -75,11 +76,16 @@ def kitti_drives(tmp_path_factory):
     if not tar.exists():
         pytest.skip(f"{tar} not found")
     out = tmp_path_factory.mktemp("kitti")
-    wanted = ("2011_09_26_drive_0001_oxts", "2011_09_26_drive_0005_oxts",
-              "2011_09_26_drive_0009_oxts", "2011_09_28_drive_0016_oxts")
+    wanted = (
+        "2011_09_26_drive_0001_oxts",
+        "2011_09_26_drive_0005_oxts",
+        "2011_09_26_drive_0009_oxts",
+        "2011_09_28_drive_0016_oxts",
+    )
     with tarfile.open(tar) as tf:
-        members = [m for m in tf.getmembers() if m.name.split("/")[1:2]
-                   and m.name.split("/")[1] in wanted]
+        members = [
+            m for m in tf.getmembers() if m.name.split("/")[1:2] and m.name.split("/")[1] in wanted
+        ]
         tf.extractall(out, members=members, filter="data")
     return sorted(p for p in out.iterdir() if p.is_dir())
 

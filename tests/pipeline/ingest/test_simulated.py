@@ -11,8 +11,10 @@ from tests.pipeline.simulate.helpers import config, trip
 
 
 def _summary(ws):
-    return ws.sql("SELECT count(*), sum(n_seconds), sum(n_labeled), count(DISTINCT "
-                  "driver_pseudonym), count(DISTINCT device_pseudonym) FROM trajectories")[0]
+    return ws.sql(
+        "SELECT count(*), sum(n_seconds), sum(n_labeled), count(DISTINCT "
+        "driver_pseudonym), count(DISTINCT device_pseudonym) FROM trajectories"
+    )[0]
 
 
 def test_all_three_formats_of_the_same_fleet_give_the_same_lake(sim_inboxes, tmp_path):
@@ -22,22 +24,25 @@ def test_all_three_formats_of_the_same_fleet_give_the_same_lake(sim_inboxes, tmp
     for fmt, inbox in sim_inboxes.items():
         ws = Workspace(tmp_path / fmt)
         results = ws.ingest(inbox)
-        assert results and all(r.status == "ingested" for r in results), [
-            r.reason for r in results]
+        assert results and all(r.status == "ingested" for r in results), [r.reason for r in results]
         summaries[fmt] = _summary(ws)
-        speeds[fmt] = np.array(ws.sql("SELECT speed_mps FROM gnss JOIN trajectories USING "
-                                      "(trajectory_id, day) WHERE labeled ORDER BY day, "
-                                      "driver_pseudonym, segment_index, sec"))[:, 0]
+        speeds[fmt] = np.array(
+            ws.sql(
+                "SELECT speed_mps FROM gnss JOIN trajectories USING "
+                "(trajectory_id, day) WHERE labeled ORDER BY day, "
+                "driver_pseudonym, segment_index, sec"
+            )
+        )[:, 0]
     n_traj, n_sec, n_lab, drivers, devices = summaries["canonical"]
     assert n_traj >= 2 and n_sec > 300 and 0.8 * n_sec < n_lab <= n_sec and drivers == 2
+    assert devices >= drivers
     assert summaries["canonical"] == summaries["gnsslogger"] == summaries["sensorlogger"]
     np.testing.assert_allclose(speeds["canonical"], speeds["gnsslogger"], atol=1e-5)
     np.testing.assert_allclose(speeds["canonical"], speeds["sensorlogger"], atol=1e-5)
 
 
 def test_zipped_uploads_and_truth_sidecars(tmp_path, ws):
-    inbox = simulate(tmp_path / "zips", "sensorlogger", drivers=1, hours=0.08, seed=4,
-                     as_zip=True)
+    inbox = simulate(tmp_path / "zips", "sensorlogger", drivers=1, hours=0.08, seed=4, as_zip=True)
     results = ws.ingest(inbox)
     assert all(r.status == "ingested" for r in results) and results
     assert all(r.path.suffix == ".zip" for r in results)
@@ -61,8 +66,10 @@ def test_seconds_align_to_gnss_epochs_and_bins_hold_their_samples(sim_inboxes, w
     assert bad == [(0,)]
     offsets = np.array(ws.sql("SELECT fix_offset_ms FROM gnss WHERE labeled"))[:, 0]
     assert np.abs(offsets).max() <= 10  # fixes sit on the epochs (latency jitter only)
-    per_sec = ws.sql("SELECT min(n), max(n) FROM (SELECT trajectory_id, sec, count(*) n "
-                     "FROM imu WHERE sensor = 'acc' GROUP BY ALL)")[0]
+    per_sec = ws.sql(
+        "SELECT min(n), max(n) FROM (SELECT trajectory_id, sec, count(*) n "
+        "FROM imu WHERE sensor = 'acc' GROUP BY ALL)"
+    )[0]
     assert per_sec[0] >= 45  # every second has its samples (50 Hz phones and up)
 
 
@@ -73,10 +80,19 @@ def test_short_outages_stay_unlabeled_long_ones_cut(tmp_path, ws):
     from pipeline.simulate.fleet import plan_fleet, simulate_fleet
     from tests.pipeline.ingest.conftest import FLEET
 
-    cfg = FLEET.model_copy(update={"gnss": GnssConfig(dropouts_per_hour=60.0, dropout_s=(
-        3.0, 6.0), outages_per_hour=20.0, outage_s=(40.0, 50.0))})
-    specs = [dataclasses.replace(s, duration_s=900.0) for s in plan_fleet(1, 0.1, 5,
-                                                                         "canonical", cfg)]
+    cfg = FLEET.model_copy(
+        update={
+            "gnss": GnssConfig(
+                dropouts_per_hour=60.0,
+                dropout_s=(3.0, 6.0),
+                outages_per_hour=20.0,
+                outage_s=(40.0, 50.0),
+            )
+        }
+    )
+    specs = [
+        dataclasses.replace(s, duration_s=900.0) for s in plan_fleet(1, 0.1, 5, "canonical", cfg)
+    ]
     simulate_fleet(specs[:1], cfg, tmp_path / "in", jobs=1)
     (res,) = ws.ingest(tmp_path / "in")
     assert res.status == "ingested" and res.n_trajectories >= 2
@@ -92,11 +108,12 @@ def test_handling_detection_finds_simulated_pose_changes():
     n_events = 0
     for seed in (1, 2, 3):
         tr = trip(cfg, seed=seed)
-        rec = Recording("canonical", acc=_stream(tr, "acc"), gyro=_stream(tr, "gyro"),
-                        gnss=None)  # type: ignore[arg-type]
+        rec = Recording("canonical", acc=_stream(tr, "acc"), gyro=_stream(tr, "gyro"), gnss=None)  # type: ignore[arg-type]
         found = handling_intervals(rec, SegmentConfig())
-        events = [(tr.imu_ns(np.array([e.t0]))[0], tr.imu_ns(np.array([e.t1]))[0])
-                  for e in tr.poses.events]
+        events = [
+            (tr.imu_ns(np.array([e.t0]))[0], tr.imu_ns(np.array([e.t1]))[0])
+            for e in tr.poses.events
+        ]
         n_events += len(events)
         hit = [any(a <= e1 and b >= e0 for a, b in found) for e0, e1 in events]
         assert all(hit), f"seed {seed}: missed {hit.count(False)} of {len(events)} events"

@@ -1,0 +1,43 @@
+import os
+import stat
+
+import pytest
+
+from pipeline.anonymize import device_class, load_secret, pseudonym
+from pipeline.errors import ConfigError
+from pipeline.settings import load_settings
+
+
+def test_pseudonyms_are_keyed_stable_and_typed():
+    a = pseudonym(b"k" * 32, "driver", "drv-123")
+    assert a == pseudonym(b"k" * 32, "driver", "drv-123") and a.startswith("dri_")
+    assert a != pseudonym(b"j" * 32, "driver", "drv-123")  # another key, unlinkable
+    assert a != pseudonym(b"k" * 32, "device", "drv-123")  # kinds never collide
+    assert "123" not in a and pseudonym(b"k" * 32, "driver", None) is None
+
+
+def test_embedded_default_generates_one_private_secret(tmp_path):
+    f = tmp_path / "w" / "secret.key"
+    s1 = load_secret(None, "embedded", f)
+    assert f.exists() and stat.S_IMODE(os.stat(f).st_mode) == 0o600
+    assert load_secret(None, "embedded", f) == s1 and len(s1) >= 32
+
+
+def test_production_refuses_to_start_without_a_secret(tmp_path, monkeypatch):
+    with pytest.raises(ConfigError, match="DVSE_SECRET"):
+        load_secret(None, "production", tmp_path / "secret.key")
+    assert not (tmp_path / "secret.key").exists()  # nothing generated behind your back
+    monkeypatch.setenv("DVSE_PROFILE", "production")
+    monkeypatch.setenv("DVSE_WORKDIR", str(tmp_path))
+    with pytest.raises(ConfigError):
+        load_settings().secret_bytes()
+    monkeypatch.setenv("DVSE_SECRET", "a-long-enough-production-secret")
+    assert load_settings().secret_bytes() == b"a-long-enough-production-secret"
+    with pytest.raises(ConfigError, match="at least 16"):
+        load_secret("short", "production", tmp_path / "x")
+
+
+def test_device_class_is_coarse():
+    assert device_class("phone", 98.7) == "phone-100hz"
+    assert device_class("phone", 59.4) == "phone-50hz"
+    assert device_class("vehicle", 10.0) == "vehicle-10hz"
