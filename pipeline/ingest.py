@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 
 from pipeline import atomic
@@ -100,9 +101,14 @@ def _truth_sidecar(path: Path) -> Stream | None:
     return Stream(t.column("t_ns").to_numpy(), np.stack([speed, z, z], axis=-1))
 
 
+def _const(value: str, n: int) -> pa.Array:
+    """A string column of one repeated value, built in Arrow (not as n Python strings)."""
+    return pa.array([value], pa.string()).take(pa.array(np.zeros(n, dtype=np.int32)))
+
+
 def _tables(rec: Recording, h: str, day: str, secret: bytes, cfg: SegmentConfig):
     pieces = segment(rec, cfg)
-    rate = 1e9 / float(np.median(np.diff(rec.acc.t_ns)))
+    rate = rec.acc.rate_hz()
     driver = pseudonym(secret, "driver", rec.driver_id)
     device = pseudonym(secret, "device", rec.device_id)
     dclass = device_class(rec.frame, rate)
@@ -152,8 +158,8 @@ def _tables(rec: Recording, h: str, day: str, secret: bytes, cfg: SegmentConfig)
             idx, rel, sec = bins(stream, piece)
             imu_parts.append(
                 {
-                    "trajectory_id": np.full(idx.size, tid),
-                    "sensor": np.full(idx.size, sensor),
+                    "trajectory_id": _const(tid, idx.size),
+                    "sensor": _const(sensor, idx.size),
                     "t_ns": rel,
                     "sec": sec,
                     "x": stream.xyz[idx, 0].astype(np.float32),
@@ -161,13 +167,19 @@ def _tables(rec: Recording, h: str, day: str, secret: bytes, cfg: SegmentConfig)
                     "z": stream.xyz[idx, 2].astype(np.float32),
                 }
             )
-        lab["trajectory_id"] = np.full(piece.n_seconds, tid)
+        lab["trajectory_id"] = _const(tid, piece.n_seconds)
         gnss_parts.append(lab)
 
     def concat(parts: list[dict], keys: list[str]) -> dict:
-        out = {k: np.concatenate([p[k] for p in parts]) if parts else [] for k in keys}
-        n = len(out[keys[0]])
-        out["day"] = np.full(n, day)
+        out = {}
+        for k in keys:
+            if not parts:
+                out[k] = []
+            elif isinstance(parts[0][k], pa.Array):
+                out[k] = pa.concat_arrays([p[k] for p in parts])
+            else:
+                out[k] = np.concatenate([p[k] for p in parts])
+        out["day"] = _const(day, len(out[keys[0]]))
         return out
 
     imu = concat(imu_parts, ["trajectory_id", "sensor", "t_ns", "sec", "x", "y", "z"])

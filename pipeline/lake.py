@@ -108,6 +108,10 @@ SCHEMAS: dict[str, pa.Schema] = {
     ),
 }
 DATA_TABLES = ("trajectories", "imu", "gnss")
+# Dictionary-encode the repetitive string columns only: trying it on float columns costs time.
+DICTIONARY = {
+    name: [f.name for f in schema if pa.types.is_string(f.type)] for name, schema in SCHEMAS.items()
+}
 
 
 class Lake:
@@ -161,7 +165,14 @@ class Lake:
         )
         path = self.path(table, day, upload_hash)
         with atomic.file(path) as tmp:
-            pq.write_table(t, tmp, compression="zstd", row_group_size=1 << 20)
+            pq.write_table(
+                t,
+                tmp,
+                compression="zstd",
+                compression_level=1,
+                row_group_size=1 << 20,
+                use_dictionary=DICTIONARY[table],
+            )
         return path
 
     def commit(self, upload_hash: str, day: str, manifest: dict, tables: dict[str, dict]) -> None:

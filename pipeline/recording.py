@@ -25,6 +25,26 @@ class Stream:
     def take(self, idx: np.ndarray) -> Stream:
         return Stream(self.t_ns[idx], self.xyz[idx])
 
+    def _stride(self) -> int:
+        return max(1, len(self) // SAMPLE)
+
+    def rate_hz(self) -> float:
+        """Nominal rate: the median sampling interval, from at most ~20k spread intervals."""
+        if len(self) < 3:
+            return 0.0
+        step = self._stride()
+        d = self.t_ns[1::step] - self.t_ns[:-1:step][: len(self.t_ns[1::step])]
+        return 1e9 / float(np.median(d))
+
+    def median_norm(self) -> float:
+        return float(np.median(np.linalg.norm(self.xyz[:: self._stride()], axis=1)))
+
+    def median_xyz(self) -> np.ndarray:
+        return np.median(self.xyz[:: self._stride()], axis=0)
+
+
+SAMPLE = 20_000  # samples enough for a robust median
+
 
 @dataclass
 class Fixes:

@@ -63,13 +63,15 @@ def handling_intervals(rec: Recording, cfg: SegmentConfig) -> list[tuple[int, in
     acc, gyro = rec.acc, rec.gyro
     if len(gyro) < 10 or len(acc) < 10:
         return []
-    rate = 1e9 / np.median(np.diff(acc.t_ns))
+    grate = gyro.rate_hz()
+    gyro = gyro.take(np.arange(0, len(gyro), max(1, round(grate / 50.0))))  # 50 Hz is plenty
+    grate = gyro.rate_hz()
+    rate = acc.rate_hz()
     g = _moving_mean(acc.xyz, int(rate))
     g_at = np.stack([np.interp(gyro.t_ns, acc.t_ns, g[:, i]) for i in range(3)], axis=-1)
     g_at /= np.maximum(np.linalg.norm(g_at, axis=1, keepdims=True), 1e-9)
-    w = gyro.xyz - np.median(gyro.xyz, axis=0)
+    w = gyro.xyz - gyro.median_xyz()
     perp = np.linalg.norm(w - np.sum(w * g_at, axis=1, keepdims=True) * g_at, axis=1)
-    grate = 1e9 / np.median(np.diff(gyro.t_ns))
     smooth = _moving_mean(perp[:, None], int(0.5 * grate))[:, 0]
     return _runs(gyro.t_ns, smooth > cfg.handling_rad_s, int(cfg.handling_pad_s * NS))
 

@@ -58,12 +58,6 @@ def _order(s, name: str, rec: Recording):
     return s
 
 
-def _rate(s: Stream) -> float:
-    if len(s) < 3:
-        return 0.0
-    return 1e9 / float(np.median(np.diff(s.t_ns)))
-
-
 def validate(rec: Recording, limits: Limits | None = None) -> Recording:
     """Return the cleaned recording (sorted, de-duplicated, gated) or raise ``Rejected``."""
     limits = limits or Limits()
@@ -74,7 +68,7 @@ def validate(rec: Recording, limits: Limits | None = None) -> Recording:
 
     floor = limits.min_benchmark_rate_hz if rec.public_benchmark else limits.min_imu_rate_hz
     for name, s in (("accelerometer", rec.acc), ("gyroscope", rec.gyro)):
-        rate = _rate(s)
+        rate = s.rate_hz()
         if rate < floor:
             raise Rejected("low_rate", f"{name}: {rate:.1f} Hz (at least {floor:g} Hz expected)")
     duration = (rec.acc.t_ns[-1] - rec.acc.t_ns[0]) / 1e9
@@ -85,7 +79,7 @@ def validate(rec: Recording, limits: Limits | None = None) -> Recording:
             f"{limits.min_duration_s:g} s expected)",
         )
 
-    norm = float(np.median(np.linalg.norm(rec.acc.xyz, axis=1)))
+    norm = rec.acc.median_norm()
     lo, hi = limits.gravity_band
     if not lo <= norm <= hi:
         hint = " (values in g?)" if 0.8 <= norm <= 1.2 else ""
@@ -93,7 +87,7 @@ def validate(rec: Recording, limits: Limits | None = None) -> Recording:
             "implausible_units",
             f"accelerometer: median |acc| is {norm:.2f} m/s^2, expected about 9.81 (gravity){hint}",
         )
-    gyro_norm = float(np.median(np.linalg.norm(rec.gyro.xyz, axis=1)))
+    gyro_norm = rec.gyro.median_norm()
     if gyro_norm > 10.0:
         raise Rejected(
             "implausible_units",

@@ -15,10 +15,11 @@ from collections import Counter
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
+import pyarrow.csv as pacsv
 
 from pipeline.errors import Rejected
 from pipeline.formats.source import Upload, read_envelope
-from pipeline.formats.tables import lines, parse_numbers
+from pipeline.formats.tables import _numbers, lines, parse_numbers
 from pipeline.recording import Fixes, Recording, Stream
 
 NAME = "gnsslogger"
@@ -26,6 +27,7 @@ VERSION = re.compile(
     r"Version:\s*(v[\d.]+)\s+Platform:\s*(\S+)\s+Manufacturer:\s*(\S+)\s+"
     r"Model:\s*(.+?)\s*$"
 )
+INT_FIELDS = ("MockLocation", "NumberOfUsedSignals", "SolutionType")
 SENSORS = {
     "acc": ("UncalAccel", "Accel"),
     "gyro": ("UncalGyro", "Gyro"),
@@ -63,20 +65,61 @@ def _records(
     wanted: list[str],
     dropped: Counter,
     nullable: tuple[str, ...] = (),
+    passthrough: tuple[str, ...] = (),
 ) -> dict[str, np.ndarray]:
+    """The ``kind`` records as typed columns (wanted ones), malformed rows dropped."""
     rows = all_lines.filter(pc.starts_with(all_lines, kind + ","))
     if len(rows) == 0:
         return {}
+    types = {
+        c: pa.int64() if c.endswith(("Nanos", "Millis")) or c in INT_FIELDS else pa.float64()
+        for c in wanted
+    }
+    fast = _records_csv(rows, kind, columns, types, passthrough, dropped, nullable)
+    if fast is not None:
+        return fast
+    # slow path (a value does not parse): split fields and check each value
     parts = pc.split_pattern(rows, ",")
-    width = len(columns) + 1
-    ok = pc.equal(pc.list_value_length(parts), width)
-    n_bad = len(rows) - pc.sum(ok).as_py() if len(rows) else 0
-    if n_bad:
-        dropped[f"{kind}: malformed row"] += n_bad
+    ok = pc.equal(pc.list_value_length(parts), len(columns) + 1)
+    n_bad = len(rows) - pc.sum(ok).as_py()
     parts = parts.filter(ok)
     cols = {c: pc.list_element(parts, columns.index(c) + 1) for c in wanted}
-    types = {c: pa.int64() if c.endswith(("Nanos", "Millis")) else pa.float64() for c in wanted}
-    return parse_numbers(cols, types, kind, dropped, nullable=nullable)
+    extra = {c: pc.list_element(parts, columns.index(c) + 1) for c in passthrough}
+    return parse_numbers(
+        cols, types, kind, dropped, extra_bad=n_bad, nullable=nullable, passthrough=extra
+    )
+
+
+def _records_csv(rows, kind, columns, types, passthrough, dropped, nullable):
+    """Fast path: the rows of one type are a CSV; Arrow's reader parses them in C++."""
+    lit = pa.scalar("", pa.large_string())
+    text = pc.binary_join_element_wise(rows, lit, pa.scalar("\n", pa.large_string()))
+    offsets = np.frombuffer(text.buffers()[1], dtype=np.int64)[text.offset :]
+    data = text.buffers()[2][int(offsets[0]) : int(offsets[len(text)])]
+    bad = [0]
+
+    def skip(_row) -> str:
+        bad[0] += 1
+        return "skip"
+
+    col_types = {**types, **{c: pa.string() for c in passthrough}}
+    try:
+        table = pacsv.read_csv(
+            pa.BufferReader(data),
+            read_options=pacsv.ReadOptions(column_names=["record", *columns], block_size=8 << 20),
+            parse_options=pacsv.ParseOptions(invalid_row_handler=skip, quote_char=False),
+            convert_options=pacsv.ConvertOptions(
+                include_columns=[*types, *passthrough],
+                column_types=col_types,
+                null_values=[""],
+                strings_can_be_null=True,
+            ),
+        )
+    except pa.ArrowInvalid:
+        return None
+    cols = {c: table.column(c).combine_chunks() for c in types}
+    extra = {c: table.column(c).combine_chunks() for c in passthrough}
+    return _numbers(cols, types, kind, dropped, bad[0], nullable, extra)
 
 
 def _sensor(all_lines, header, names, dropped) -> tuple[Stream | None, str | None]:
@@ -148,32 +191,19 @@ def _fixes(all_lines, header, acc: Stream, dropped: Counter, name: str) -> Fixes
     wanted = ["SpeedMps", "SpeedAccuracyMps", "AccuracyMeters", "UnixTimeMillis"]
     if has_elapsed:
         wanted.append("elapsedRealtimeNanos")
-    rows = all_lines.filter(pc.starts_with(all_lines, "Fix,"))
-    if len(rows) == 0:
-        return Fixes([], [], [], [])
-    parts = pc.split_pattern(rows, ",")
-    ok = pc.equal(pc.list_value_length(parts), len(cols) + 1)
-    if len(rows) - pc.sum(ok).as_py():
-        dropped["Fix: malformed row"] += len(rows) - pc.sum(ok).as_py()
-    parts = parts.filter(ok)
     # every numeric field is checked: one corrupt field means a corrupt row
     numeric = [c for c in cols if c != "Provider"]
-    numbers = {c: pc.list_element(parts, cols.index(c) + 1) for c in numeric}
-    types = {
-        c: pa.int64()
-        if c.endswith(("Nanos", "Millis"))
-        or c in ("MockLocation", "NumberOfUsedSignals", "SolutionType")
-        else pa.float64()
-        for c in numeric
-    }
-    rec = parse_numbers(
-        numbers,
-        types,
+    rec = _records(
+        all_lines,
         "Fix",
+        cols,
+        numeric,
         dropped,
         nullable=tuple(c for c in numeric if c not in wanted[3:]),
-        passthrough={"Provider": pc.list_element(parts, 1)},
+        passthrough=("Provider",),
     )
+    if not rec:
+        return Fixes([], [], [], [])
     providers = set(rec["Provider"])
     chosen = next((p for p in ("GPS", "FLP") if p in providers), None)
     if chosen is None:

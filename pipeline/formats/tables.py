@@ -56,7 +56,7 @@ def read_csv(
     Rows with the wrong number of fields or an unparsable number are dropped and counted
     under ``dropped[f"{name}: malformed row"]``. A file cut off mid-row is ``truncated``.
     """
-    if not data.strip():
+    if not data or data.isspace():
         raise Rejected("empty", f"{name}: the file is empty")
     if b"\0" in data[:4096]:
         raise Rejected("not_text", f"{name}: binary data where CSV text was expected")
@@ -66,17 +66,26 @@ def read_csv(
         bad[0] += 1
         return "skip"
 
-    try:
-        table = pacsv.read_csv(
+    def read(types: dict[str, pa.DataType]) -> pa.Table:
+        return pacsv.read_csv(
             pa.py_buffer(data),
             read_options=pacsv.ReadOptions(block_size=BLOCK),
             parse_options=pacsv.ParseOptions(invalid_row_handler=skip),
             convert_options=pacsv.ConvertOptions(
-                column_types={c: pa.large_string() for c in required},
-                strings_can_be_null=True,
-                null_values=[""],
+                column_types=types, strings_can_be_null=True, null_values=[""]
             ),  # "nan" is a value (validation judges it), not a null
         )
+
+    try:
+        try:  # fast path: Arrow parses the numbers itself
+            table = read(required)
+            strings = False
+        except pa.ArrowInvalid as exc:
+            if "conversion" not in str(exc).lower() and "invalid" not in str(exc).lower():
+                raise
+            bad[0] = 0
+            table = read({c: pa.large_string() for c in required})
+            strings = True
     except pa.ArrowInvalid as exc:
         raise Rejected("parse_error", f"{name}: not a readable CSV ({_short(exc)})") from None
     missing = [c for c in required if c not in table.column_names]
@@ -87,7 +96,60 @@ def read_csv(
     if bad[0] and not data.rstrip(b"\r").endswith(b"\n"):
         raise Rejected("truncated", f"{name}: the file ends mid-row (truncated upload?)")
     cols = {c: table.column(c).combine_chunks() for c in required}
+    if not strings:
+        return _numbers(cols, required, name, dropped, bad[0], nullable)
     return parse_numbers(cols, required, name, dropped, extra_bad=bad[0], nullable=nullable)
+
+
+def _numbers(
+    cols: dict[str, pa.Array],
+    types: dict[str, pa.DataType],
+    name: str,
+    dropped: Counter,
+    n_bad: int,
+    nullable: tuple[str, ...],
+    passthrough: dict[str, pa.Array] | None = None,
+) -> dict[str, np.ndarray]:
+    """Already typed columns: rows with a null in a required column count as malformed."""
+    n = len(next(iter(cols.values()))) if cols else 0
+    ok = np.ones(n, dtype=bool)
+    for c, arr in cols.items():
+        if c not in nullable and arr.null_count:
+            ok &= np.asarray(arr.is_valid())
+    _count_bad(int((~ok).sum()) + n_bad, n + n_bad, name, cols, dropped)
+    out = {k: np.asarray(v.to_pylist(), dtype=object)[ok] for k, v in (passthrough or {}).items()}
+    for c, arr in cols.items():
+        if pa.types.is_floating(types[c]):
+            out[c] = arr.to_numpy(zero_copy_only=False).astype(np.float64)[ok]
+        else:
+            out[c] = np.asarray(arr.fill_null(0).to_numpy(zero_copy_only=False))[ok]
+    return out
+
+
+def _count_bad(n_bad: int, n_rows: int, name: str, cols, dropped: Counter) -> None:
+    if n_bad > max(MAX_BAD_ROWS, MAX_BAD_FRACTION * n_rows):
+        raise Rejected(
+            "malformed_rows",
+            f"{name}: {n_bad} of {n_rows} rows malformed "
+            f"(expected numbers in {', '.join(cols)}; at most "
+            f"{MAX_BAD_FRACTION:.0%} bad rows are repaired)",
+        )
+    if n_bad:
+        dropped[f"{name}: malformed row"] += n_bad
+
+
+def _try_cast(
+    cols: dict[str, pa.Array], types: dict[str, pa.DataType], nullable: tuple[str, ...]
+) -> dict[str, pa.Array] | None:
+    out = {}
+    for c, arr in cols.items():
+        if c in nullable:
+            arr = pc.if_else(pc.equal(arr, ""), pa.scalar(None, arr.type), arr)
+        try:
+            out[c] = pc.cast(arr, types[c])
+        except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
+            return None
+    return out
 
 
 def parse_numbers(
@@ -104,6 +166,9 @@ def parse_numbers(
     ``passthrough`` string columns are kept as they are, filtered like the others.
     """
     n = len(next(iter(cols.values()))) if cols else 0
+    typed = _try_cast(cols, types, nullable)
+    if typed is not None:  # fast path: every value parses
+        return _numbers(typed, types, name, dropped, extra_bad, nullable, passthrough)
     ok = np.ones(n, dtype=bool)
     for c, arr in cols.items():
         valid = pc.match_substring_regex(arr, NUMBER).fill_null(False)
@@ -113,16 +178,7 @@ def parse_numbers(
                 pc.or_(pc.is_null(arr), pc.equal(pc.utf8_trim_whitespace(arr), "")).fill_null(True),
             )
         ok &= np.asarray(valid, dtype=bool)
-    n_bad = int((~ok).sum()) + extra_bad
-    if n_bad > max(MAX_BAD_ROWS, MAX_BAD_FRACTION * (n + extra_bad)):
-        raise Rejected(
-            "malformed_rows",
-            f"{name}: {n_bad} of {n + extra_bad} rows malformed "
-            f"(expected numbers in {', '.join(cols)}; at most "
-            f"{MAX_BAD_FRACTION:.0%} bad rows are repaired)",
-        )
-    if n_bad:
-        dropped[f"{name}: malformed row"] += n_bad
+    _count_bad(int((~ok).sum()) + extra_bad, n + extra_bad, name, cols, dropped)
     keep = pa.array(ok)
     out = {
         k: np.asarray(v.filter(keep).to_pylist(), dtype=object)
