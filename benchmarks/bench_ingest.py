@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -63,25 +64,31 @@ def child_ingest(upload: Path, work: Path) -> None:
         raise SystemExit(f"ingest failed: {res.reason}")
 
 
-def _run_child(step: str, upload: Path, out: Path) -> tuple[float, float]:
-    t0 = time.perf_counter()
-    proc = subprocess.run(
-        [sys.executable, __file__, "--child", step, str(upload), str(out)],
-        capture_output=True,
-        text=True,
-        check=False,
-    )
-    wall = time.perf_counter() - t0
-    if proc.returncode:
-        raise SystemExit(proc.stderr[-2000:])
-    rss_mb = float(proc.stdout.strip().splitlines()[-1])
-    return wall, rss_mb
+def _run_child(step: str, upload: Path, out: Path, repeat: int) -> tuple[float, float]:
+    """Best wall time of ``repeat`` fresh processes (the machine is shared), peak RSS."""
+    walls, rss = [], []
+    for _ in range(repeat):
+        shutil.rmtree(out, ignore_errors=True)
+        out.mkdir(parents=True)
+        t0 = time.perf_counter()
+        proc = subprocess.run(
+            [sys.executable, __file__, "--child", step, str(upload), str(out)],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+        walls.append(time.perf_counter() - t0)
+        if proc.returncode:
+            raise SystemExit(proc.stderr[-2000:])
+        rss.append(float(proc.stdout.strip().splitlines()[-1]))
+    return min(walls), max(rss)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--minutes", type=float, default=60.0)
     ap.add_argument("--rate", type=float, default=200.0)
+    ap.add_argument("--repeat", type=int, default=3, help="runs per step; the best counts")
     ap.add_argument("--child", nargs=3, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -110,10 +117,8 @@ def main() -> None:
         summary = simulate_fleet(plan_fleet(1, args.minutes / 60, 2, fmt, cfg), cfg, inbox, jobs=1)
         upload = inbox / summary.trips[0].upload
         nbytes = _size(upload)
-        floor_out = base / fmt / "floor"
-        floor_out.mkdir()
-        f_wall, f_rss = _run_child("floor", upload, floor_out)
-        i_wall, i_rss = _run_child("ingest", upload, base / fmt / "work")
+        f_wall, f_rss = _run_child("floor", upload, base / fmt / "floor", args.repeat)
+        i_wall, i_rss = _run_child("ingest", upload, base / fmt / "work", args.repeat)
         from pipeline.lake import Lake
 
         con = Lake(base / fmt / "work" / "lake").connect()
@@ -136,7 +141,8 @@ def main() -> None:
 
     print(
         f"\nIngestion of one {args.minutes:g}-minute {args.rate:g} Hz upload per format "
-        "(each step in a fresh process, wall time includes interpreter start)\n"
+        f"(each step in a fresh process, best of {args.repeat}; wall time includes "
+        "interpreter start)\n"
     )
     print(
         "| format | upload MB | floor MB/s | ingest MB/s | ingest/floor | lake IMU samples/s "

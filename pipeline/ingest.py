@@ -101,9 +101,14 @@ def _truth_sidecar(path: Path) -> Stream | None:
     return Stream(t.column("t_ns").to_numpy(), np.stack([speed, z, z], axis=-1))
 
 
-def _const(value: str, n: int) -> pa.Array:
-    """A string column of one repeated value, built in Arrow (not as n Python strings)."""
-    return pa.array([value], pa.string()).take(pa.array(np.zeros(n, dtype=np.int32)))
+SENSORS = ("acc", "gyro", "mag")
+
+
+def _coded(codes: np.ndarray, values: list[str]) -> pa.DictionaryArray:
+    """A repetitive string column as codes into its few values (written as such to Parquet)."""
+    return pa.DictionaryArray.from_arrays(
+        pa.array(codes, pa.int32()), pa.array(values, pa.string())
+    )
 
 
 def _tables(rec: Recording, h: str, day: str, secret: bytes, cfg: SegmentConfig):
@@ -132,9 +137,10 @@ def _tables(rec: Recording, h: str, day: str, secret: bytes, cfg: SegmentConfig)
             "cut_after",
         )
     }
-    imu_parts, gnss_parts = [], []
-    for piece in pieces:
+    imu_parts, gnss_parts, tids = [], [], []
+    for pos, piece in enumerate(pieces):
         tid = hashlib.sha256(f"{h}:{piece.index}".encode()).hexdigest()[:20]
+        tids.append(tid)
         lab = labels(rec, piece)
         for key, value in (
             ("trajectory_id", tid),
@@ -158,8 +164,8 @@ def _tables(rec: Recording, h: str, day: str, secret: bytes, cfg: SegmentConfig)
             idx, rel, sec = bins(stream, piece)
             imu_parts.append(
                 {
-                    "trajectory_id": _const(tid, idx.size),
-                    "sensor": _const(sensor, idx.size),
+                    "trajectory_id": np.full(idx.size, pos, dtype=np.int32),
+                    "sensor": np.full(idx.size, SENSORS.index(sensor), dtype=np.int32),
                     "t_ns": rel,
                     "sec": sec,
                     "x": stream.xyz[idx, 0].astype(np.float32),
@@ -167,19 +173,18 @@ def _tables(rec: Recording, h: str, day: str, secret: bytes, cfg: SegmentConfig)
                     "z": stream.xyz[idx, 2].astype(np.float32),
                 }
             )
-        lab["trajectory_id"] = _const(tid, piece.n_seconds)
+        lab["trajectory_id"] = np.full(piece.n_seconds, pos, dtype=np.int32)
         gnss_parts.append(lab)
 
     def concat(parts: list[dict], keys: list[str]) -> dict:
-        out = {}
-        for k in keys:
-            if not parts:
-                out[k] = []
-            elif isinstance(parts[0][k], pa.Array):
-                out[k] = pa.concat_arrays([p[k] for p in parts])
-            else:
-                out[k] = np.concatenate([p[k] for p in parts])
-        out["day"] = _const(day, len(out[keys[0]]))
+        out = {
+            k: np.concatenate([p[k] for p in parts]) if parts else np.zeros(0, np.int32)
+            for k in keys
+        }
+        out["trajectory_id"] = _coded(out["trajectory_id"], tids)
+        if "sensor" in out:
+            out["sensor"] = _coded(out["sensor"], list(SENSORS))
+        out["day"] = _coded(np.zeros(len(out["trajectory_id"]), dtype=np.int32), [day])
         return out
 
     imu = concat(imu_parts, ["trajectory_id", "sensor", "t_ns", "sec", "x", "y", "z"])

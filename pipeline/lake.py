@@ -31,6 +31,7 @@ from pipeline import atomic
 SCHEMA_VERSION = 1
 SQL_DIR = Path(__file__).resolve().parents[1] / "sql"
 f32, i32, i64, s = pa.float32(), pa.int32(), pa.int64(), pa.string()
+d = pa.dictionary(pa.int32(), pa.string())  # few distinct values over many rows
 
 SCHEMAS: dict[str, pa.Schema] = {
     "uploads": pa.schema(
@@ -73,9 +74,9 @@ SCHEMAS: dict[str, pa.Schema] = {
     ),
     "imu": pa.schema(
         [
-            ("trajectory_id", s),
-            ("day", s),
-            ("sensor", s),
+            ("trajectory_id", d),
+            ("day", d),
+            ("sensor", d),
             ("t_ns", i64),
             ("sec", i32),
             ("x", f32),
@@ -85,8 +86,8 @@ SCHEMAS: dict[str, pa.Schema] = {
     ),
     "gnss": pa.schema(
         [
-            ("trajectory_id", s),
-            ("day", s),
+            ("trajectory_id", d),
+            ("day", d),
             ("sec", i32),
             ("labeled", pa.bool_()),
             ("speed_mps", f32),
@@ -110,7 +111,8 @@ SCHEMAS: dict[str, pa.Schema] = {
 DATA_TABLES = ("trajectories", "imu", "gnss")
 # Dictionary-encode the repetitive string columns only: trying it on float columns costs time.
 DICTIONARY = {
-    name: [f.name for f in schema if pa.types.is_string(f.type)] for name, schema in SCHEMAS.items()
+    name: [f.name for f in schema if pa.types.is_string(f.type) or pa.types.is_dictionary(f.type)]
+    for name, schema in SCHEMAS.items()
 }
 
 

@@ -58,8 +58,25 @@ def _header(text_lines: list[str]) -> tuple[dict[str, list[str]], re.Match | Non
     return cols, version
 
 
+class _Log:
+    """The log's lines with each line's record type (the text before its first comma),
+    dictionary-encoded once so that selecting one type is an integer comparison."""
+
+    def __init__(self, lines: pa.Array) -> None:
+        self.lines = lines
+        head = pc.list_element(pc.split_pattern(lines, ",", max_splits=1), 0)
+        encoded = head.dictionary_encode()
+        self.index = encoded.indices
+        self.kinds = {k: i for i, k in enumerate(encoded.dictionary.to_pylist())}
+
+    def rows(self, kind: str) -> pa.Array:
+        if kind not in self.kinds:
+            return self.lines.slice(0, 0)
+        return self.lines.filter(pc.equal(self.index, self.kinds[kind]))
+
+
 def _records(
-    all_lines: pa.Array,
+    rows: pa.Array,
     kind: str,
     columns: list[str],
     wanted: list[str],
@@ -68,7 +85,6 @@ def _records(
     passthrough: tuple[str, ...] = (),
 ) -> dict[str, np.ndarray]:
     """The ``kind`` records as typed columns (wanted ones), malformed rows dropped."""
-    rows = all_lines.filter(pc.starts_with(all_lines, kind + ","))
     if len(rows) == 0:
         return {}
     types = {
@@ -127,16 +143,15 @@ def _sensor(all_lines, header, names, dropped) -> tuple[Stream | None, str | Non
         if kind not in header:
             continue
         cols = header[kind]
-        xyz = [
-            c
-            for c in cols
-            if re.search(r"[XYZ](Mps2|RadPerSec|MicroT|microT)$", c)
-            and not c.startswith(("Bias", "Drift"))
-        ]
+        xyz = _xyz_columns(cols)
         if len(xyz) != 3 or "elapsedRealtimeNanos" not in cols:
             continue
         rec = _records(
-            all_lines, kind, cols, ["utcTimeMillis", "elapsedRealtimeNanos", *xyz], dropped
+            all_lines.rows(kind),
+            kind,
+            cols,
+            ["utcTimeMillis", "elapsedRealtimeNanos", *xyz],
+            dropped,
         )
         if rec and rec["elapsedRealtimeNanos"].size:
             s = Stream(rec["elapsedRealtimeNanos"], np.stack([rec[c] for c in xyz], axis=-1))
@@ -145,11 +160,104 @@ def _sensor(all_lines, header, names, dropped) -> tuple[Stream | None, str | Non
     return None, None
 
 
+def _xyz_columns(cols: list[str]) -> list[str]:
+    return [
+        c
+        for c in cols
+        if re.search(r"[XYZ](Mps2|RadPerSec|MicroT|microT)$", c)
+        and not c.startswith(("Bias", "Drift"))
+    ]
+
+
+def _keeper(store: list[str]):
+    """An invalid-row handler that keeps the rows' text and skips them."""
+
+    def keep(row) -> str:
+        store.append(row.text)
+        return "skip"
+
+    return keep
+
+
+def _fast_sensors(data: bytes, header: dict[str, list[str]], n_header_lines: int, dropped: Counter):
+    """One pass of Arrow's CSV reader over the whole log for the sensor records.
+
+    Sensor records of one family share a width (v3 Uncal*: 9 fields, calibrated: 6); rows
+    of other widths (Fix, Raw, ...) go through the invalid-row handler, which keeps them
+    for the Fix parser. Returns ``None`` when a value does not parse (the slow path then
+    finds and drops the bad rows).
+    """
+    for family in (("UncalAccel", "UncalGyro", "UncalMag"), ("Accel", "Gyro", "Mag")):
+        declared = [k for k in family if k in header]
+        if not declared or len({len(header[k]) for k in declared}) != 1:
+            continue
+        cols = header[declared[0]]
+        if "elapsedRealtimeNanos" not in cols or len(_xyz_columns(cols)) != 3:
+            continue
+        names = ["record", *[f"f{i}" for i in range(len(cols))]]  # by position
+        others: list[str] = []
+        types = {
+            f"f{i}": pa.int64() if c.endswith(("Nanos", "Millis")) else pa.float64()
+            for i, c in enumerate(cols)
+        }
+        types["record"] = pa.string()
+        try:
+            table = pacsv.read_csv(
+                pa.py_buffer(data),
+                read_options=pacsv.ReadOptions(
+                    column_names=names, skip_rows=n_header_lines, block_size=8 << 20
+                ),
+                parse_options=pacsv.ParseOptions(
+                    invalid_row_handler=_keeper(others), quote_char=False
+                ),
+                convert_options=pacsv.ConvertOptions(
+                    column_types=types, null_values=[""], strings_can_be_null=True
+                ),
+            )
+        except pa.ArrowInvalid:
+            return None
+        record = table.column("record")
+        streams = {}
+        for kind in declared:
+            sub = table.filter(pc.equal(record, kind))
+            if sub.num_rows == 0:
+                continue
+            kcols = header[kind]
+            xyz = _xyz_columns(kcols)
+            wanted = {
+                c: f"f{kcols.index(c)}" for c in ["utcTimeMillis", "elapsedRealtimeNanos", *xyz]
+            }
+            got = _numbers(
+                {c: sub.column(f).combine_chunks() for c, f in wanted.items()},
+                {c: types[f] for c, f in wanted.items()},
+                kind,
+                dropped,
+                0,
+                (),
+            )
+            st = Stream(got["elapsedRealtimeNanos"], np.stack([got[c] for c in xyz], axis=-1))
+            st.utc_ms = got["utcTimeMillis"]  # type: ignore[attr-defined]
+            streams[kind] = st
+        if not streams:
+            continue
+        for text in others:
+            kind = text.split(",", 1)[0]
+            if kind in family:
+                dropped[f"{kind}: malformed row"] += 1
+        # handler calls come from reader threads in any order: restore time order by the
+        # fix's own clock, so the result does not depend on thread timing
+        fix_rows = pa.array([t for t in others if t.startswith("Fix,")], pa.large_string())
+        return streams, fix_rows
+    return None
+
+
 def read(up: Upload) -> Recording:
     data = up.read(up.path.name)
-    all_lines = lines(data, up.path.name)
-    comments = all_lines.filter(pc.starts_with(all_lines, "#"))
-    header, version = _header(comments.to_pylist()[:400])
+    head = data[:65536].decode("utf-8", errors="replace").splitlines()
+    n_header = next(
+        (i for i, ln in enumerate(head) if ln.strip() and not ln.startswith("#")), len(head)
+    )
+    header, version = _header(head[:n_header])
     if version is None:
         raise Rejected(
             "parse_error",
@@ -157,33 +265,46 @@ def read(up: Upload) -> Recording:
             " Model: …' line (expected a GnssLogger log)",
         )
     dropped: Counter = Counter()
-    streams = {}
-    for key, kinds in SENSORS.items():
-        streams[key], _ = _sensor(all_lines, header, kinds, dropped)
-    if streams["acc"] is None or streams["gyro"] is None:
+    streams: dict[str, Stream | None] = {}
+    fast = _fast_sensors(data, header, n_header, dropped)
+    if fast is not None:
+        found, fix_rows = fast
+        for key, kinds in SENSORS.items():
+            streams[key] = next((found[k] for k in kinds if k in found), None)
+    fast_ok = fast is not None and streams["acc"] is not None and streams["gyro"] is not None
+    if not fast_ok:
+        dropped.clear()
+        all_lines = _Log(lines(data, up.path.name))
+        for key, kinds in SENSORS.items():
+            streams[key], _ = _sensor(all_lines, header, kinds, dropped)
+        fix_rows = all_lines.rows("Fix")
+    acc, gyro, mag = streams["acc"], streams["gyro"], streams["mag"]
+    if acc is None or gyro is None:
         raise Rejected(
             "missing_stream",
             f"{up.path.name}: no accelerometer or gyroscope "
             "records (expected UncalAccel/Accel and UncalGyro/Gyro lines)",
         )
-    fixes = _fixes(all_lines, header, streams["acc"], dropped, up.path.name)
+    fixes = _fixes(fix_rows, header, acc, dropped, up.path.name, ordered=not fast_ok)
     envelope = read_envelope(up.path)
     return Recording(
         source_format=NAME,
-        acc=Stream(streams["acc"].t_ns, streams["acc"].xyz),
-        gyro=Stream(streams["gyro"].t_ns, streams["gyro"].xyz),
-        mag=Stream(streams["mag"].t_ns, streams["mag"].xyz) if streams["mag"] else None,
+        acc=Stream(acc.t_ns, acc.xyz),
+        gyro=Stream(gyro.t_ns, gyro.xyz),
+        mag=Stream(mag.t_ns, mag.xyz) if mag else None,
         gnss=fixes,
         driver_id=envelope.get("driver_id"),
         device_id=envelope.get("device_id"),
         manufacturer=version.group(3),
         model=version.group(4),
-        start_utc_ms=int(streams["acc"].utc_ms[0]) if len(streams["acc"]) else None,
+        start_utc_ms=int(acc.utc_ms[0]) if len(acc) else None,
         dropped=dropped,
     )
 
 
-def _fixes(all_lines, header, acc: Stream, dropped: Counter, name: str) -> Fixes:
+def _fixes(
+    fix_rows: pa.Array, header, acc: Stream, dropped: Counter, name: str, ordered: bool = True
+) -> Fixes:
     cols = header.get("Fix")
     if not cols:
         raise Rejected("missing_stream", f"{name}: header declares no Fix records")
@@ -194,7 +315,7 @@ def _fixes(all_lines, header, acc: Stream, dropped: Counter, name: str) -> Fixes
     # every numeric field is checked: one corrupt field means a corrupt row
     numeric = [c for c in cols if c != "Provider"]
     rec = _records(
-        all_lines,
+        fix_rows,
         "Fix",
         cols,
         numeric,
@@ -218,9 +339,14 @@ def _fixes(all_lines, header, acc: Stream, dropped: Counter, name: str) -> Fixes
     has_speed = np.isfinite(speed)
     if (~has_speed).any():
         dropped["Fix: no speed"] += int((~has_speed).sum())
-    return Fixes(
+    fixes = Fixes(
         t[has_speed],
         speed[has_speed],
         rec["SpeedAccuracyMps"][sel][has_speed],
         rec["AccuracyMeters"][sel][has_speed],
     )
+    if not ordered:  # rows arrived in thread order: sort on every field, deterministic
+        fixes = fixes.take(
+            np.lexsort((fixes.horizontal_accuracy, fixes.speed_accuracy, fixes.speed, fixes.t_ns))
+        )
+    return fixes
