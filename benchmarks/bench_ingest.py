@@ -23,15 +23,9 @@ import tempfile
 import time
 from pathlib import Path
 
+from pipeline.files import tree_size
+
 RESULTS = Path(__file__).parent / "results"
-
-
-def _size(p: Path) -> int:
-    return (
-        sum(f.stat().st_size for f in p.rglob("*") if f.is_file())
-        if p.is_dir()
-        else p.stat().st_size
-    )
 
 
 def _files(p: Path) -> list[Path]:
@@ -116,7 +110,7 @@ def main() -> None:
         inbox = base / fmt / "inbox"
         summary = simulate_fleet(plan_fleet(1, args.minutes / 60, 2, fmt, cfg), cfg, inbox, jobs=1)
         upload = inbox / summary.trips[0].upload
-        nbytes = _size(upload)
+        nbytes = tree_size(upload)
         f_wall, f_rss = _run_child("floor", upload, base / fmt / "floor", args.repeat)
         i_wall, i_rss = _run_child("ingest", upload, base / fmt / "work", args.repeat)
         from pipeline.lake import Lake

@@ -222,7 +222,7 @@ def _print_summary(summary, out: Path, as_json: bool) -> None:
     "fmt",
     type=click.Choice(FORMATS),
     default=None,
-    help="Upload format; 'mixed' gives each phone one app at random.",
+    help="Upload format; 'mixed' gives each phone one of the three apps in turn.",
 )
 @click.option(
     "--zip",

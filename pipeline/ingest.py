@@ -26,6 +26,7 @@ import pyarrow.parquet as pq
 from pipeline import atomic
 from pipeline.anonymize import device_class, pseudonym
 from pipeline.errors import Rejected
+from pipeline.files import tree_size
 from pipeline.formats import ADAPTERS, detect
 from pipeline.formats.source import Upload, is_side_file, side_file
 from pipeline.lake import SCHEMA_VERSION, Lake
@@ -264,11 +265,7 @@ def _quarantine(
                 + "\n"
             )
     kind = "dir" if path.is_dir() else "file"
-    size = (
-        sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
-        if path.is_dir()
-        else (path.stat().st_size if path.exists() else 0)
-    )
+    size = tree_size(path)
     lake.commit(
         h,
         "unknown",

@@ -200,7 +200,7 @@ class Lake:
                     n += 1
         return n
 
-    def connect(self, read_only_views: bool = True):
+    def connect(self):
         """A DuckDB connection with the catalog views of ``sql/catalog.sql``."""
         import duckdb
 

@@ -14,6 +14,7 @@ class Stream:
 
     t_ns: np.ndarray
     xyz: np.ndarray
+    utc_ms: np.ndarray | None = None  # wall clock per sample, where the format logs it
 
     def __post_init__(self) -> None:
         self.t_ns = np.asarray(self.t_ns, dtype=np.int64)
@@ -23,7 +24,8 @@ class Stream:
         return int(self.t_ns.size)
 
     def take(self, idx: np.ndarray) -> Stream:
-        return Stream(self.t_ns[idx], self.xyz[idx])
+        utc = None if self.utc_ms is None else self.utc_ms[idx]
+        return Stream(self.t_ns[idx], self.xyz[idx], utc)
 
     def _stride(self) -> int:
         return max(1, len(self) // SAMPLE)

@@ -154,9 +154,8 @@ def _sensor(all_lines, header, names, dropped) -> tuple[Stream | None, str | Non
             dropped,
         )
         if rec and rec["elapsedRealtimeNanos"].size:
-            s = Stream(rec["elapsedRealtimeNanos"], np.stack([rec[c] for c in xyz], axis=-1))
-            s.utc_ms = rec["utcTimeMillis"]  # type: ignore[attr-defined]
-            return s, kind
+            xyz_values = np.stack([rec[c] for c in xyz], axis=-1)
+            return Stream(rec["elapsedRealtimeNanos"], xyz_values, rec["utcTimeMillis"]), kind
     return None, None
 
 
@@ -235,9 +234,11 @@ def _fast_sensors(data: bytes, header: dict[str, list[str]], n_header_lines: int
                 0,
                 (),
             )
-            st = Stream(got["elapsedRealtimeNanos"], np.stack([got[c] for c in xyz], axis=-1))
-            st.utc_ms = got["utcTimeMillis"]  # type: ignore[attr-defined]
-            streams[kind] = st
+            streams[kind] = Stream(
+                got["elapsedRealtimeNanos"],
+                np.stack([got[c] for c in xyz], axis=-1),
+                got["utcTimeMillis"],
+            )
         if not streams:
             continue
         for text in others:

@@ -21,12 +21,13 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from pipeline.errors import DvseError
+from pipeline.files import tree_size
 from pipeline.simulate.config import FleetConfig
 from pipeline.simulate.devices import CATALOGUE, draw_device_constants
 from pipeline.simulate.export import FORMATS, WRITERS, upload_name
 from pipeline.simulate.export.common import sidecar_path
 from pipeline.simulate.sensors import VehicleProfile
-from pipeline.simulate.trip import CITIES, Device, Driver, SimulatedTrip, TripSpec, simulate_trip
+from pipeline.simulate.trip import CITIES, Device, Driver, TripSpec, simulate_trip
 from pipeline.simulate.vehicle import DriverStyle
 
 FIRST_NAMES = (
@@ -210,25 +211,19 @@ class FleetSummary:
         return Counter(getattr(t, attr) for t in self.trips)
 
 
-def _size(path: Path) -> int:
-    if path.is_dir():
-        return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
-    return path.stat().st_size
-
-
-def _result(trip: SimulatedTrip, upload: str, nbytes: int, skipped: bool) -> TripResult:
-    s = trip.spec
+def _result(spec: TripSpec, meta: dict, nbytes: int, skipped: bool) -> TripResult:
+    """A trip's summary from its spec and its truth metadata (fresh or read back)."""
     return TripResult(
-        upload,
-        s.format,
-        s.driver.driver_id,
-        s.device.device_id,
-        s.device.model.model,
-        trip.duration_s,
-        trip.errors.rate_hz,
-        trip.poses.placement,
-        len(trip.poses.events),
-        len(trip.gnss.outages),
+        upload_name(spec),
+        spec.format,
+        spec.driver.driver_id,
+        spec.device.device_id,
+        spec.device.model.model,
+        meta["duration_s"],
+        meta["imu_rate_hz"],
+        meta["placement"],
+        len(meta["handling_s"]),
+        len(meta["gnss_outages_s"]),
         nbytes,
         skipped,
     )
@@ -238,7 +233,7 @@ def run_trip(spec: TripSpec, cfg: FleetConfig, out_dir: Path, as_zip: bool) -> T
     """Simulate and write one trip (the unit of parallel work)."""
     trip = simulate_trip(spec, cfg)
     paths = WRITERS[spec.format](trip, out_dir, as_zip)
-    return _result(trip, upload_name(spec), sum(_size(p) for p in paths), False)
+    return _result(spec, trip.truth_metadata(), sum(tree_size(p) for p in paths), False)
 
 
 def _skip(spec: TripSpec, out_dir: Path) -> TripResult | None:
@@ -250,20 +245,7 @@ def _skip(spec: TripSpec, out_dir: Path) -> TripResult | None:
     if not any((out_dir / n).exists() for n in (name, name + ".zip")):
         return None
     meta = json.loads(pq.read_schema(sidecar).metadata[b"dvse.truth"])
-    return TripResult(
-        name,
-        spec.format,
-        spec.driver.driver_id,
-        spec.device.device_id,
-        spec.device.model.model,
-        meta["duration_s"],
-        meta["imu_rate_hz"],
-        meta["placement"],
-        len(meta["handling_s"]),
-        len(meta["gnss_outages_s"]),
-        0,
-        skipped=True,
-    )
+    return _result(spec, meta, 0, skipped=True)
 
 
 def simulate_fleet(
