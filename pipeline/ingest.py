@@ -28,7 +28,7 @@ from pipeline.anonymize import device_class, pseudonym
 from pipeline.errors import Rejected
 from pipeline.files import tree_size
 from pipeline.formats import ADAPTERS, detect
-from pipeline.formats.source import Upload, is_side_file, side_file
+from pipeline.formats.source import Upload, is_side_file, side_file, stem
 from pipeline.lake import SCHEMA_VERSION, Lake
 from pipeline.recording import Recording, Stream
 from pipeline.segment import SegmentConfig, bins, labels, segment
@@ -238,6 +238,14 @@ def _manifest(
     }
 
 
+def anonymous_reason(reason: str, path: Path) -> str:
+    """The reason as the lake keeps it: upload names may hold personal data, so they are
+    replaced by ``<upload>`` (``quarantine/<hash>/reason.json`` keeps the original)."""
+    for name in sorted({path.name, stem(path)}, key=len, reverse=True):
+        reason = reason.replace(name, "<upload>")
+    return reason
+
+
 def _quarantine(
     path: Path, h: str, quarantine_dir: Path, lake: Lake, code: str, reason: str, fmt: str | None
 ) -> None:
@@ -266,6 +274,7 @@ def _quarantine(
             )
     kind = "dir" if path.is_dir() else "file"
     size = tree_size(path)
+    reason = anonymous_reason(reason, path)
     lake.commit(
         h,
         "unknown",

@@ -46,9 +46,18 @@ def _needles(inboxes, real_sensorlogger) -> tuple[set[str], np.ndarray]:
 def test_lake_holds_no_identifier_model_or_coordinate(sim_inboxes, real_data, tmp_path, ws):
     zips = simulate(tmp_path / "zips", "sensorlogger", drivers=1, hours=0.06, seed=3, as_zip=True)
     real = real_data / "sensorlogger" / "android_s24_test_car"
-    results = ws.ingest(*sim_inboxes.values(), zips, real)
+    # quarantined uploads too: their reasons must not carry the (personal) upload names
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    log = next(sim_inboxes["gnsslogger"].glob("*.txt"))
+    (broken / log.name).write_bytes(log.read_bytes()[:3000])  # header only: no records
+    (broken / "jane.doe@example.com_trip.zip").write_bytes(b"PK\x03\x04 broken")
+    results = ws.ingest(*sim_inboxes.values(), zips, real, broken)
+    quarantined = [r for r in results if r.status == "quarantined"]
+    assert len(quarantined) == 2 and any(r.path.name in r.reason for r in quarantined)
     assert sum(r.status == "ingested" for r in results) >= 7
     strings, coords = _needles([*sim_inboxes.values(), real.parent], real)
+    strings |= {"jane.doe@example.com", log.name}
     assert any("@" in s for s in strings) and "SM-S926U1" in strings and len(coords) > 1000
     files = sorted(ws.lake.root.rglob("*.parquet"))
     assert len(files) > 20
