@@ -107,6 +107,17 @@ SCHEMAS: dict[str, pa.Schema] = {
             ("original_bytes", i64),
         ]
     ),
+    "splits": pa.schema(
+        [
+            ("digest", s),
+            ("kind", s),
+            ("seed", i64),
+            ("window_s", i32),
+            ("trajectory_id", s),
+            ("start_sec", i32),
+            ("split", s),
+        ]
+    ),
 }
 DATA_TABLES = ("trajectories", "imu", "gnss")
 # Dictionary-encode the repetitive string columns only: trying it on float columns costs time.
@@ -183,6 +194,17 @@ class Lake:
             if table in tables:
                 self._write(table, day, upload_hash, tables[table])
         self._write("uploads", day, upload_hash, {k: [v] for k, v in manifest.items()})
+
+    def write_split(self, kind: str, digest: str, columns: dict) -> Path:
+        """A split, named by its digest: writing the same split again changes nothing."""
+        path = self.root / "splits" / f"kind={kind}" / f"{digest}.parquet"
+        if not path.exists():
+            t = pa.table(columns, schema=SCHEMAS["splits"]).replace_schema_metadata(
+                {"dvse.schema_version": str(SCHEMA_VERSION)}
+            )
+            with atomic.file(path) as tmp:
+                pq.write_table(t, tmp, compression="zstd", use_dictionary=True)
+        return path
 
     def sweep(self, older_than_s: float = 600.0) -> int:
         """Remove temporaries that a killed writer left behind; returns how many."""

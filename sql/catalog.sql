@@ -30,3 +30,9 @@ SELECT g.*
 FROM read_parquet('{lake}/gnss/**/*.parquet', union_by_name = true,
                   hive_partitioning = false) AS g
 SEMI JOIN trajectories AS t ON t.trajectory_id = g.trajectory_id;
+
+-- Dataset splits, one digest per (kind, seed, window length, lake content).
+CREATE OR REPLACE VIEW splits AS
+SELECT *
+FROM read_parquet('{lake}/splits/**/*.parquet', union_by_name = true,
+                  hive_partitioning = false);

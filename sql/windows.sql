@@ -1,0 +1,22 @@
+-- Training windows: every `$window_s`-second span of a trajectory, at a 1 s stride, whose
+-- `$window_s + 1` epochs are all labeled (a window of n seconds has n speed changes).
+-- Parameters: $window_s (INTEGER).
+CREATE OR REPLACE TEMP TABLE windows AS
+WITH per_second AS (
+    SELECT
+        g.trajectory_id::VARCHAR AS trajectory_id,
+        g.sec,
+        count(*) OVER w AS n_epochs,
+        sum(g.labeled::INTEGER) OVER w AS n_labeled
+    FROM gnss AS g
+    WINDOW w AS (PARTITION BY g.trajectory_id ORDER BY g.sec
+                 ROWS BETWEEN CURRENT ROW AND $window_s FOLLOWING)
+)
+SELECT
+    p.trajectory_id,
+    p.sec AS start_sec,
+    t.device_pseudonym,
+    t.driver_pseudonym
+FROM per_second AS p
+JOIN trajectories AS t ON t.trajectory_id = p.trajectory_id
+WHERE p.n_epochs = $window_s + 1 AND p.n_labeled = $window_s + 1;

@@ -1,0 +1,79 @@
+"""A synthetic lake whose trajectories, devices and labels are known exactly."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.lake import Lake
+
+
+def make_lake(
+    root,
+    n_traj: int = 60,
+    n_devices: int = 12,
+    n_drivers: int = 6,
+    seed: int = 0,
+    gap_every: int = 0,
+) -> Lake:
+    rng = np.random.default_rng(seed)
+    lake = Lake(root).init()
+    for i in range(n_traj):
+        h = f"{i:064x}"
+        tid = f"t{i:03d}"
+        n_sec = int(rng.integers(30, 90))
+        labeled = np.ones(n_sec, dtype=bool)
+        if gap_every:
+            labeled[gap_every::gap_every] = False
+        traj = {
+            "trajectory_id": [tid],
+            "upload_hash": [h],
+            "day": ["2026-03-01"],
+            "segment_index": [0],
+            "driver_pseudonym": [f"dri_{i % n_drivers}"],
+            "device_pseudonym": [f"dev_{i % n_devices}"],
+            "device_class": ["phone-100hz"],
+            "source_format": ["canonical"],
+            "frame": ["phone"],
+            "imu_rate_hz": [100.0],
+            "n_seconds": [n_sec],
+            "n_labeled": [int(labeled.sum())],
+            "has_truth": [False],
+            "cut_before": ["privacy_zone"],
+            "cut_after": ["privacy_zone"],
+        }
+        gnss = {
+            "trajectory_id": [tid] * n_sec,
+            "day": ["2026-03-01"] * n_sec,
+            "sec": np.arange(n_sec, dtype=np.int32),
+            "labeled": labeled,
+            "speed_mps": np.full(n_sec, 10.0, np.float32),
+            "speed_accuracy_mps": np.full(n_sec, 0.3, np.float32),
+            "horizontal_accuracy_m": np.full(n_sec, 3.0, np.float32),
+            "fix_offset_ms": np.zeros(n_sec, np.int32),
+            "truth_speed_mps": np.full(n_sec, np.nan, np.float32),
+        }
+        manifest = {
+            "upload_hash": h,
+            "day": "2026-03-01",
+            "status": "ingested",
+            "source_format": "canonical",
+            "n_acc": 0,
+            "n_gyro": 0,
+            "n_mag": 0,
+            "n_fixes": n_sec,
+            "n_trajectories": 1,
+            "n_seconds": n_sec,
+            "n_dropped": 0,
+            "dropped": "{}",
+            "reason_code": None,
+            "reason": None,
+            "schema_version": 1,
+        }
+        lake.commit(h, "2026-03-01", manifest, {"trajectories": traj, "gnss": gnss})
+    return lake
+
+
+@pytest.fixture(scope="module")
+def synthetic_lake(tmp_path_factory):
+    return make_lake(tmp_path_factory.mktemp("lake"))

@@ -1,0 +1,115 @@
+"""Splits: leak-proof, proportioned, reproducible, and pinned by a golden file."""
+
+import csv
+from pathlib import Path
+
+import pytest
+
+from pipeline.splits import assign, write
+from tests.pipeline.splits.conftest import make_lake
+
+GOLDEN = Path(__file__).resolve().parents[2] / "golden"
+
+
+def _by_split(split):
+    rows = split.table.to_pylist()
+    out = {}
+    for r in rows:
+        out.setdefault(r["split"], []).append((r["trajectory_id"], r["start_sec"]))
+    return out
+
+
+def test_windows_are_every_fully_labeled_span(tmp_path):
+    lake = make_lake(tmp_path / "lake", n_traj=5, gap_every=25)
+    split = assign(lake, "traditional", seed=1, window_s=10)
+    con = lake.connect()
+    n_sec = dict(con.sql("SELECT trajectory_id, n_seconds FROM trajectories").fetchall())
+    starts = {}
+    for tid, s in ((r["trajectory_id"], r["start_sec"]) for r in split.table.to_pylist()):
+        starts.setdefault(tid, set()).add(s)
+    for tid, n in n_sec.items():
+        # labels missing at 25, 50, 75: a window [s, s + 10] must avoid them
+        expected = {
+            s for s in range(0, n - 10) if not any(s <= g <= s + 10 for g in range(25, n, 25))
+        }
+        assert starts.get(tid, set()) == expected
+
+
+def test_trajectory_split_never_leaks_and_keeps_its_proportions(synthetic_lake):
+    split = assign(synthetic_lake, "trajectory", seed=3)
+    parts = _by_split(split)
+    test_traj = {t for t, _ in parts["test"]}
+    trainval_traj = {t for t, _ in parts["train"] + parts["val"]}
+    assert test_traj and test_traj.isdisjoint(trainval_traj)
+    assert len(test_traj) == round(0.2 * 60)  # 20 % of the trajectories
+    n_tv = len(parts["train"]) + len(parts["val"])
+    assert len(parts["train"]) == round(0.8 * n_tv)  # the rest 8:2 by window
+    assert sum(len(v) for v in parts.values()) == split.table.num_rows
+
+
+def test_traditional_split_is_7_1_2_by_window(synthetic_lake):
+    c = assign(synthetic_lake, "traditional", seed=3).counts()
+    n = sum(c.values())
+    assert c["train"] == round(0.7 * n) and c["val"] == round(0.8 * n) - round(0.7 * n)
+    assert c["test"] == n - round(0.8 * n)
+
+
+@pytest.mark.parametrize(
+    ("kind", "column"), [("device", "device_pseudonym"), ("driver", "driver_pseudonym")]
+)
+def test_grouped_split_keeps_each_group_in_one_split(synthetic_lake, kind, column):
+    split = assign(synthetic_lake, kind, seed=5)
+    con = synthetic_lake.connect()
+    group = dict(con.sql(f"SELECT trajectory_id, {column} FROM trajectories").fetchall())
+    seen = {}
+    for r in split.table.to_pylist():
+        seen.setdefault(group[r["trajectory_id"]], set()).add(r["split"])
+    assert all(len(s) == 1 for s in seen.values())
+    assert {next(iter(s)) for s in seen.values()} == {"train", "val", "test"}
+
+
+def test_same_seed_same_digest_other_seed_other_assignment(synthetic_lake, tmp_path):
+    a = assign(synthetic_lake, "trajectory", seed=11)
+    b = assign(synthetic_lake, "trajectory", seed=11)
+    c = assign(synthetic_lake, "trajectory", seed=12)
+    assert a.digest == b.digest and a.table.equals(b.table)
+    assert c.digest != a.digest
+    assert _by_split(c)["test"] != _by_split(a)["test"]
+    # a rebuilt lake with the same content gives the same digest
+    again = make_lake(tmp_path / "again")
+    assert assign(again, "trajectory", seed=11).digest == a.digest
+    assert assign(synthetic_lake, "traditional", seed=11).digest != a.digest
+
+
+def test_split_is_written_to_the_lake_once(synthetic_lake):
+    split = assign(synthetic_lake, "device", seed=2)
+    digest = write(synthetic_lake, split)
+    write(synthetic_lake, split)
+    con = synthetic_lake.connect()
+    rows = con.sql(
+        f"SELECT count(*), count(DISTINCT split) FROM splits WHERE digest = '{digest}'"
+    ).fetchall()[0]
+    assert rows == (split.table.num_rows, 3)
+
+
+def test_golden_assignment(tmp_path):
+    """A DuckDB upgrade (or a query edit) must not reshuffle the splits silently.
+
+    Regenerate deliberately with: REGENERATE_GOLDEN=1 pytest -k golden
+    """
+    import os
+
+    lake = make_lake(tmp_path / "lake", n_traj=15, n_devices=5, n_drivers=3, seed=9)
+    rows = []
+    for kind in ("trajectory", "traditional", "device"):
+        split = assign(lake, kind, seed=7, window_s=10)
+        rows += [
+            (kind, r["trajectory_id"], r["start_sec"], r["split"]) for r in split.table.to_pylist()
+        ]
+    path = GOLDEN / "splits_seed7.csv"
+    if os.environ.get("REGENERATE_GOLDEN"):
+        with open(path, "w", newline="") as fh:
+            csv.writer(fh).writerows([("kind", "trajectory_id", "start_sec", "split"), *rows])
+    with open(path, newline="") as fh:
+        golden = [(k, t, int(s), sp) for k, t, s, sp in list(csv.reader(fh))[1:]]
+    assert rows == golden
