@@ -373,6 +373,108 @@ def ingest(state: State, paths: tuple[Path, ...], as_json: bool, quiet: bool) ->
     _print_ingest(results, as_json)
 
 
+# ----------------------------------------------------------------------------- splits
+@cli.command(context_settings=CONTEXT)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option(
+    "--kind",
+    type=click.Choice(["trajectory", "traditional", "device", "driver"]),
+    default="trajectory",
+    show_default=True,
+    help="trajectory: 20 % of trajectories test, the rest's windows 8:2; traditional: "
+    "windows 7:1:2 (leaky, for comparison); device/driver: whole groups per split.",
+)
+@click.option(
+    "--window",
+    "window_s",
+    type=click.IntRange(min=1),
+    default=10,
+    show_default=True,
+    help="Window length, seconds (1 s stride).",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
+@click.pass_obj
+def splits(state: State, seed: int, kind: str, window_s: int, as_json: bool) -> None:
+    """Assign the lake's windows to train/val/test and store the split under its digest.
+
+    The digest names the dataset version: the same seed on the same lake gives the same
+    digest. Queries: `dvse query stats_split_hours --param digest=DIGEST`.
+    """
+    from pipeline.lake import Lake
+    from pipeline.splits import assign, write
+
+    lake = Lake(state.settings().workspace.ensure().lake).init()
+    split = assign(lake, kind, seed, window_s)
+    if split.table.num_rows == 0:
+        raise DvseError(
+            "no windows: the lake has no labeled trajectory long enough "
+            f"(a {window_s} s window needs {window_s + 1} labeled seconds)"
+        )
+    digest = write(lake, split)
+    counts = split.counts()
+    if as_json:
+        click.echo(
+            json.dumps(
+                {
+                    "digest": digest,
+                    "kind": kind,
+                    "seed": seed,
+                    "window_s": window_s,
+                    "windows": counts,
+                },
+                indent=2,
+            )
+        )
+        return
+    click.echo(f"split {kind} seed {seed} window {window_s} s: digest {digest}")
+    for name in ("train", "val", "test"):
+        click.echo(f"  {name:5s} {counts.get(name, 0):8d} windows")
+
+
+# ---------------------------------------------------------------------------- dataset
+@cli.group(context_settings=CONTEXT)
+def dataset() -> None:
+    """Per-second training inputs on disk (model.features)."""
+
+
+@dataset.command("build", context_settings=CONTEXT)
+@click.option(
+    "--rate",
+    type=click.IntRange(min=10, max=400),
+    default=50,
+    show_default=True,
+    help="Resampling rate, samples per second.",
+)
+@click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
+@click.pass_obj
+def dataset_build(state: State, rate: int, quiet: bool) -> None:
+    """Build shards for every trajectory of the lake that has none yet (incremental)."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    from model.dataset import build
+    from pipeline.lake import Lake
+
+    ws = state.settings().workspace.ensure()
+    lake = Lake(ws.lake).init()
+    n = lake.connect().sql("SELECT count(*) FROM trajectories").fetchall()[0][0]
+    root = ws.datasets / f"rate{rate}"
+    with Progress(
+        TextColumn("[bold]features"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        console=Console(stderr=True),
+        disable=quiet,
+    ) as progress:
+        task = progress.add_task("build", total=n)
+        summary = build(lake, root, rate, on_trajectory=lambda *_: progress.advance(task))
+    click.echo(
+        f"dataset {root}: {summary.built} trajectories built "
+        f"({summary.seconds / 3600:.2f} h, {summary.bytes / 1e6:.1f} MB), "
+        f"{summary.skipped} already there"
+    )
+
+
 # ------------------------------------------------------------------------------ query
 @cli.command(context_settings=CONTEXT)
 @click.argument("sql")
@@ -391,22 +493,44 @@ def ingest(state: State, paths: tuple[Path, ...], as_json: bool, quiet: bool) ->
     show_default=True,
     help="Most rows printed in table format.",
 )
+@click.option(
+    "--param",
+    "params",
+    multiple=True,
+    metavar="NAME=VALUE",
+    help="A $NAME parameter of a named query (repeatable).",
+)
 @click.pass_obj
-def query(state: State, sql: str, fmt: str, limit: int) -> None:
-    """Run SQL against the lake's catalog views and print the result.
+def query(state: State, sql: str, fmt: str, limit: int, params: tuple[str, ...]) -> None:
+    """Run SQL, or a named query of sql/, against the lake's catalog views.
 
-    Views: uploads, trajectories, imu, gnss, quarantine (sql/catalog.sql), e.g.
+    Views: uploads, trajectories, imu, gnss, quarantine, splits (sql/catalog.sql) and the
+    table macro windows(window_s). Named queries are sql/*.sql files without their
+    extension, e.g. `dvse query stats_split_hours --param digest=ab12`.
 
         dvse query "SELECT source_format, count(*) FROM trajectories GROUP BY 1"
     """
+    import re
+
     import duckdb
 
-    from pipeline.lake import Lake
+    from pipeline.lake import SQL_DIR, Lake
 
     lake = Lake(state.settings().workspace.ensure().lake).init()
     con = lake.connect()
+    bound = {}
+    for p in params:
+        name, sep, value = p.partition("=")
+        if not sep or not name.isidentifier():
+            raise click.BadParameter(f"{p!r}: expected NAME=VALUE", param_hint="--param")
+        bound[name] = value
+    if re.fullmatch(r"[a-z_][a-z0-9_]*", sql) and (SQL_DIR / f"{sql}.sql").is_file():
+        sql = (SQL_DIR / f"{sql}.sql").read_text()
+    missing = sorted(set(re.findall(r"\$(\w+)", sql)) - set(bound))
+    if missing:
+        raise DvseError(f"query needs --param {' --param '.join(m + '=...' for m in missing)}")
     try:
-        rel = con.sql(sql)
+        rel = con.sql(sql, params=bound or None)
     except duckdb.Error as exc:
         raise DvseError(f"query failed: {str(exc).splitlines()[0]}") from None
     if rel is None:

@@ -206,6 +206,15 @@ class Lake:
                 pq.write_table(t, tmp, compression="zstd", use_dictionary=True)
         return path
 
+    def read_upload(self, path: Path) -> pa.Table:
+        """One upload's file of a table, dictionary columns decoded to plain strings."""
+        t = pq.read_table(path)
+        fields = [
+            pa.field(f.name, f.type.value_type) if pa.types.is_dictionary(f.type) else f
+            for f in t.schema
+        ]
+        return t.cast(pa.schema(fields))
+
     def sweep(self, older_than_s: float = 600.0) -> int:
         """Remove temporaries that a killed writer left behind; returns how many."""
         n = 0
@@ -229,4 +238,5 @@ class Lake:
         con = duckdb.connect()
         lake = str(self.root.resolve()).replace("'", "''")
         con.execute((SQL_DIR / "catalog.sql").read_text().replace("{lake}", lake))
+        con.execute((SQL_DIR / "windows.sql").read_text())
         return con

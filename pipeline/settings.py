@@ -166,6 +166,10 @@ class Workspace:
         return self.root / "quarantine"
 
     @property
+    def datasets(self) -> Path:
+        return self.root / "datasets"
+
+    @property
     def mlflow_db(self) -> Path:
         return self.root / "mlflow.db"
 
@@ -186,6 +190,7 @@ class Workspace:
             "inbox": self.inbox,
             "lake": self.lake,
             "quarantine": self.quarantine,
+            "datasets": self.datasets,
             "mlartifacts": self.mlartifacts,
             "prefect": self.prefect_home,
         }

@@ -54,10 +54,9 @@ def assign(lake: Lake, kind: str, seed: int, window_s: int = 10) -> Split:
         raise DvseError(f"window_s: {window_s}, expected at least 1 second")
     file, extra = KINDS[kind]
     con = lake.connect()
-    windows_sql = (SQL_DIR / "windows.sql").read_text()
-    con.execute(windows_sql, _params(windows_sql, {"window_s": window_s}))
     sql = (SQL_DIR / file).read_text()
-    table = con.sql(sql, params=_params(sql, {"seed": seed, **extra})).to_arrow_table()
+    available = {"seed": seed, "window_s": window_s, **extra}
+    table = con.sql(sql, params=_params(sql, available)).to_arrow_table()
     table = table.sort_by([("trajectory_id", "ascending"), ("start_sec", "ascending")])
     table = pa.table(
         {

@@ -1,14 +1,14 @@
 -- Grouped split: whole groups (devices or drivers, by pseudonym) go to one split, 20 % of
 -- the groups to test, 20 % of the rest to validation, so no device (or driver) is in two
 -- splits. Trajectories without a pseudonym (public benchmarks) form groups of their own.
--- Parameters: $seed (INTEGER), $group (VARCHAR: 'device' or 'driver').
+-- Parameters: $seed, $window_s (INTEGER), $group (VARCHAR: 'device' or 'driver').
 WITH keyed AS (
     SELECT
         trajectory_id,
         start_sec,
         coalesce(CASE WHEN $group = 'driver' THEN driver_pseudonym ELSE device_pseudonym END,
                  'trajectory:' || trajectory_id) AS grp
-    FROM windows
+    FROM windows($window_s)
 ),
 groups AS (
     SELECT

@@ -1,7 +1,7 @@
--- Training windows: every `$window_s`-second span of a trajectory, at a 1 s stride, whose
--- `$window_s + 1` epochs are all labeled (a window of n seconds has n speed changes).
--- Parameters: $window_s (INTEGER).
-CREATE OR REPLACE TEMP TABLE windows AS
+-- Training windows as a table macro: every `window_s`-second span of a trajectory, at a
+-- 1 s stride, whose `window_s + 1` epochs are all labeled (n seconds have n speed
+-- changes). Use: SELECT * FROM windows(10).
+CREATE OR REPLACE MACRO windows(window_s) AS TABLE
 WITH per_second AS (
     SELECT
         g.trajectory_id::VARCHAR AS trajectory_id,
@@ -10,7 +10,7 @@ WITH per_second AS (
         sum(g.labeled::INTEGER) OVER w AS n_labeled
     FROM gnss AS g
     WINDOW w AS (PARTITION BY g.trajectory_id ORDER BY g.sec
-                 ROWS BETWEEN CURRENT ROW AND $window_s FOLLOWING)
+                 ROWS BETWEEN CURRENT ROW AND window_s FOLLOWING)
 )
 SELECT
     p.trajectory_id,
@@ -19,4 +19,4 @@ SELECT
     t.driver_pseudonym
 FROM per_second AS p
 JOIN trajectories AS t ON t.trajectory_id = p.trajectory_id
-WHERE p.n_epochs = $window_s + 1 AND p.n_labeled = $window_s + 1;
+WHERE p.n_epochs = window_s + 1 AND p.n_labeled = window_s + 1;

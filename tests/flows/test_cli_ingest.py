@@ -43,3 +43,36 @@ def test_query_errors_are_one_line(tmp_path, capsys, monkeypatch):
 def test_ingest_missing_path_is_a_usage_error(tmp_path, capsys):
     assert main(["ingest", str(tmp_path / "nowhere")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_splits_dataset_and_named_stats_query(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("DVSE_WORKDIR", str(tmp_path / "ws"))
+    assert main(["simulate", "--drivers", "3", "--hours", "0.06", "-q", "--json"]) == 0
+    assert main(["ingest", "-q", "--json"]) == 0
+    capsys.readouterr()
+    assert main(["splits", "--seed", "1", "--kind", "trajectory", "--json"]) == 0
+    split = json.loads(capsys.readouterr().out)
+    assert set(split["windows"]) <= {"train", "val", "test"} and len(split["digest"]) == 64
+    assert main(["splits", "--seed", "1", "--json"]) == 0  # same seed, same digest
+    assert json.loads(capsys.readouterr().out)["digest"] == split["digest"]
+    assert main(["dataset", "build", "-q"]) == 0
+    assert "trajectories built" in capsys.readouterr().out
+    assert (
+        main(
+            [
+                "query",
+                "stats_split_hours",
+                "--param",
+                f"digest={split['digest'][:12]}",
+                "--format",
+                "json",
+            ]
+        )
+        == 0
+    )
+    rows = json.loads(capsys.readouterr().out)
+    assert rows and sum(r["windows"] for r in rows) == sum(split["windows"].values())
+    assert main(["query", "stats_split_hours"]) == 1
+    assert "--param digest=" in capsys.readouterr().err
+    assert main(["query", "SELECT count(*) AS n FROM windows(10)", "--format", "csv"]) == 0
+    assert int(capsys.readouterr().out.splitlines()[1]) == sum(split["windows"].values())

@@ -1,0 +1,81 @@
+"""Dataset shards from a real (simulated and ingested) lake: complete, incremental, exact."""
+
+import json
+
+import numpy as np
+import pytest
+
+from model.dataset import Shards, build, shard_dir
+from model.features import per_second
+from pipeline.ingest import ingest
+from pipeline.lake import Lake
+from pipeline.simulate.config import FleetConfig, TripConfig
+from pipeline.simulate.fleet import plan_fleet, simulate_fleet
+
+CFG = FleetConfig(trips=TripConfig(minutes=(4.0, 5.0), min_minutes=2.0))
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    root = tmp_path_factory.mktemp("world")
+    specs = plan_fleet(3, 0.08, 21, "mixed", CFG)
+    simulate_fleet(specs[:2], CFG, root / "inbox1", jobs=1)
+    simulate_fleet(specs[2:], CFG, root / "inbox2", jobs=1)
+    lake = Lake(root / "lake").init()
+    ingest([root / "inbox1"], lake, root / "q", b"s" * 32)
+    return root, lake
+
+
+def test_build_is_complete_then_incremental(world):
+    root, lake = world
+    out = root / "datasets"
+    first = build(lake, out, rate=50)
+    n1 = lake.connect().sql("SELECT count(*) FROM trajectories").fetchall()[0][0]
+    assert first.built == n1 > 0 and first.skipped == 0
+    again = build(lake, out, rate=50)
+    assert again.built == 0 and again.skipped == n1
+    ingest([root / "inbox2"], lake, root / "q", b"s" * 32)
+    n2 = lake.connect().sql("SELECT count(*) FROM trajectories").fetchall()[0][0]
+    third = build(lake, out, rate=50)
+    assert third.built == n2 - n1 > 0 and third.skipped == n1  # only the new ones
+
+
+def test_shards_hold_the_lake_exactly(world):
+    root, lake = world
+    out = root / "datasets"
+    build(lake, out, rate=50)
+    con = lake.connect()
+    tid, n = con.sql("SELECT trajectory_id, n_seconds FROM trajectories LIMIT 1").fetchall()[0]
+    d = shard_dir(out, tid)
+    meta = json.loads((d / "meta.json").read_text())
+    raw = np.load(d / "raw.npy")
+    assert raw.shape == (n, 50, 6) and meta["n_seconds"] == n and meta["rate"] == 50
+    np.testing.assert_array_equal(np.load(d / "features.npy"), per_second(raw))
+    speeds = np.array(
+        con.sql(f"SELECT speed_mps FROM gnss WHERE trajectory_id = '{tid}' ORDER BY sec").fetchall()
+    )[:, 0]
+    np.testing.assert_array_equal(np.load(d / "labels.npy")[:, 0], speeds.astype(np.float32))
+    # the resampled accelerometer of second k is the lake's samples of second k
+    acc = np.array(
+        con.sql(
+            f"SELECT t_ns, x, y, z FROM imu WHERE trajectory_id = '{tid}' AND "
+            "sensor = 'acc' AND sec = 3 ORDER BY t_ns"
+        ).fetchall()
+    )
+    assert np.abs(raw[3, :, :3].mean(axis=0) - acc[:, 1:].mean(axis=0)).max() < 0.05
+
+
+def test_windows_give_speed_changes_and_reference_velocity(world):
+    root, lake = world
+    out = root / "datasets"
+    build(lake, out, rate=50)
+    tid = lake.connect().sql("SELECT trajectory_id FROM trajectories LIMIT 1").fetchall()[0][0]
+    shards = Shards(out)
+    w = shards.window(tid, 5, 10)
+    labels = np.load(shard_dir(out, tid) / "labels.npy")
+    assert w["raw"].shape == (10, 50, 6) and w["features"].shape == (10, 39)
+    np.testing.assert_array_equal(w["dv"], np.diff(labels[5:16, 0]))
+    assert w["v_r"][0] == labels[5, 0]
+    np.testing.assert_allclose(w["v_r"][0] + np.cumsum(w["dv"]), w["speed"], atol=1e-5)
+    with pytest.raises(FileNotFoundError, match="dataset build"):
+        shards.get("no-such-trajectory")
