@@ -580,8 +580,13 @@ def demo(state: State, drivers: int, hours: float, seed: int, quiet: bool) -> No
 
     Stage 1: simulate a small fleet (all three upload formats) into the workspace inbox.
     Stage 2: ingest the inbox into the lake and show what landed.
-    Later stages (dataset, train, evaluate) join as they are built.
+    Stage 3: assign the trajectory split and build the per-second training inputs.
+    Later stages (train, evaluate, flows) join as they are built.
     """
+    from model.dataset import build
+    from pipeline.lake import Lake
+    from pipeline.splits import assign, write
+
     settings = state.settings()
     ws = settings.workspace.ensure()
     click.echo(f"workspace: {ws.root.resolve()}")
@@ -591,21 +596,29 @@ def demo(state: State, drivers: int, hours: float, seed: int, quiet: bool) -> No
     _print_summary(summary, ws.inbox, False)
     results = _run_ingest(settings, [ws.inbox], quiet)
     _print_ingest(results, False)
-    from pipeline.lake import Lake
-
-    con = Lake(ws.lake).connect()
+    lake = Lake(ws.lake)
+    con = lake.connect()
     hours_in_lake = con.sql(
         "SELECT coalesce(sum(n_seconds), 0) / 3600.0 FROM trajectories"
     ).fetchall()[0][0]
     click.echo(f"lake: {hours_in_lake:.2f} h of trajectories in {ws.lake}")
+    split = assign(lake, "trajectory", seed)
+    digest = write(lake, split)
+    counts = split.counts()
     click.echo(
-        "demo: stages 1-2 done (simulate, ingest). Dataset, training and evaluation "
+        f"split: trajectory, seed {seed}, digest {digest[:16]}: "
+        + ", ".join(f"{k} {counts.get(k, 0)} windows" for k in ("train", "val", "test"))
+    )
+    built = build(lake, ws.datasets / "rate50")
+    click.echo(
+        f"dataset: {built.built} trajectories built, {built.skipped} already there "
+        f"({ws.datasets / 'rate50'})"
+    )
+    click.echo(
+        "demo: stages 1-3 done (simulate, ingest, dataset). Training and evaluation "
         "are not built yet."
     )
-    click.echo(
-        'try: dvse query "SELECT source_format, count(*), sum(n_seconds) '
-        'FROM trajectories GROUP BY 1"'
-    )
+    click.echo(f"try: dvse query stats_split_hours --param digest={digest[:16]}")
 
 
 # ------------------------------------------------------------------------------- main

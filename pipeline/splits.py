@@ -54,8 +54,9 @@ def assign(lake: Lake, kind: str, seed: int, window_s: int = 10) -> Split:
         raise DvseError(f"window_s: {window_s}, expected at least 1 second")
     file, extra = KINDS[kind]
     con = lake.connect()
+    con.execute("CREATE TEMP TABLE candidate_windows AS SELECT * FROM windows($w)", {"w": window_s})
     sql = (SQL_DIR / file).read_text()
-    available = {"seed": seed, "window_s": window_s, **extra}
+    available = {"seed": seed, **extra}
     table = con.sql(sql, params=_params(sql, available)).to_arrow_table()
     table = table.sort_by([("trajectory_id", "ascending"), ("start_sec", "ascending")])
     table = pa.table(

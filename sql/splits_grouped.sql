@@ -1,14 +1,15 @@
 -- Grouped split: whole groups (devices or drivers, by pseudonym) go to one split, 20 % of
 -- the groups to test, 20 % of the rest to validation, so no device (or driver) is in two
 -- splits. Trajectories without a pseudonym (public benchmarks) form groups of their own.
--- Parameters: $seed, $window_s (INTEGER), $group (VARCHAR: 'device' or 'driver').
+-- Reads `candidate_windows` (windows(window_s), materialised once by pipeline.splits).
+-- Parameters: $seed (INTEGER), $group (VARCHAR: 'device' or 'driver').
 WITH keyed AS (
     SELECT
         trajectory_id,
         start_sec,
         coalesce(CASE WHEN $group = 'driver' THEN driver_pseudonym ELSE device_pseudonym END,
                  'trajectory:' || trajectory_id) AS grp
-    FROM windows($window_s)
+    FROM candidate_windows
 ),
 groups AS (
     SELECT

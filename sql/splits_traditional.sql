@@ -1,7 +1,8 @@
 -- Traditional split (paper, section 7.2.1): all windows shuffled and divided 7:1:2 into
 -- train, validation and test. Windows of one trajectory land in every split: this is the
 -- leaky protocol of earlier work, kept to measure how much it flatters a model.
--- Parameters: $seed, $window_s (INTEGER).
+-- Reads `candidate_windows` (windows(window_s), materialised once by pipeline.splits).
+-- Parameters: $seed (INTEGER).
 WITH ranked AS (
     SELECT
         trajectory_id,
@@ -10,7 +11,7 @@ WITH ranked AS (
                                                || start_sec::VARCHAR),
                            trajectory_id, start_sec) AS r,
         count(*) OVER () AS n
-    FROM windows($window_s)
+    FROM candidate_windows
 )
 SELECT
     trajectory_id,

@@ -110,6 +110,7 @@ def test_console_script_runs_demo(tmp_path):
     assert "Simulated fleet" in res.stdout and "Ingestion: 2 ingested" in res.stdout
     hours = float(re.search(r"lake: ([\d.]+) h of trajectories", res.stdout).group(1))
     assert hours > 0.02
-    assert "stages 1-2 done" in res.stdout
-    for sub in ("inbox", "lake", "quarantine", "mlartifacts", "prefect"):
+    assert "stages 1-3 done" in res.stdout and "split: trajectory" in res.stdout
+    assert re.search(r"dataset: [1-9]\d* trajectories built", res.stdout)
+    for sub in ("inbox", "lake", "quarantine", "datasets", "mlartifacts", "prefect"):
         assert (tmp_path / "ws" / sub).is_dir()

@@ -79,3 +79,22 @@ def test_windows_give_speed_changes_and_reference_velocity(world):
     np.testing.assert_allclose(w["v_r"][0] + np.cumsum(w["dv"]), w["speed"], atol=1e-5)
     with pytest.raises(FileNotFoundError, match="dataset build"):
         shards.get("no-such-trajectory")
+
+
+def test_torch_dataset_streams_a_split(world):
+    import torch
+
+    from model.windows import WindowDataset
+    from pipeline.splits import assign, write
+
+    root, lake = world
+    build(lake, root / "datasets", rate=50)
+    digest = write(lake, assign(lake, "trajectory", seed=4))
+    ds = WindowDataset.from_lake(lake, root / "datasets", digest, "train")
+    assert len(ds) > 10
+    batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=8, shuffle=True)))
+    assert batch["raw"].shape == (8, 10, 50, 6) and batch["features"].shape == (8, 10, 39)
+    assert batch["dv"].shape == (8, 10) and batch["v_r"].shape == (8, 1)
+    assert torch.isfinite(batch["dv"]).all()  # windows are fully labeled
+    with pytest.raises(LookupError):
+        WindowDataset.from_lake(lake, root / "datasets", "0" * 64, "train")

@@ -1,0 +1,49 @@
+"""A PyTorch ``Dataset`` over one split of a dataset version: windows streamed from shards.
+
+    ds = WindowDataset.from_lake(lake, shards_root, digest, "train")
+    loader = torch.utils.data.DataLoader(ds, batch_size=512, shuffle=True, num_workers=2)
+
+Each item is a dict of float32 tensors: ``raw`` (W, rate, 6), ``features`` (W, 39),
+``dv`` (W,), ``speed`` (W,), ``v_r`` (1,), ``truth`` (W,). Shards are memory-mapped per
+worker, so memory stays flat whatever the dataset size.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from torch.utils.data import Dataset
+
+from model.dataset import Shards
+from pipeline.lake import Lake
+
+
+class WindowDataset(Dataset):
+    def __init__(self, windows: list[tuple[str, int]], shards_root: Path, window_s: int):
+        self.windows = windows
+        self.window_s = window_s
+        self.shards = Shards(shards_root)
+
+    @classmethod
+    def from_lake(cls, lake: Lake, shards_root: Path, digest: str, split: str) -> WindowDataset:
+        rows = (
+            lake.connect()
+            .sql(
+                "SELECT trajectory_id, start_sec, window_s FROM splits "
+                "WHERE digest = $d AND split = $s ORDER BY trajectory_id, start_sec",
+                params={"d": digest, "s": split},
+            )
+            .fetchall()
+        )
+        if not rows:
+            raise LookupError(f"no {split!r} windows under digest {digest[:16]}")
+        return cls([(t, s) for t, s, _ in rows], shards_root, rows[0][2])
+
+    def __len__(self) -> int:
+        return len(self.windows)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        tid, start = self.windows[i]
+        w = self.shards.window(tid, start, self.window_s)
+        return {k: torch.from_numpy(v.astype("float32", copy=True)) for k, v in w.items()}
