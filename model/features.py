@@ -1,8 +1,8 @@
-"""Per-second inputs of DVSE (paper, sections 4.3 and 5.2), vectorised in NumPy.
+"""Per-second inputs of DVSE (paper, sections 4.3 and 5.2): one implementation, in PyTorch.
 
 The raw IMU of a trajectory is resampled to ``rate`` samples per second on each second's
 own grid (sample ``j`` of second ``k`` at ``k + (j + 0.5) / rate`` s), giving ``raw`` of
-shape ``(n_seconds, rate, 6)`` (accelerometer xyz, gyroscope xyz). From it, per second:
+shape ``(..., rate, 6)`` (accelerometer xyz, gyroscope xyz). From it, per second:
 
 * six statistics per axis for each sensor: standard deviation, maximum, minimum, root mean
   square, skewness and kurtosis (population moments, Fisher kurtosis: the definitions of
@@ -10,22 +10,28 @@ shape ``(n_seconds, rate, 6)`` (accelerometer xyz, gyroscope xyz). From it, per 
   kurtosis are 0 where an axis is constant;
 * the pre-integrated acceleration ``I_k = sum_j acc_kj / rate`` (m/s, phone frame).
 
-Augmentation rotates ``raw`` and recomputes: statistics of rotated data are not rotated
-statistics, while the pre-integration is linear and rotates exactly.
+The same functions serve dataset building (NumPy in, via :func:`per_second`) and
+augmentation during training (batched tensors, via :func:`per_second_torch`): the model
+rotates raw samples and recomputes, because statistics of rotated data are not rotated
+statistics, while the linear pre-integration rotates exactly.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import torch
 
 STATS = ("std", "max", "min", "rms", "skew", "kurt")
 AXES = ("x", "y", "z")
-GRAVITY_REF = np.array([0.0, 0.0, 9.81], dtype=np.float32)  # MTN's gravity reference
+GRAVITY_REF = (0.0, 0.0, 9.81)  # MTN's gravity reference
 EPS = 1e-12
 
 
 def feature_names(sensor: str) -> list[str]:
     return [f"{sensor}_{s}_{a}" for s in STATS for a in AXES]
+
+
+FEATURES = [*feature_names("acc"), *feature_names("gyro"), "preint_x", "preint_y", "preint_z"]
 
 
 def resample(t_ns: np.ndarray, xyz: np.ndarray, n_seconds: int, rate: int) -> np.ndarray:
@@ -39,37 +45,35 @@ def resample(t_ns: np.ndarray, xyz: np.ndarray, n_seconds: int, rate: int) -> np
     return out.reshape(n_seconds, rate, 3)
 
 
-def second_stats(x: np.ndarray) -> np.ndarray:
-    """``(n, rate, 3)`` samples to ``(n, 18)`` statistics ordered as :data:`STATS` x axes."""
-    mean = x.mean(axis=1)
-    d = x - mean[:, None, :]
-    m2 = np.mean(d * d, axis=1)
-    m3 = np.mean(d * d * d, axis=1)
-    m4 = np.mean((d * d) ** 2, axis=1)
-    std = np.sqrt(m2)
-    flat = m2 <= EPS * np.maximum(1.0, mean * mean)
-    safe = np.where(flat, 1.0, m2)
-    skew = np.where(flat, 0.0, m3 / safe**1.5)
-    kurt = np.where(flat, 0.0, m4 / safe**2 - 3.0)
-    rms = np.sqrt(np.mean(x * x, axis=1))
-    return np.concatenate([std, x.max(axis=1), x.min(axis=1), rms, skew, kurt], axis=1)
+def second_stats(x: torch.Tensor) -> torch.Tensor:
+    """``(..., rate, 3)`` samples to ``(..., 18)`` statistics, :data:`STATS` x axes."""
+    mean = x.mean(dim=-2)
+    d = x - mean.unsqueeze(-2)
+    d2 = d * d
+    m2 = d2.mean(dim=-2)
+    m3 = (d2 * d).mean(dim=-2)
+    m4 = (d2 * d2).mean(dim=-2)
+    flat = m2 <= EPS * torch.clamp(mean * mean, min=1.0)
+    safe = torch.where(flat, torch.ones_like(m2), m2)
+    zero = torch.zeros_like(m2)
+    skew = torch.where(flat, zero, m3 / safe**1.5)
+    kurt = torch.where(flat, zero, m4 / (safe * safe) - 3.0)
+    rms = torch.sqrt((x * x).mean(dim=-2))
+    return torch.cat([torch.sqrt(m2), x.amax(dim=-2), x.amin(dim=-2), rms, skew, kurt], dim=-1)
 
 
-def preintegrate(acc: np.ndarray) -> np.ndarray:
-    """``(n, rate, 3)`` accelerometer samples to ``(n, 3)`` velocity increments (m/s)."""
-    return acc.sum(axis=1) / acc.shape[1]
+def preintegrate(acc: torch.Tensor) -> torch.Tensor:
+    """``(..., rate, 3)`` accelerometer samples to ``(..., 3)`` velocity increments (m/s)."""
+    return acc.mean(dim=-2)
+
+
+def per_second_torch(raw: torch.Tensor) -> torch.Tensor:
+    """``(..., rate, 6)`` to the 39 per-second inputs: acc stats, gyro stats, I."""
+    acc, gyro = raw[..., :3], raw[..., 3:]
+    return torch.cat([second_stats(acc), second_stats(gyro), preintegrate(acc)], dim=-1)
 
 
 def per_second(raw: np.ndarray) -> np.ndarray:
-    """``raw`` (n, rate, 6) to the 39 per-second inputs: acc stats, gyro stats, I.
-
-    Computed in float64 whatever the input (float32 moments lose digits), stored float32.
-    """
-    raw = np.asarray(raw, dtype=np.float64)
-    return np.concatenate(
-        [second_stats(raw[..., :3]), second_stats(raw[..., 3:]), preintegrate(raw[..., :3])],
-        axis=1,
-    ).astype(np.float32)
-
-
-FEATURES = [*feature_names("acc"), *feature_names("gyro"), "preint_x", "preint_y", "preint_z"]
+    """NumPy in, float32 out; computed in float64 (float32 moments lose digits)."""
+    t = torch.from_numpy(np.asarray(raw, dtype=np.float64))
+    return per_second_torch(t).numpy().astype(np.float32)

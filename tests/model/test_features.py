@@ -2,9 +2,17 @@
 
 import numpy as np
 import pytest
+import torch
 from scipy import stats
 
-from model.features import FEATURES, per_second, preintegrate, resample, second_stats
+from model.features import (
+    FEATURES,
+    per_second,
+    per_second_torch,
+    preintegrate,
+    resample,
+    second_stats,
+)
 from pipeline import rotations as rot
 
 
@@ -36,7 +44,8 @@ def _reference(x: np.ndarray) -> np.ndarray:
 
 def test_statistics_match_scipy_to_1e6(raw):
     for sensor in (raw[..., :3], raw[..., 3:]):
-        np.testing.assert_allclose(second_stats(sensor), _reference(sensor), atol=1e-6, rtol=1e-6)
+        fast = second_stats(torch.from_numpy(sensor)).numpy()
+        np.testing.assert_allclose(fast, _reference(sensor), atol=1e-6, rtol=1e-6)
 
 
 def test_per_second_layout(raw):
@@ -48,12 +57,22 @@ def test_per_second_layout(raw):
 
 def test_rotating_raw_samples_rotates_the_preintegration_exactly(raw):
     R = rot.random_rotation(np.random.default_rng(8))
-    rotated = raw[..., :3] @ R.T
-    np.testing.assert_allclose(preintegrate(rotated), preintegrate(raw[..., :3]) @ R.T, atol=1e-12)
+    acc = torch.from_numpy(raw[..., :3])
+    rotated = acc @ torch.from_numpy(R.T)
+    np.testing.assert_allclose(
+        preintegrate(rotated).numpy(), preintegrate(acc).numpy() @ R.T, atol=1e-12
+    )
     # ...while statistics of rotated data are not rotated statistics
     assert not np.allclose(
-        second_stats(rotated)[:, :3], second_stats(raw[..., :3])[:, :3] @ np.abs(R.T)
+        second_stats(rotated)[:, :3].numpy(), second_stats(acc)[:, :3].numpy() @ np.abs(R.T)
     )
+
+
+def test_batched_torch_features_equal_the_numpy_path(raw):
+    batch = torch.from_numpy(np.stack([raw[:10], raw[10:20]]))  # (2, 10, 50, 6)
+    out = per_second_torch(batch)
+    assert out.shape == (2, 10, 39)
+    np.testing.assert_allclose(out[1].numpy(), per_second(raw[10:20]), rtol=1e-5, atol=1e-5)
 
 
 def test_resample_is_exact_for_linear_signals():
