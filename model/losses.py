@@ -1,0 +1,49 @@
+"""The DVSE loss (paper, section 6): SmoothL1 on dv and on the cumulative velocity, with
+loss matching for the GNSS delay.
+
+    L = lam * SmoothL1(dv_hat, dv) + (1 - lam) * SmoothL1(cumsum dv_hat, cumsum dv)
+    matched: min(L(x[2:n], y[2:n]), L(x[1:n-1], y[2:n]))
+
+The minimum is taken per window (each window comes from one trip, with its own delay);
+``reduction="batch"`` takes it over the batch means instead, as a literal reading of the
+paper's formula.
+"""
+
+from __future__ import annotations
+
+import torch
+from pydantic import BaseModel, ConfigDict, Field
+from torch.nn import functional as F
+
+
+class LossConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    lam: float = Field(0.7, ge=0, le=1, description="weight of the dv term")
+    matching: bool = Field(True, description="ablation: without loss matching")
+    reduction: str = Field("window", pattern="^(window|batch)$")
+
+
+def _per_window(x: torch.Tensor, y: torch.Tensor, lam: float) -> torch.Tensor:
+    l_dv = F.smooth_l1_loss(x, y, reduction="none").mean(dim=1)
+    l_v = F.smooth_l1_loss(x.cumsum(dim=1), y.cumsum(dim=1), reduction="none").mean(dim=1)
+    return lam * l_dv + (1 - lam) * l_v
+
+
+def dvse_loss(
+    dv_hat: torch.Tensor, dv: torch.Tensor, cfg: LossConfig | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Loss of ``(B, T)`` predictions against labels; also returns the chosen shift per
+    window (0: aligned, 1: the label lags the IMU by one second)."""
+    cfg = cfg or LossConfig()
+    if not cfg.matching:
+        return _per_window(dv_hat, dv, cfg.lam).mean(), torch.zeros(dv.shape[0])
+    aligned = _per_window(dv_hat[:, 1:], dv[:, 1:], cfg.lam)
+    shifted = _per_window(dv_hat[:, :-1], dv[:, 1:], cfg.lam)
+    if cfg.reduction == "batch":
+        use_shift = shifted.mean() < aligned.mean()
+        loss = shifted.mean() if use_shift else aligned.mean()
+        return loss, torch.full((dv.shape[0],), float(use_shift))
+    both = torch.stack([aligned, shifted], dim=1)
+    best, idx = both.min(dim=1)
+    return best.mean(), idx.float()

@@ -1,0 +1,155 @@
+"""DVSE (paper, sections 3 to 5): noise compensation GRU, motion transformation TCN.
+
+    dv_t = (R_t I_t) . [0, 1, 0] + N_t        v_t = v_0 + sum_{s <= t} dv_s
+
+``I_t`` is the pre-integrated acceleration of second ``t`` (phone frame), ``R_t`` the
+phone-to-vehicle rotation the MTN estimates from ``[I_t, g_ref]``, ``N_t`` the disturbance
+the noise network estimates from the 36 per-second statistics and the reference velocity.
+Both networks are causal: outputs at second ``t`` depend on inputs up to ``t`` only.
+"""
+
+from __future__ import annotations
+
+from itertools import pairwise
+
+import torch
+from pydantic import BaseModel, ConfigDict, Field
+from torch import nn
+
+from model.features import GRAVITY_REF
+from model.rotation import euler_xyz_to_matrix
+
+N_STATS = 18  # per sensor
+PREINT = slice(36, 39)
+
+
+class _Config(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class NoiseNetConfig(_Config):
+    embed: int = Field(32, ge=1, description="units of each sensor's FC embedding")
+    gru_hidden: tuple[int, ...] = Field((32, 64), description="GRU layers and their sizes")
+    head: int = Field(32, ge=1, description="hidden units of the regression head")
+
+
+class MTNConfig(_Config):
+    channels: int = Field(32, ge=1)
+    kernel: int = Field(3, ge=2)
+    blocks: int = Field(2, ge=1, description="temporal blocks N_b (dilation 2^(i-1))")
+    layers_per_block: int = Field(3, ge=1, description="dilated causal convolutions N_c")
+    fc: int = Field(32, ge=1)
+
+    @property
+    def receptive_field(self) -> int:
+        """The paper's formula: 1 + N_c (k - 1) sum_i 2^(i-1)."""
+        return 1 + self.layers_per_block * (self.kernel - 1) * sum(
+            2 ** (i - 1) for i in range(1, self.blocks + 1)
+        )
+
+
+class DVSEConfig(_Config):
+    noise: NoiseNetConfig = Field(default_factory=NoiseNetConfig)
+    mtn: MTNConfig = Field(default_factory=MTNConfig)
+    use_noise: bool = Field(True, description="ablation: without the noise network")
+    use_mtn: bool = Field(True, description="ablation: without MTN (R = identity)")
+
+
+class NoiseNet(nn.Module):
+    """FC embeddings per sensor, stacked GRUs, a head that also takes V_r: N_t."""
+
+    def __init__(self, cfg: NoiseNetConfig) -> None:
+        super().__init__()
+        self.acc = nn.Sequential(
+            nn.Linear(N_STATS, cfg.embed), nn.ReLU(), nn.Linear(cfg.embed, cfg.embed), nn.ReLU()
+        )
+        self.gyro = nn.Sequential(
+            nn.Linear(N_STATS, cfg.embed), nn.ReLU(), nn.Linear(cfg.embed, cfg.embed), nn.ReLU()
+        )
+        sizes = [2 * cfg.embed, *cfg.gru_hidden]
+        self.grus = nn.ModuleList(nn.GRU(i, o, batch_first=True) for i, o in pairwise(sizes))
+        self.head = nn.Sequential(
+            nn.Linear(sizes[-1] + 1, cfg.head), nn.ReLU(), nn.Linear(cfg.head, 1)
+        )
+
+    def forward(self, features: torch.Tensor, v_r: torch.Tensor) -> torch.Tensor:
+        x = torch.cat(
+            [self.acc(features[..., :N_STATS]), self.gyro(features[..., N_STATS : 2 * N_STATS])],
+            dim=-1,
+        )
+        for gru in self.grus:
+            x, _ = gru(x)
+        v = v_r.reshape(-1, 1, 1).expand(-1, x.shape[1], 1)
+        return self.head(torch.cat([x, v], dim=-1)).squeeze(-1)
+
+
+class CausalConv(nn.Module):
+    def __init__(self, c_in: int, c_out: int, kernel: int, dilation: int) -> None:
+        super().__init__()
+        self.pad = (kernel - 1) * dilation
+        self.conv = nn.Conv1d(c_in, c_out, kernel, dilation=dilation)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, C, T)
+        return self.conv(nn.functional.pad(x, (self.pad, 0)))
+
+
+class TemporalBlock(nn.Module):
+    """N_c dilated causal convolutions with a residual connection (Bai et al., TCN)."""
+
+    def __init__(self, c_in: int, c_out: int, kernel: int, dilation: int, layers: int):
+        super().__init__()
+        convs = []
+        for i in range(layers):
+            convs += [CausalConv(c_in if i == 0 else c_out, c_out, kernel, dilation), nn.ReLU()]
+        self.net = nn.Sequential(*convs)
+        self.skip = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.relu(self.net(x) + self.skip(x))
+
+
+class MTN(nn.Module):
+    """Motion transformation network: ``[I_t, g_ref]`` (6 per step) to ``R_t`` (Euler)."""
+
+    def __init__(self, cfg: MTNConfig) -> None:
+        super().__init__()
+        blocks = [
+            TemporalBlock(
+                6 if i == 0 else cfg.channels, cfg.channels, cfg.kernel, 2**i, cfg.layers_per_block
+            )
+            for i in range(cfg.blocks)
+        ]
+        self.tcn = nn.Sequential(*blocks)
+        self.fc = nn.Sequential(nn.Linear(cfg.channels, cfg.fc), nn.ReLU(), nn.Linear(cfg.fc, 3))
+        self.register_buffer("g_ref", torch.tensor(GRAVITY_REF, dtype=torch.float32))
+
+    def forward(self, preint: torch.Tensor) -> torch.Tensor:
+        """``(B, T, 3)`` pre-integrated acceleration to ``(B, T, 3, 3)`` rotations."""
+        g = self.g_ref.to(preint.dtype).expand(*preint.shape[:-1], 3)
+        x = torch.cat([preint, g], dim=-1).transpose(1, 2)  # (B, 6, T)
+        angles = self.fc(self.tcn(x).transpose(1, 2))
+        return euler_xyz_to_matrix(angles)
+
+
+class DVSE(nn.Module):
+    def __init__(self, cfg: DVSEConfig | None = None) -> None:
+        super().__init__()
+        self.cfg = cfg or DVSEConfig()
+        self.noise = NoiseNet(self.cfg.noise) if self.cfg.use_noise else None
+        self.mtn = MTN(self.cfg.mtn) if self.cfg.use_mtn else None
+
+    def forward(self, features: torch.Tensor, v_r: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``features`` (B, T, 39), ``v_r`` (B, 1) to per-second ``dv``, ``v`` (B, T)."""
+        preint = features[..., PREINT]
+        if self.mtn is not None:
+            R = self.mtn(preint)
+            forward = (R[..., 1, :] * preint).sum(-1)  # ((R I) . [0, 1, 0])
+        else:
+            forward = preint[..., 1]
+        n = self.noise(features, v_r) if self.noise is not None else torch.zeros_like(forward)
+        dv = forward + n
+        return {"dv": dv, "v": v_r.reshape(-1, 1) + dv.cumsum(dim=1), "noise": n}
+
+
+def n_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters() if p.requires_grad)

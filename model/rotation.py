@@ -1,0 +1,41 @@
+"""Differentiable rotation helpers for the networks (PyTorch twins of pipeline.rotations).
+
+Conventions are those of :mod:`pipeline.rotations` (tests check both agree): the paper's
+``R = Rx(alpha) Ry(beta) Rz(gamma)``, quaternions ``(w, x, y, z)``, Haar-uniform random
+rotations from normalised 4-D Gaussians.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def euler_xyz_to_matrix(angles: torch.Tensor) -> torch.Tensor:
+    """``(..., 3)`` angles (alpha, beta, gamma) to ``(..., 3, 3)`` ``Rx Ry Rz``."""
+    a, b, g = angles.unbind(-1)
+    ca, sa, cb, sb, cg, sg = a.cos(), a.sin(), b.cos(), b.sin(), g.cos(), g.sin()
+    rows = [
+        [cb * cg, -cb * sg, sb],
+        [ca * sg + sa * sb * cg, ca * cg - sa * sb * sg, -sa * cb],
+        [sa * sg - ca * sb * cg, sa * cg + ca * sb * sg, ca * cb],
+    ]
+    return torch.stack([torch.stack(r, dim=-1) for r in rows], dim=-2)
+
+
+def quat_to_matrix(q: torch.Tensor) -> torch.Tensor:
+    q = q / q.norm(dim=-1, keepdim=True)
+    w, x, y, z = q.unbind(-1)
+    rows = [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ]
+    return torch.stack([torch.stack(r, dim=-1) for r in rows], dim=-2)
+
+
+def random_rotation(
+    n: int, generator: torch.Generator | None = None, dtype: torch.dtype = torch.float32
+) -> torch.Tensor:
+    """``n`` rotation matrices uniform on SO(3)."""
+    q = torch.randn(n, 4, generator=generator, dtype=torch.float64)
+    return quat_to_matrix(q).to(dtype)
