@@ -1,0 +1,208 @@
+"""Training (paper, section 7.2.2): Adam, cosine annealing, early stopping on validation,
+an exponential moving average of the weights, AMP on CUDA, gradient clipping that fails
+loudly on non-finite values; seeded and resumable from its last checkpoint.
+
+Checkpoints (``<dir>/last.pt`` every epoch, ``<dir>/best.pt`` for the best validation
+loss of the EMA weights) hold the model, EMA, optimiser, scheduler, random states and
+history, written atomically: a run killed at any point resumes from its last epoch and
+ends exactly where an uninterrupted run would.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from pydantic import BaseModel, ConfigDict, Field
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+from torch.utils.data import DataLoader, Dataset
+
+from model.augment import augment
+from model.losses import LossConfig, dvse_loss
+from model.networks import DVSE, DVSEConfig
+from pipeline import atomic
+from pipeline.errors import DvseError
+
+
+class TrainingDiverged(DvseError):
+    """Non-finite loss or gradients: stopping beats training on garbage."""
+
+
+class TrainConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    model: DVSEConfig = Field(default_factory=DVSEConfig)
+    loss: LossConfig = Field(default_factory=LossConfig)
+    lr: float = Field(1e-3, gt=0)
+    batch_size: int = Field(512, ge=1)
+    epochs: int = Field(30, ge=1)
+    patience: int = Field(5, ge=1, description="epochs without validation gain before stopping")
+    ema_decay: float = Field(0.99, ge=0, lt=1, description="EMA of weights, per step")
+    clip_norm: float = Field(1.0, gt=0)
+    augment: bool = Field(True, description="random SO(3) rotation per window (ablation)")
+    seed: int = Field(0, ge=0)
+    device: str = Field("auto", description="auto: CUDA if present, else CPU")
+
+
+@dataclass
+class TrainResult:
+    model: DVSE  # the EMA weights of the best epoch
+    best_val: float
+    epochs_run: int
+    stopped_early: bool
+    history: list[dict] = field(default_factory=list)
+
+
+def _device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def _batch_inputs(
+    batch: dict, cfg: TrainConfig, gen: torch.Generator, train: bool, device: torch.device
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    if train and cfg.augment:
+        features, _ = augment(batch["raw"].to(torch.float64), gen)
+    else:
+        features = batch["features"]
+    return features.to(device), batch["v_r"].to(device), batch["dv"].to(device)
+
+
+def _evaluate(
+    model: torch.nn.Module, loader: DataLoader, cfg: TrainConfig, device: torch.device
+) -> dict[str, float]:
+    model.eval()
+    total, mae, n = 0.0, 0.0, 0
+    with torch.no_grad():
+        for batch in loader:
+            features, v_r, dv = _batch_inputs(batch, cfg, None, False, device)
+            out = model(features, v_r)
+            loss, _ = dvse_loss(out["dv"], dv, cfg.loss)
+            total += float(loss) * dv.shape[0]
+            mae += float((out["dv"].cumsum(1) - dv.cumsum(1)).abs().mean()) * dv.shape[0]
+            n += dv.shape[0]
+    return {"val_loss": total / max(n, 1), "val_vel_mae_window": mae / max(n, 1)}
+
+
+def train(
+    cfg: TrainConfig,
+    train_ds: Dataset,
+    val_ds: Dataset,
+    checkpoint_dir: Path,
+    resume: bool = True,
+    on_epoch: Callable[[dict], None] | None = None,
+) -> TrainResult:
+    device = _device(cfg.device)
+    torch.manual_seed(cfg.seed)
+    model = DVSE(cfg.model).to(device)
+    ema = AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(cfg.ema_decay))
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs)
+    use_amp = device.type == "cuda"
+    scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
+    loader_gen = torch.Generator().manual_seed(cfg.seed)
+    aug_gen = torch.Generator().manual_seed(cfg.seed + 1)
+    state = {"epoch": 0, "best_val": math.inf, "bad_epochs": 0, "history": []}
+
+    last = checkpoint_dir / "last.pt"
+    if resume and last.exists():
+        ck = torch.load(last, map_location=device, weights_only=False)
+        model.load_state_dict(ck["model"])
+        ema.load_state_dict(ck["ema"])
+        opt.load_state_dict(ck["opt"])
+        sched.load_state_dict(ck["sched"])
+        scaler.load_state_dict(ck["scaler"])
+        loader_gen.set_state(ck["loader_gen"])
+        aug_gen.set_state(ck["aug_gen"])
+        torch.set_rng_state(ck["torch_rng"])
+        state = ck["state"]
+
+    train_loader = DataLoader(
+        train_ds, batch_size=cfg.batch_size, shuffle=True, generator=loader_gen, drop_last=False
+    )
+    val_loader = DataLoader(val_ds, batch_size=cfg.batch_size)
+    stopped = False
+    while state["epoch"] < cfg.epochs and not stopped:
+        model.train()
+        running, seen = 0.0, 0
+        for step, batch in enumerate(train_loader):
+            features, v_r, dv = _batch_inputs(batch, cfg, aug_gen, True, device)
+            with torch.autocast(device_type=device.type, dtype=torch.float16, enabled=use_amp):
+                out = model(features, v_r)
+                loss, _ = dvse_loss(out["dv"].float(), dv, cfg.loss)
+            if not torch.isfinite(loss.detach()):
+                raise TrainingDiverged(
+                    f"epoch {state['epoch'] + 1} step {step}: loss is "
+                    f"{loss.item()} (check inputs for NaN, or lower lr)"
+                )
+            opt.zero_grad(set_to_none=True)
+            scaler.scale(loss).backward()
+            scaler.unscale_(opt)
+            try:
+                torch.nn.utils.clip_grad_norm_(
+                    model.parameters(), cfg.clip_norm, error_if_nonfinite=True
+                )
+            except RuntimeError as exc:
+                raise TrainingDiverged(
+                    f"epoch {state['epoch'] + 1} step {step}: non-finite gradient norm ({exc})"
+                ) from None
+            scaler.step(opt)
+            scaler.update()
+            ema.update_parameters(model)
+            running += loss.item() * dv.shape[0]
+            seen += dv.shape[0]
+        sched.step()
+        state["epoch"] += 1
+        metrics = {
+            "epoch": state["epoch"],
+            "train_loss": running / max(seen, 1),
+            "lr": opt.param_groups[0]["lr"],
+            **_evaluate(ema.module, val_loader, cfg, device),
+        }
+        state["history"].append(metrics)
+        if metrics["val_loss"] < state["best_val"]:
+            state["best_val"], state["bad_epochs"] = metrics["val_loss"], 0
+            _save(
+                checkpoint_dir / "best.pt",
+                {"model": ema.module.state_dict(), "config": cfg.model_dump(), "metrics": metrics},
+            )
+        else:
+            state["bad_epochs"] += 1
+        stopped = state["bad_epochs"] >= cfg.patience
+        state["stopped_early"] = stopped
+        _save(
+            last,
+            {
+                "model": model.state_dict(),
+                "ema": ema.state_dict(),
+                "opt": opt.state_dict(),
+                "sched": sched.state_dict(),
+                "scaler": scaler.state_dict(),
+                "loader_gen": loader_gen.get_state(),
+                "aug_gen": aug_gen.get_state(),
+                "torch_rng": torch.get_rng_state(),
+                "state": state,
+            },
+        )
+        if on_epoch:
+            on_epoch(metrics)
+    best = DVSE(cfg.model)
+    best.load_state_dict(
+        torch.load(checkpoint_dir / "best.pt", map_location="cpu", weights_only=False)["model"]
+    )
+    return TrainResult(
+        best.eval(),
+        state["best_val"],
+        state["epoch"],
+        state.get("stopped_early", False),
+        state["history"],
+    )
+
+
+def _save(path: Path, obj: dict) -> None:
+    with atomic.file(path) as tmp:
+        torch.save(obj, tmp)

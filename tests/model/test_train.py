@@ -1,0 +1,84 @@
+"""Training mechanics: it learns, it resumes exactly, it refuses to train on garbage."""
+
+import pytest
+import torch
+from torch.utils.data import Dataset
+
+from model.networks import DVSEConfig, MTNConfig, NoiseNetConfig
+from model.train import TrainConfig, TrainingDiverged, train
+
+SMALL = DVSEConfig(
+    noise=NoiseNetConfig(embed=8, gru_hidden=(8, 8), head=8), mtn=MTNConfig(channels=8, fc=8)
+)
+
+
+class Windows(Dataset):
+    """Windows whose forward speed change is the phone's y pre-integration plus noise."""
+
+    def __init__(self, n: int, seed: int, nan: bool = False) -> None:
+        g = torch.Generator().manual_seed(seed)
+        self.raw = torch.randn(n, 10, 20, 6, generator=g)
+        self.raw[..., 2] += 9.81
+        from model.features import per_second_torch
+
+        self.features = per_second_torch(self.raw.double()).float()
+        self.dv = self.features[..., 37] + 0.05 * torch.randn(n, 10, generator=g)
+        self.v_r = torch.rand(n, 1, generator=g) * 20
+        if nan:
+            self.features[3, 4, 0] = float("nan")
+
+    def __len__(self):
+        return len(self.dv)
+
+    def __getitem__(self, i):
+        return {
+            "raw": self.raw[i],
+            "features": self.features[i],
+            "dv": self.dv[i],
+            "v_r": self.v_r[i],
+        }
+
+
+def _cfg(**kw):
+    base = dict(model=SMALL, batch_size=32, epochs=4, augment=False, lr=3e-3, patience=10)
+    return TrainConfig(**{**base, **kw})
+
+
+def test_training_reduces_the_validation_loss(tmp_path):
+    res = train(_cfg(epochs=8, batch_size=16), Windows(256, 0), Windows(64, 1), tmp_path / "ck")
+    h = res.history
+    assert res.epochs_run == 8 and len(h) == 8
+    assert h[-1]["val_loss"] < 0.5 * h[0]["val_loss"], [x["val_loss"] for x in h]
+    assert h[-1]["lr"] < h[0]["lr"]  # cosine annealing
+    assert (tmp_path / "ck" / "best.pt").exists() and res.best_val == min(x["val_loss"] for x in h)
+
+
+def test_resume_ends_exactly_where_an_uninterrupted_run_ends(tmp_path):
+    data, val = Windows(128, 2), Windows(32, 3)
+    cfg = _cfg(epochs=3, augment=True)
+    straight = train(cfg, data, val, tmp_path / "a")
+
+    def kill(metrics):
+        if metrics["epoch"] == 1:
+            raise KeyboardInterrupt  # killed after the first epoch's checkpoint
+
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, data, val, tmp_path / "b", on_epoch=kill)
+    resumed = train(cfg, data, val, tmp_path / "b")
+    assert [h["val_loss"] for h in resumed.history] == [h["val_loss"] for h in straight.history]
+    for a, b in zip(
+        straight.model.state_dict().values(), resumed.model.state_dict().values(), strict=True
+    ):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
+def test_non_finite_inputs_fail_loudly(tmp_path):
+    with pytest.raises(TrainingDiverged, match="epoch 1 step"):
+        train(_cfg(), Windows(64, 4, nan=True), Windows(16, 5), tmp_path / "ck")
+
+
+def test_early_stopping(tmp_path):
+    res = train(
+        _cfg(epochs=50, patience=2, lr=1e-9), Windows(64, 6), Windows(32, 7), tmp_path / "ck"
+    )
+    assert res.stopped_early and res.epochs_run < 50
