@@ -1,0 +1,115 @@
+"""The outage evaluation protocol (docs/metrics.md).
+
+Every test trajectory is tiled into consecutive windows of ``horizon`` seconds (30 and 60;
+a partial window at the end is skipped). In each, GNSS is taken away: the estimate starts
+from the GNSS speed at the window start and the model rolls out recursively in chunks of
+its training length, each chunk's reference velocity ``V_r`` being the model's own
+estimate at the chunk start (paper, section 4.3), every second clamped to ``[0, 70]`` m/s.
+
+Metrics per horizon, against a reference speed (``gnss`` as the paper does, and ``truth``
+where the source has ground truth):
+
+* ``vel_mae_<h>s``, ``vel_p80_<h>s``: mean and 80th percentile of ``|v_hat - v|`` over all
+  seconds of all windows;
+* ``dist_mae_<h>s``, ``dist_p80_<h>s``: the same for ``|sum v_hat - sum v|`` (metres, 1 s
+  steps) at each window's end.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from model.dataset import Shards
+
+HORIZONS = (30, 60)
+MAX_SPEED = 70.0
+
+# A rollout model: (features (B, T, 39), v_r (B, 1)) -> dv (B, T)
+Predictor = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+@dataclass(frozen=True)
+class Windows:
+    """Outage windows of one horizon: inputs, start speed and references per second."""
+
+    features: np.ndarray  # (N, H, 39)
+    v0: np.ndarray  # (N,) GNSS speed at the window start
+    gnss: np.ndarray  # (N, H) GNSS speed at the end of each second (NaN: unlabeled)
+    truth: np.ndarray  # (N, H) ground truth at the end of each second (NaN: unknown)
+
+
+def outage_windows(shards: Shards, trajectories: list[str], horizon: int) -> Windows:
+    feats, v0, gnss, truth = [], [], [], []
+    for tid in trajectories:
+        s = shards.get(tid)
+        labels = np.asarray(s["labels"])
+        n = labels.shape[0] - 1  # seconds with a speed at their end
+        for start in range(0, n - horizon + 1, horizon):
+            if not np.isfinite(labels[start, 0]):
+                continue  # no GNSS at the start: nothing to start from
+            feats.append(np.asarray(s["features"][start : start + horizon]))
+            v0.append(labels[start, 0])
+            gnss.append(labels[start + 1 : start + horizon + 1, 0])
+            truth.append(labels[start + 1 : start + horizon + 1, 2])
+    if not feats:
+        empty = np.zeros((0, horizon))
+        return Windows(np.zeros((0, horizon, 39), np.float32), np.zeros(0), empty, empty)
+    return Windows(np.stack(feats), np.asarray(v0), np.stack(gnss), np.stack(truth))
+
+
+def rollout(predict: Predictor, w: Windows, chunk: int, clamp: bool = True) -> np.ndarray:
+    """Estimated speed ``(N, H)`` at the end of every second, GNSS withheld."""
+    n, h = w.v0.shape[0], w.features.shape[1]
+    v = torch.as_tensor(w.v0, dtype=torch.float32).reshape(n, 1)
+    feats = torch.as_tensor(w.features, dtype=torch.float32)
+    out = torch.empty(n, h)
+    with torch.no_grad():
+        for c0 in range(0, h, chunk):
+            dv = predict(feats[:, c0 : c0 + chunk], v)
+            for k in range(dv.shape[1]):  # per second, so that the clamp acts at once
+                v = v + dv[:, k : k + 1]
+                if clamp:
+                    v = v.clamp(0.0, MAX_SPEED)
+                out[:, c0 + k] = v[:, 0]
+    return out.numpy()
+
+
+def metrics(v_hat: np.ndarray, ref: np.ndarray, horizon: int) -> dict[str, float]:
+    """Velocity and distance errors; windows with any unknown reference second are left
+    out (their distance cannot be compared)."""
+    ok = np.isfinite(ref).all(axis=1)
+    if not ok.any():
+        return {}
+    err = np.abs(v_hat[ok] - ref[ok])
+    dist = np.abs(v_hat[ok].sum(axis=1) - ref[ok].sum(axis=1))
+    return {
+        f"vel_mae_{horizon}s": float(err.mean()),
+        f"vel_p80_{horizon}s": float(np.percentile(err, 80)),
+        f"dist_mae_{horizon}s": float(dist.mean()),
+        f"dist_p80_{horizon}s": float(np.percentile(dist, 80)),
+        f"windows_{horizon}s": float(ok.sum()),
+    }
+
+
+def evaluate(
+    predict: Predictor, shards: Shards, trajectories: list[str], chunk: int, clamp: bool = True
+) -> dict[str, dict[str, float]]:
+    """``{"gnss": {...}, "truth": {...}}`` over both horizons."""
+    out: dict[str, dict[str, float]] = {"gnss": {}, "truth": {}}
+    for h in HORIZONS:
+        w = outage_windows(shards, trajectories, h)
+        if not len(w.v0):
+            continue
+        v_hat = rollout(predict, w, chunk, clamp)
+        out["gnss"].update(metrics(v_hat, w.gnss, h))
+        out["truth"].update(metrics(v_hat, w.truth, h))
+    return out
+
+
+def dvse_predictor(model: torch.nn.Module) -> Predictor:
+    model.eval()
+    return lambda features, v_r: model(features, v_r)["dv"]

@@ -1,0 +1,83 @@
+"""The outage protocol on shards whose answer is known in closed form."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from model.dataset import Shards, shard_dir
+from model.evaluate import HORIZONS, evaluate, metrics, outage_windows, rollout
+
+
+def _shard(root, tid, speed, truth=None, motion=None):
+    n = len(speed)
+    d = shard_dir(root, tid)
+    d.mkdir(parents=True)
+    features = np.zeros((n, 39), np.float32)
+    motion = speed if motion is None else motion  # the car's speed (the IMU never drops)
+    features[:-1, 37] = np.diff(motion)  # the oracle's side channel: true dv of each second
+    labels = np.stack([speed, np.isfinite(speed), speed if truth is None else truth], -1)
+    np.save(d / "raw.npy", np.zeros((n, 2, 6), np.float32))
+    np.save(d / "features.npy", features)
+    np.save(d / "labels.npy", labels.astype(np.float32))
+    (d / "meta.json").write_text(json.dumps({"n_seconds": n}))
+
+
+def oracle(bias=0.0):
+    return lambda f, v_r: f[..., 37] + bias
+
+
+@pytest.fixture
+def shards(tmp_path):
+    t = np.arange(200)
+    _shard(tmp_path, "a", 15 + 5 * np.sin(t / 20))
+    speed = 10 + 0.1 * t
+    gnss = speed.copy()
+    gnss[100] = np.nan  # a dropout: windows needing it as reference are skipped
+    _shard(tmp_path, "b", gnss, truth=speed + 0.5, motion=speed)
+    return Shards(tmp_path)
+
+
+def test_perfect_model_scores_zero_against_gnss(shards):
+    res = evaluate(oracle(), shards, ["a", "b"], chunk=10)
+    for h in HORIZONS:
+        assert res["gnss"][f"vel_mae_{h}s"] == pytest.approx(0, abs=1e-4)
+        assert res["gnss"][f"dist_mae_{h}s"] == pytest.approx(0, abs=1e-3)
+    # trajectory b's truth is 0.5 m/s above its GNSS speed: the truth errors say so
+    w = outage_windows(shards, ["b"], 30)
+    truth = metrics(rollout(oracle(), w, 10), w.truth, 30)
+    assert truth["vel_mae_30s"] == pytest.approx(0.5, abs=1e-4)
+    assert truth["dist_mae_30s"] == pytest.approx(15.0, abs=1e-2)
+
+
+def test_a_biased_model_drifts_as_integration_says(shards):
+    b = 0.2
+    w = outage_windows(shards, ["a"], 30)
+    m = metrics(rollout(oracle(b), w, 10), w.gnss, 30)
+    # error after second k is b (k + 1): mean b * 15.5, distance b * (1 + ... + 30)
+    assert m["vel_mae_30s"] == pytest.approx(b * 15.5, rel=1e-4)
+    assert m["dist_mae_30s"] == pytest.approx(b * 465, rel=1e-4)
+    assert m["windows_30s"] == 6  # 199 seconds: 6 whole windows, the partial one skipped
+
+
+def test_windows_skip_unknown_references_and_start_from_gnss(shards):
+    w = outage_windows(shards, ["b"], 30)
+    assert w.v0[0] == pytest.approx(10.0)
+    m = metrics(rollout(oracle(), w, 10), w.gnss, 30)
+    assert m["windows_30s"] == len(w.v0) - 1  # the window holding the dropout
+
+
+def test_rollout_feeds_back_its_own_estimate_and_clamps(shards):
+    w = outage_windows(shards, ["a"], 30)
+    seen = []
+
+    def spy(f, v_r):
+        seen.append(v_r.clone())
+        return torch.full(f.shape[:2], -5.0)
+
+    v = rollout(spy, w, chunk=10)
+    assert (v >= 0).all() and v[:, -1].max() == 0  # clamped at 0, never negative
+    torch.testing.assert_close(seen[1][:, 0], torch.as_tensor(v[:, 9]))  # V_r = own estimate
+    unclamped = rollout(lambda f, v_r: torch.full(f.shape[:2], -5.0), w, 10, clamp=False)
+    assert unclamped.min() < -100
