@@ -475,6 +475,155 @@ def dataset_build(state: State, rate: int, quiet: bool) -> None:
     )
 
 
+# ------------------------------------------------------------------------------ train
+def _train_config(config_file: Path | None, overrides: tuple[str, ...], **flags):
+    """TrainConfig from a TOML/JSON file, then ``key.sub=value`` overrides, then flags."""
+    import tomllib
+
+    from pydantic import ValidationError
+
+    from model.train import TrainConfig
+
+    data: dict = {}
+    if config_file is not None:
+        text = config_file.read_text()
+        try:
+            data = json.loads(text) if config_file.suffix == ".json" else tomllib.loads(text)
+        except (ValueError, tomllib.TOMLDecodeError) as exc:
+            raise DvseError(f"{config_file}: not valid TOML/JSON ({exc})") from None
+    for item in overrides:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise click.BadParameter(f"{item!r}: expected KEY=VALUE", param_hint="--set")
+        node = data
+        *parents, leaf = key.split(".")
+        for part in parents:
+            node = node.setdefault(part, {})
+        try:
+            node[leaf] = json.loads(value)
+        except ValueError:
+            node[leaf] = value
+    data.update({k: v for k, v in flags.items() if v is not None})
+    try:
+        return TrainConfig(**data)
+    except ValidationError as exc:
+        problems = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
+        raise DvseError(f"invalid training config: {problems}") from None
+
+
+@cli.command(context_settings=CONTEXT)
+@click.option(
+    "--model",
+    "model_name",
+    type=click.Choice(["dvse"]),
+    default="dvse",
+    show_default=True,
+    help="Model to train (baselines join in a later issue).",
+)
+@click.option(
+    "--config",
+    "config_file",
+    type=click.Path(path_type=Path, dir_okay=False, exists=True),
+    default=None,
+    help="TrainConfig as TOML or JSON.",
+)
+@click.option(
+    "--set",
+    "overrides",
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Override a config field, e.g. --set model.use_mtn=false --set lr=3e-4.",
+)
+@click.option("--epochs", type=click.IntRange(min=1), default=None)
+@click.option("--seed", type=click.IntRange(min=0), default=None, help="Training seed.")
+@click.option(
+    "--split-seed",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Seed of the trajectory split (ignored with --digest).",
+)
+@click.option("--digest", default=None, help="Train on this stored split instead.")
+@click.option("-q", "--quiet", is_flag=True, help="No per-epoch lines.")
+@click.pass_obj
+def train(
+    state: State, model_name, config_file, overrides, epochs, seed, split_seed, digest, quiet
+) -> None:
+    """Train DVSE on the lake's trajectory split; the run lands in <workdir>/runs/."""
+    from flows.tracking import tracked_train
+
+    cfg = _train_config(config_file, overrides, epochs=epochs, seed=seed)
+
+    def show(m: dict) -> None:
+        if not quiet:
+            click.echo(
+                f"epoch {m['epoch']:3d}  train_loss {m['train_loss']:.4f}  "
+                f"val_loss {m['val_loss']:.4f}  val_vel_mae_window "
+                f"{m['val_vel_mae_window']:.3f} m/s  lr {m['lr']:.2e}"
+            )
+
+    run_dir = tracked_train(state.settings(), cfg, split_seed, digest, on_epoch=show)
+    click.echo(f"run {run_dir.name}: {run_dir} (logged to MLflow)")
+
+
+@cli.command(context_settings=CONTEXT)
+@click.option(
+    "--run",
+    "run",
+    default="latest",
+    show_default=True,
+    help="'latest' or a run id (or a unique prefix).",
+)
+@click.option(
+    "--data",
+    "selection",
+    default="test",
+    show_default=True,
+    help="'test' (the run's test split) or 'format=NAME', e.g. format=kitti.",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print the results as JSON.")
+@click.pass_obj
+def evaluate(state: State, run: str, selection: str, as_json: bool) -> None:
+    """Outage protocol (docs/metrics.md): 30 s and 60 s without GNSS, against GNSS and truth.
+
+    Results go to the lake's results table: `dvse query "SELECT * FROM results"`.
+    """
+    from flows.tracking import tracked_evaluate
+    from model.experiment import resolve_run
+
+    settings = state.settings()
+    run_dir = resolve_run(settings.workspace.ensure().runs, run)
+    results = tracked_evaluate(settings, run_dir, selection)
+    if as_json:
+        click.echo(json.dumps({"run": run_dir.name, "data": selection, **results}, indent=2))
+        return
+    _print_results(run_dir.name, selection, results)
+
+
+def _print_results(run: str, selection: str, results: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    refs = [r for r, ms in results.items() if ms]
+    table = Table(title=f"run {run}, data {selection}", title_justify="left")
+    table.add_column("metric")
+    for ref in refs:
+        table.add_column(f"vs {ref}", justify="right")
+    for h in (30, 60):
+        for m, unit in (
+            ("vel_mae", "m/s"),
+            ("vel_p80", "m/s"),
+            ("dist_mae", "m"),
+            ("dist_p80", "m"),
+            ("windows", ""),
+        ):
+            key = f"{m}_{h}s"
+            table.add_row(
+                f"{key} {unit}".strip(), *(f"{results[r].get(key, float('nan')):.2f}" for r in refs)
+            )
+    Console().print(table)
+
+
 # ------------------------------------------------------------------------------ query
 @cli.command(context_settings=CONTEXT)
 @click.argument("sql")

@@ -118,6 +118,17 @@ SCHEMAS: dict[str, pa.Schema] = {
             ("split", s),
         ]
     ),
+    "results": pa.schema(
+        [
+            ("run_id", s),
+            ("model", s),
+            ("selection", s),
+            ("dataset_digest", s),
+            ("reference", s),
+            ("metric", s),
+            ("value", pa.float64()),
+        ]
+    ),
 }
 DATA_TABLES = ("trajectories", "imu", "gnss")
 # Dictionary-encode the repetitive string columns only: trying it on float columns costs time.
@@ -204,6 +215,18 @@ class Lake:
             )
             with atomic.file(path) as tmp:
                 pq.write_table(t, tmp, compression="zstd", use_dictionary=True)
+        return path
+
+    def write_results(self, run_id: str, selection: str, columns: dict) -> Path:
+        """One evaluation's long-form results (replaces an earlier one of the same run and
+        data selection)."""
+        import hashlib
+
+        key = hashlib.sha256(f"{run_id}:{selection}".encode()).hexdigest()[:16]
+        path = self.root / "results" / f"run={run_id}" / f"{key}.parquet"
+        t = pa.table(columns, schema=SCHEMAS["results"])
+        with atomic.file(path) as tmp:
+            pq.write_table(t, tmp)
         return path
 
     def read_upload(self, path: Path) -> pa.Table:

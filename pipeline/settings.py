@@ -166,6 +166,10 @@ class Workspace:
         return self.root / "quarantine"
 
     @property
+    def runs(self) -> Path:
+        return self.root / "runs"
+
+    @property
     def datasets(self) -> Path:
         return self.root / "datasets"
 
@@ -191,6 +195,7 @@ class Workspace:
             "lake": self.lake,
             "quarantine": self.quarantine,
             "datasets": self.datasets,
+            "runs": self.runs,
             "mlartifacts": self.mlartifacts,
             "prefect": self.prefect_home,
         }

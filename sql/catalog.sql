@@ -36,3 +36,9 @@ CREATE OR REPLACE VIEW splits AS
 SELECT *
 FROM read_parquet('{lake}/splits/**/*.parquet', union_by_name = true,
                   hive_partitioning = false);
+
+-- Evaluation results in long form: one row per (run, data selection, reference, metric).
+CREATE OR REPLACE VIEW results AS
+SELECT *
+FROM read_parquet('{lake}/results/**/*.parquet', union_by_name = true,
+                  hive_partitioning = false);

@@ -76,3 +76,42 @@ def test_splits_dataset_and_named_stats_query(tmp_path, capsys, monkeypatch):
     assert "--param digest=" in capsys.readouterr().err
     assert main(["query", "SELECT count(*) AS n FROM windows(10)", "--format", "csv"]) == 0
     assert int(capsys.readouterr().out.splitlines()[1]) == sum(split["windows"].values())
+
+
+def test_train_and_evaluate_log_to_mlflow_and_the_lake(tmp_path, capsys, monkeypatch):
+    import mlflow
+
+    monkeypatch.setenv("DVSE_WORKDIR", str(tmp_path / "ws"))
+    assert main(["simulate", "--drivers", "3", "--hours", "0.1", "-q", "--json"]) == 0
+    assert main(["ingest", "-q", "--json"]) == 0
+    capsys.readouterr()
+    small = [
+        "--set",
+        "model.noise.gru_hidden=[8, 8]",
+        "--set",
+        "model.mtn.channels=8",
+        "--set",
+        "batch_size=64",
+    ]
+    assert main(["train", "--epochs", "2", *small]) == 0
+    out = capsys.readouterr().out
+    assert "epoch   2" in out and "logged to MLflow" in out
+    assert main(["evaluate", "--run", "latest", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["gnss"]["windows_30s"] >= 1 and res["gnss"]["vel_mae_30s"] >= 0
+    assert (
+        main(["query", "SELECT count(DISTINCT reference) AS n FROM results", "--format", "csv"])
+        == 0
+    )
+    assert capsys.readouterr().out.splitlines()[1] == "2"
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'ws' / 'mlflow.db'}")
+    (run,) = mlflow.search_runs(experiment_names=["training"], output_format="list")
+    assert (
+        run.data.params["model.use_mtn"] == "True" and len(run.data.params["dataset_digest"]) == 64
+    )
+    assert "val_loss" in run.data.metrics and "gnss_vel_mae_60s" in run.data.metrics
+    assert run.data.tags["git_commit"]
+    history = mlflow.MlflowClient().get_metric_history(run.info.run_id, "val_loss")
+    assert [m.step for m in history] == [1, 2]
+    assert main(["train", "--set", "lr=-1"]) == 1
+    assert "invalid training config: lr" in capsys.readouterr().err

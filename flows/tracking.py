@@ -1,0 +1,153 @@
+"""MLflow wiring: runs of ``model.experiment`` logged to the tracking store of the settings.
+
+The embedded default is ``sqlite:///<workdir>/mlflow.db`` with artifacts under
+``<workdir>/mlartifacts``; the tracking URI is set when a command runs, never at import.
+Each training run records the full config (params), the git commit, the dataset digest,
+per-epoch metrics with stable names (``train_loss``, ``val_loss``,
+``val_vel_mae_window``), and its artifacts; each evaluation adds ``<reference>_<metric>``
+metrics (``gnss_vel_mae_60s`` ...) and a Markdown results table.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+from collections.abc import Callable
+from pathlib import Path
+
+TRAINING = "training"
+for _key, _value in (("DO_NOT_TRACK", "true"), ("MLFLOW_DISABLE_TELEMETRY", "true")):
+    os.environ.setdefault(_key, _value)
+
+
+def _mlflow(settings):
+    import mlflow
+
+    mlflow.set_tracking_uri(settings.resolved_mlflow_uri)
+    return mlflow
+
+
+def _experiment(mlflow, settings, name: str) -> str:
+    found = mlflow.get_experiment_by_name(name)
+    if found is not None:
+        return found.experiment_id
+    location = None
+    if settings.mlflow_tracking_uri is None:  # embedded: artifacts in the workspace
+        location = settings.workspace.mlartifacts.resolve().as_uri()
+    return mlflow.create_experiment(name, artifact_location=location)
+
+
+def _flatten(d: dict, prefix: str = "") -> dict[str, str]:
+    out: dict[str, str] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = json.dumps(v) if isinstance(v, list | tuple) else str(v)
+    return out
+
+
+def git_commit() -> str:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).resolve().parents[1],
+            timeout=5,
+            check=False,
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return "unknown"
+    return out.stdout.strip() or "unknown"
+
+
+def tracked_train(
+    settings,
+    cfg,
+    split_seed: int,
+    digest: str | None,
+    on_epoch: Callable[[dict], None] | None = None,
+) -> Path:
+    from model.experiment import RATE, new_run_id, train_run
+    from pipeline.lake import Lake
+
+    mlflow = _mlflow(settings)
+    ws = settings.workspace.ensure()
+    lake = Lake(ws.lake).init()
+    run_id = new_run_id()
+    with mlflow.start_run(
+        experiment_id=_experiment(mlflow, settings, TRAINING), run_name=run_id
+    ) as active:
+        mlflow.log_params(_flatten(cfg.model_dump(mode="json")))
+        mlflow.set_tags({"git_commit": git_commit(), "model": "dvse", "dvse_run": run_id})
+
+        def log(metrics: dict) -> None:
+            mlflow.log_metrics(
+                {k: float(v) for k, v in metrics.items() if k != "epoch"},
+                step=int(metrics["epoch"]),
+            )
+            if on_epoch:
+                on_epoch(metrics)
+
+        run_dir = train_run(
+            lake,
+            ws.datasets / f"rate{RATE}",
+            ws.runs,
+            cfg,
+            split_seed,
+            digest,
+            on_epoch=log,
+            run_id=run_id,
+        )
+        meta = json.loads((run_dir / "config.json").read_text())
+        mlflow.log_params(
+            {
+                "dataset_digest": meta["dataset_digest"],
+                "n_train_windows": meta["n_train"],
+                "n_val_windows": meta["n_val"],
+            }
+        )
+        mlflow.log_artifact(str(run_dir / "config.json"))
+        mlflow.log_artifact(str(run_dir / "history.json"))
+        mlflow.log_artifact(str(run_dir / "checkpoints" / "best.pt"), "model")
+        (run_dir / "mlflow.json").write_text(json.dumps({"run_id": active.info.run_id}))
+    return run_dir
+
+
+def results_markdown(run: str, selection: str, results: dict) -> str:
+    refs = [r for r, ms in results.items() if ms]
+    lines = [
+        f"### run {run}, data {selection}",
+        "",
+        "| metric | " + " | ".join(f"vs {r}" for r in refs) + " |",
+        "|---|" + "---|" * len(refs),
+    ]
+    keys = sorted({k for r in refs for k in results[r]})
+    for k in keys:
+        lines.append(
+            f"| {k} | " + " | ".join(f"{results[r].get(k, float('nan')):.3f}" for r in refs) + " |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def tracked_evaluate(settings, run_dir: Path, selection: str) -> dict:
+    from model.experiment import RATE, evaluate_run
+    from pipeline.lake import Lake
+
+    ws = settings.workspace.ensure()
+    results = evaluate_run(Lake(ws.lake).init(), ws.datasets / f"rate{RATE}", run_dir, selection)
+    link = run_dir / "mlflow.json"
+    if link.exists():
+        mlflow = _mlflow(settings)
+        with mlflow.start_run(run_id=json.loads(link.read_text())["run_id"]):
+            tag = "" if selection == "test" else selection.replace("=", "_") + "_"
+            mlflow.log_metrics(
+                {f"{tag}{ref}_{k}": v for ref, ms in results.items() for k, v in ms.items()}
+            )
+            mlflow.log_text(
+                results_markdown(run_dir.name, selection, results),
+                f"results/{selection.replace('=', '-')}.md",
+            )
+    return results

@@ -1,0 +1,166 @@
+"""Runs: train a model on a split of the lake, evaluate it, keep everything in one folder.
+
+    <workdir>/runs/<run_id>/config.json     the full TrainConfig, split digest, data
+                           /checkpoints/    last.pt (resumable), best.pt (EMA weights)
+                           /history.json    per-epoch metrics
+                           /results.json    the evaluation of the test selection
+
+The lake's ``results`` table receives every evaluation in long form, for analysts.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from model.dataset import Shards, build
+from model.evaluate import dvse_predictor, evaluate
+from model.networks import DVSE
+from model.train import TrainConfig, train
+from model.windows import WindowDataset
+from pipeline import atomic
+from pipeline.errors import DvseError
+from pipeline.lake import Lake
+from pipeline.splits import assign, write
+
+RATE = 50
+WINDOW_S = 10
+
+
+@dataclass(frozen=True)
+class RunPaths:
+    root: Path
+
+    @property
+    def config(self) -> Path:
+        return self.root / "config.json"
+
+    @property
+    def checkpoints(self) -> Path:
+        return self.root / "checkpoints"
+
+    @property
+    def history(self) -> Path:
+        return self.root / "history.json"
+
+
+def new_run_id() -> str:
+    return f"{dt.datetime.now(dt.UTC):%Y%m%d-%H%M%S}-{uuid.uuid4().hex[:6]}"
+
+
+def resolve_run(runs_dir: Path, run: str) -> Path:
+    """``latest`` or a run id (or a unique prefix of one) to its folder."""
+    done = sorted(p for p in runs_dir.glob("*") if (p / "checkpoints" / "best.pt").exists())
+    if not done:
+        raise DvseError(f"no trained run in {runs_dir} (run `dvse train` first)")
+    if run == "latest":
+        return done[-1]
+    match = [p for p in done if p.name.startswith(run)]
+    if len(match) != 1:
+        raise DvseError(f"run {run!r}: {len(match)} runs match in {runs_dir} (expected one)")
+    return match[0]
+
+
+def train_run(
+    lake: Lake,
+    shards_root: Path,
+    runs_dir: Path,
+    cfg: TrainConfig,
+    split_seed: int = 0,
+    digest: str | None = None,
+    on_epoch: Callable[[dict], None] | None = None,
+    run_id: str | None = None,
+) -> Path:
+    """Split (if no digest is given), build features, train; returns the run folder."""
+    if digest is None:
+        digest = write(lake, assign(lake, "trajectory", split_seed, WINDOW_S))
+    build(lake, shards_root, RATE)
+    try:
+        train_ds = WindowDataset.from_lake(lake, shards_root, digest, "train")
+        val_ds = WindowDataset.from_lake(lake, shards_root, digest, "val")
+    except LookupError as exc:
+        raise DvseError(f"split {digest[:16]}: {exc} (simulate or ingest more data)") from None
+    paths = RunPaths(runs_dir / (run_id or new_run_id()))
+    paths.root.mkdir(parents=True, exist_ok=True)
+    atomic.write_bytes(
+        paths.config,
+        json.dumps(
+            {
+                "model": "dvse",
+                "train": cfg.model_dump(mode="json"),
+                "dataset_digest": digest,
+                "rate": RATE,
+                "window_s": WINDOW_S,
+                "n_train": len(train_ds),
+                "n_val": len(val_ds),
+            },
+            indent=2,
+        ).encode(),
+    )
+    result = train(cfg, train_ds, val_ds, paths.checkpoints, on_epoch=on_epoch)
+    atomic.write_bytes(paths.history, json.dumps(result.history, indent=2).encode())
+    return paths.root
+
+
+def load_model(run_dir: Path) -> tuple[DVSE, dict]:
+    meta = json.loads((run_dir / "config.json").read_text())
+    cfg = TrainConfig(**meta["train"])
+    model = DVSE(cfg.model)
+    state = torch.load(run_dir / "checkpoints" / "best.pt", map_location="cpu", weights_only=False)
+    model.load_state_dict(state["model"])
+    return model.eval(), meta
+
+
+def selected_trajectories(lake: Lake, digest: str, selection: str) -> list[str]:
+    """``test``: the split's test trajectories; ``format=NAME``: every trajectory of a
+    source format (e.g. ``format=kitti``)."""
+    con = lake.connect()
+    if selection == "test":
+        sql = "SELECT DISTINCT trajectory_id FROM splits WHERE digest = $d AND split = 'test'"
+        rows = con.sql(sql, params={"d": digest}).fetchall()
+    elif selection.startswith("format="):
+        rows = con.sql(
+            "SELECT trajectory_id FROM trajectories WHERE source_format = $f",
+            params={"f": selection.split("=", 1)[1]},
+        ).fetchall()
+    else:
+        raise DvseError(f"data selection {selection!r}: expected 'test' or 'format=NAME'")
+    return sorted(r[0] for r in rows)
+
+
+def evaluate_run(
+    lake: Lake, shards_root: Path, run_dir: Path, selection: str = "test"
+) -> dict[str, dict[str, float]]:
+    model, meta = load_model(run_dir)
+    trajectories = selected_trajectories(lake, meta["dataset_digest"], selection)
+    if not trajectories:
+        raise DvseError(f"data selection {selection!r}: no trajectory")
+    build(lake, shards_root, meta["rate"])
+    results = evaluate(
+        dvse_predictor(model), Shards(shards_root), trajectories, chunk=meta["window_s"]
+    )
+    rows = [(ref, m, v) for ref, ms in results.items() for m, v in sorted(ms.items())]
+    lake.write_results(
+        run_dir.name,
+        selection,
+        {
+            "run_id": [run_dir.name] * len(rows),
+            "model": [meta["model"]] * len(rows),
+            "selection": [selection] * len(rows),
+            "dataset_digest": [meta["dataset_digest"]] * len(rows),
+            "reference": [r for r, _, _ in rows],
+            "metric": [m for _, m, _ in rows],
+            "value": [v for _, _, v in rows],
+        },
+    )
+    atomic.write_bytes(
+        run_dir / f"results-{selection.replace('=', '-')}.json",
+        json.dumps(results, indent=2).encode(),
+    )
+    return results
