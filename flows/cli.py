@@ -600,6 +600,32 @@ def evaluate(state: State, run: str, selection: str, as_json: bool) -> None:
     _print_results(run_dir.name, selection, results)
 
 
+@cli.command("export", context_settings=CONTEXT)
+@click.option(
+    "--run",
+    "run",
+    default="latest",
+    show_default=True,
+    help="'latest' or a run id (or a unique prefix).",
+)
+@click.pass_obj
+def export_cmd(state: State, run: str) -> None:
+    """Export a run to ONNX (per-second inputs in, dv and v out; see model/export.py),
+    checked against PyTorch with ONNX Runtime."""
+    from flows.tracking import tracked_export
+    from model.experiment import resolve_run
+
+    settings = state.settings()
+    run_dir = resolve_run(settings.workspace.ensure().runs, run)
+    r = tracked_export(settings, run_dir)
+    real = "n/a" if r["max_abs_diff_real"] is None else f"{r['max_abs_diff_real']:.1e}"
+    click.echo(
+        f"{r['path']}: {r['parameters']} parameters, {r['file_bytes'] / 1e3:.0f} kB, "
+        f"max |onnx - torch| {r['max_abs_diff_random']:.1e} (random), {real} (real), "
+        f"{r['latency_ms_per_window']:.2f} ms per 10 s window (ONNX Runtime, 1 thread)"
+    )
+
+
 def _print_results(run: str, selection: str, results: dict) -> None:
     from rich.console import Console
     from rich.table import Table
@@ -722,17 +748,27 @@ def query(state: State, sql: str, fmt: str, limit: int, params: tuple[str, ...])
     help="Driving hours per driver.",
 )
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option(
+    "--epochs",
+    type=click.IntRange(min=1),
+    default=5,
+    show_default=True,
+    help="DVSE training epochs (the demo's model is not meant to be good).",
+)
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 @click.pass_obj
-def demo(state: State, drivers: int, hours: float, seed: int, quiet: bool) -> None:
+def demo(state: State, drivers: int, hours: float, seed: int, epochs: int, quiet: bool) -> None:
     """Run the whole platform once on the embedded default (local files only).
 
     Stage 1: simulate a small fleet (all three upload formats) into the workspace inbox.
     Stage 2: ingest the inbox into the lake and show what landed.
     Stage 3: assign the trajectory split and build the per-second training inputs.
-    Later stages (train, evaluate, flows) join as they are built.
+    Stage 4: train DVSE briefly (logged to MLflow), evaluate it with the outage protocol,
+    export it to ONNX. Later stages (baselines, flows) join as they are built.
     """
+    from flows.tracking import tracked_evaluate, tracked_export, tracked_train
     from model.dataset import build
+    from model.train import TrainConfig
     from pipeline.lake import Lake
     from pipeline.splits import assign, write
 
@@ -763,11 +799,29 @@ def demo(state: State, drivers: int, hours: float, seed: int, quiet: bool) -> No
         f"dataset: {built.built} trajectories built, {built.skipped} already there "
         f"({ws.datasets / 'rate50'})"
     )
+    cfg = TrainConfig(epochs=epochs, batch_size=128, seed=seed)
+    run_dir = tracked_train(
+        settings,
+        cfg,
+        seed,
+        digest,
+        on_epoch=None
+        if quiet
+        else (lambda m: click.echo(f"train: epoch {m['epoch']} val_loss {m['val_loss']:.3f}")),
+    )
+    click.echo(f"run {run_dir.name} ({epochs} epochs: a demo, not a trained model)")
+    _print_results(run_dir.name, "test", tracked_evaluate(settings, run_dir, "test"))
+    r = tracked_export(settings, run_dir)
     click.echo(
-        "demo: stages 1-3 done (simulate, ingest, dataset). Training and evaluation "
-        "are not built yet."
+        f"onnx: {r['path']} ({r['parameters']} parameters, max |onnx - torch| "
+        f"{r['max_abs_diff_random']:.1e})"
+    )
+    click.echo(
+        "demo: stages 1-4 done (simulate, ingest, dataset, train/evaluate/export). "
+        "Baselines and flows are not built yet."
     )
     click.echo(f"try: dvse query stats_split_hours --param digest={digest[:16]}")
+    click.echo(f"     mlflow ui --backend-store-uri {settings.resolved_mlflow_uri}")
 
 
 # ------------------------------------------------------------------------------- main

@@ -22,7 +22,11 @@ for _key, _value in (("DO_NOT_TRACK", "true"), ("MLFLOW_DISABLE_TELEMETRY", "tru
 
 
 def _mlflow(settings):
+    import logging
+
     import mlflow
+
+    logging.getLogger("mlflow").setLevel(logging.WARNING)  # no schema-migration chatter
 
     mlflow.set_tracking_uri(settings.resolved_mlflow_uri)
     return mlflow
@@ -151,3 +155,39 @@ def tracked_evaluate(settings, run_dir: Path, selection: str) -> dict:
                 f"results/{selection.replace('=', '-')}.md",
             )
     return results
+
+
+def tracked_export(settings, run_dir: Path) -> dict:
+    """ONNX export of a run, checked on random inputs and on 30 s of its test data."""
+    import numpy as np
+
+    from model.dataset import Shards
+    from model.experiment import RATE, load_model, selected_trajectories
+    from model.export import export, report_dict
+    from pipeline.lake import Lake
+
+    ws = settings.workspace.ensure()
+    model, meta = load_model(run_dir)
+    lake = Lake(ws.lake).init()
+    real = v_r = None
+    tids = selected_trajectories(lake, meta["dataset_digest"], "test")
+    if tids:
+        s = Shards(ws.datasets / f"rate{RATE}").get(tids[0])
+        n = min(30, s["features"].shape[0])
+        real = np.asarray(s["features"][:n])[None]
+        v_r = np.nan_to_num(np.asarray(s["labels"][:1, 0]), nan=0.0).reshape(1, 1)
+    report = report_dict(export(model, run_dir / "model.onnx", real, v_r))
+    (run_dir / "export.json").write_text(json.dumps(report, indent=2))
+    link = run_dir / "mlflow.json"
+    if link.exists():
+        mlflow = _mlflow(settings)
+        with mlflow.start_run(run_id=json.loads(link.read_text())["run_id"]):
+            mlflow.log_artifact(str(run_dir / "model.onnx"), "onnx")
+            mlflow.log_metrics(
+                {
+                    f"onnx_{k}": float(v)
+                    for k, v in report.items()
+                    if isinstance(v, int | float) and v is not None
+                }
+            )
+    return report

@@ -14,7 +14,8 @@ ranked AS (
     FROM trajectory
 ),
 test_trajectory AS (
-    SELECT trajectory_id FROM ranked WHERE r <= round(0.2 * n)
+    SELECT trajectory_id FROM ranked
+    WHERE r <= greatest(round(0.2 * n), CASE WHEN n > 1 THEN 1 ELSE 0 END)  -- at least one
 ),
 rest AS (
     SELECT

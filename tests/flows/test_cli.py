@@ -107,10 +107,12 @@ def test_console_script_runs_demo(tmp_path):
         check=False,
     )
     assert res.returncode == 0, res.stderr
-    assert "Simulated fleet" in res.stdout and "Ingestion: 2 ingested" in res.stdout
+    assert "Simulated fleet" in res.stdout
+    assert re.search(r"Ingestion: [1-9]\d* ingested, 0 duplicate, 0 quarantined", res.stdout)
     hours = float(re.search(r"lake: ([\d.]+) h of trajectories", res.stdout).group(1))
     assert hours > 0.02
-    assert "stages 1-3 done" in res.stdout and "split: trajectory" in res.stdout
+    assert "stages 1-4 done" in res.stdout and "split: trajectory" in res.stdout
+    assert "vel_mae_30s" in res.stdout and "onnx:" in res.stdout
     assert re.search(r"dataset: [1-9]\d* trajectories built", res.stdout)
     for sub in ("inbox", "lake", "quarantine", "datasets", "mlartifacts", "prefect"):
         assert (tmp_path / "ws" / sub).is_dir()

@@ -113,5 +113,8 @@ def test_train_and_evaluate_log_to_mlflow_and_the_lake(tmp_path, capsys, monkeyp
     assert run.data.tags["git_commit"]
     history = mlflow.MlflowClient().get_metric_history(run.info.run_id, "val_loss")
     assert [m.step for m in history] == [1, 2]
+    assert main(["export", "--run", "latest"]) == 0
+    assert "max |onnx - torch|" in capsys.readouterr().out
+    assert "onnx_max_abs_diff_random" in mlflow.get_run(run.info.run_id).data.metrics
     assert main(["train", "--set", "lr=-1"]) == 1
     assert "invalid training config: lr" in capsys.readouterr().err
