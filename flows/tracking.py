@@ -150,10 +150,13 @@ def tracked_evaluate(settings, run_dir: Path, selection: str) -> dict:
             mlflow.log_metrics(
                 {f"{tag}{ref}_{k}": v for ref, ms in results.items() for k, v in ms.items()}
             )
+            name = selection.replace("=", "-")
             mlflow.log_text(
-                results_markdown(run_dir.name, selection, results),
-                f"results/{selection.replace('=', '-')}.md",
+                results_markdown(run_dir.name, selection, results), f"results/{name}.md"
             )
+            plots = run_dir / "plots" / name
+            if plots.is_dir():
+                mlflow.log_artifacts(str(plots), f"plots/{name}")
     return results
 
 

@@ -96,17 +96,33 @@ def metrics(v_hat: np.ndarray, ref: np.ndarray, horizon: int) -> dict[str, float
 
 
 def evaluate(
-    predict: Predictor, shards: Shards, trajectories: list[str], chunk: int, clamp: bool = True
+    predict: Predictor,
+    shards: Shards,
+    trajectories: list[str],
+    chunk: int,
+    clamp: bool = True,
+    plots_dir=None,
 ) -> dict[str, dict[str, float]]:
-    """``{"gnss": {...}, "truth": {...}}`` over both horizons."""
+    """``{"gnss": {...}, "truth": {...}}`` over both horizons; with ``plots_dir``, also
+    speed traces (worst and median window) and error CDFs as PNG files there."""
+    from model import plots
+
     out: dict[str, dict[str, float]] = {"gnss": {}, "truth": {}}
+    errors: dict[str, dict[int, np.ndarray]] = {"gnss": {}, "truth": {}}
     for h in HORIZONS:
         w = outage_windows(shards, trajectories, h)
         if not len(w.v0):
             continue
         v_hat = rollout(predict, w, chunk, clamp)
-        out["gnss"].update(metrics(v_hat, w.gnss, h))
-        out["truth"].update(metrics(v_hat, w.truth, h))
+        for ref, values in (("gnss", w.gnss), ("truth", w.truth)):
+            out[ref].update(metrics(v_hat, values, h))
+            ok = np.isfinite(values).all(axis=1)
+            if plots_dir is not None and ok.any():
+                errors[ref][h] = np.abs(v_hat[ok] - values[ok]).ravel()
+                plots.speed_traces(v_hat, values, h, ref, plots_dir / f"traces_{ref}_{h}s.png")
+    if plots_dir is not None:
+        for ref, errs in errors.items():
+            plots.error_cdfs(errs, ref, plots_dir / f"error_cdf_{ref}.png")
     return out
 
 

@@ -142,8 +142,14 @@ def evaluate_run(
     if not trajectories:
         raise DvseError(f"data selection {selection!r}: no trajectory")
     build(lake, shards_root, meta["rate"])
+    plots_dir = run_dir / "plots" / selection.replace("=", "-")
+    plots_dir.mkdir(parents=True, exist_ok=True)
     results = evaluate(
-        dvse_predictor(model), Shards(shards_root), trajectories, chunk=meta["window_s"]
+        dvse_predictor(model),
+        Shards(shards_root),
+        trajectories,
+        chunk=meta["window_s"],
+        plots_dir=plots_dir,
     )
     rows = [(ref, m, v) for ref, ms in results.items() for m, v in sorted(ms.items())]
     lake.write_results(

@@ -81,3 +81,20 @@ def test_rollout_feeds_back_its_own_estimate_and_clamps(shards):
     torch.testing.assert_close(seen[1][:, 0], torch.as_tensor(v[:, 9]))  # V_r = own estimate
     unclamped = rollout(lambda f, v_r: torch.full(f.shape[:2], -5.0), w, 10, clamp=False)
     assert unclamped.min() < -100
+
+
+def test_plots_are_written_for_both_references(shards, tmp_path):
+    out = tmp_path / "plots"
+    out.mkdir()
+    evaluate(oracle(0.1), shards, ["a", "b"], chunk=10, plots_dir=out)
+    names = sorted(p.name for p in out.iterdir())
+    assert names == [
+        "error_cdf_gnss.png",
+        "error_cdf_truth.png",
+        "traces_gnss_30s.png",
+        "traces_gnss_60s.png",
+        "traces_truth_30s.png",
+        "traces_truth_60s.png",
+    ]
+    assert all(p.stat().st_size > 5000 for p in out.iterdir())
+    assert (out / "traces_gnss_30s.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
