@@ -581,9 +581,26 @@ def train(
     show_default=True,
     help="'test' (the run's test split) or 'format=NAME', e.g. format=kitti.",
 )
+@click.option(
+    "--placement",
+    type=click.Choice(["as-recorded", "random"]),
+    default="as-recorded",
+    show_default=True,
+    help="random: a seeded random phone pose and phone-grade noise per trajectory "
+    "(tests placement robustness on vehicle-frame sources such as KITTI).",
+)
+@click.option(
+    "--seed",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Seed of --placement random.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print the results as JSON.")
 @click.pass_obj
-def evaluate(state: State, run: str, selection: str, as_json: bool) -> None:
+def evaluate(
+    state: State, run: str, selection: str, placement: str, seed: int, as_json: bool
+) -> None:
     """Outage protocol (docs/metrics.md): 30 s and 60 s without GNSS, against GNSS and truth.
 
     Results go to the lake's results table: `dvse query "SELECT * FROM results"`.
@@ -593,7 +610,10 @@ def evaluate(state: State, run: str, selection: str, as_json: bool) -> None:
 
     settings = state.settings()
     run_dir = resolve_run(settings.workspace.ensure().runs, run)
-    results = tracked_evaluate(settings, run_dir, selection)
+    placement_seed = seed if placement == "random" else None
+    results = tracked_evaluate(settings, run_dir, selection, placement_seed)
+    if placement_seed is not None:
+        selection = f"{selection};placement=random:{placement_seed}"
     if as_json:
         click.echo(json.dumps({"run": run_dir.name, "data": selection, **results}, indent=2))
         return

@@ -136,21 +136,27 @@ def results_markdown(run: str, selection: str, results: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def tracked_evaluate(settings, run_dir: Path, selection: str) -> dict:
-    from model.experiment import RATE, evaluate_run
+def tracked_evaluate(
+    settings, run_dir: Path, selection: str, placement_seed: int | None = None
+) -> dict:
+    from model.experiment import RATE, evaluate_run, selection_slug
     from pipeline.lake import Lake
 
     ws = settings.workspace.ensure()
-    results = evaluate_run(Lake(ws.lake).init(), ws.datasets / f"rate{RATE}", run_dir, selection)
+    results = evaluate_run(
+        Lake(ws.lake).init(), ws.datasets / f"rate{RATE}", run_dir, selection, placement_seed
+    )
+    if placement_seed is not None:
+        selection = f"{selection};placement=random:{placement_seed}"
     link = run_dir / "mlflow.json"
     if link.exists():
         mlflow = _mlflow(settings)
         with mlflow.start_run(run_id=json.loads(link.read_text())["run_id"]):
-            tag = "" if selection == "test" else selection.replace("=", "_") + "_"
+            tag = "" if selection == "test" else selection_slug(selection) + "_"
             mlflow.log_metrics(
                 {f"{tag}{ref}_{k}": v for ref, ms in results.items() for k, v in ms.items()}
             )
-            name = selection.replace("=", "-")
+            name = selection_slug(selection)
             mlflow.log_text(
                 results_markdown(run_dir.name, selection, results), f"results/{name}.md"
             )

@@ -42,16 +42,24 @@ class Windows:
     truth: np.ndarray  # (N, H) ground truth at the end of each second (NaN: unknown)
 
 
-def outage_windows(shards: Shards, trajectories: list[str], horizon: int) -> Windows:
+def outage_windows(shards: Shards, trajectories: list[str], horizon: int, perturb=None) -> Windows:
+    """Windows of ``horizon`` seconds; ``perturb(tid, raw, rate)`` (model.perturb) makes
+    the raw samples a phone's before the per-second inputs are recomputed."""
+    from model.features import per_second
+
     feats, v0, gnss, truth = [], [], [], []
     for tid in trajectories:
         s = shards.get(tid)
         labels = np.asarray(s["labels"])
+        features = s["features"]
+        if perturb is not None:
+            raw = np.asarray(s["raw"], dtype=np.float64)
+            features = per_second(perturb(tid, raw, raw.shape[1]))
         n = labels.shape[0] - 1  # seconds with a speed at their end
         for start in range(0, n - horizon + 1, horizon):
             if not np.isfinite(labels[start, 0]):
                 continue  # no GNSS at the start: nothing to start from
-            feats.append(np.asarray(s["features"][start : start + horizon]))
+            feats.append(np.asarray(features[start : start + horizon]))
             v0.append(labels[start, 0])
             gnss.append(labels[start + 1 : start + horizon + 1, 0])
             truth.append(labels[start + 1 : start + horizon + 1, 2])
@@ -102,6 +110,7 @@ def evaluate(
     chunk: int,
     clamp: bool = True,
     plots_dir=None,
+    perturb=None,
 ) -> dict[str, dict[str, float]]:
     """``{"gnss": {...}, "truth": {...}}`` over both horizons; with ``plots_dir``, also
     speed traces (worst and median window) and error CDFs as PNG files there."""
@@ -110,7 +119,7 @@ def evaluate(
     out: dict[str, dict[str, float]] = {"gnss": {}, "truth": {}}
     errors: dict[str, dict[int, np.ndarray]] = {"gnss": {}, "truth": {}}
     for h in HORIZONS:
-        w = outage_windows(shards, trajectories, h)
+        w = outage_windows(shards, trajectories, h, perturb)
         if not len(w.v0):
             continue
         v_hat = rollout(predict, w, chunk, clamp)

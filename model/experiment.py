@@ -134,15 +134,29 @@ def selected_trajectories(lake: Lake, digest: str, selection: str) -> list[str]:
     return sorted(r[0] for r in rows)
 
 
+def selection_slug(selection: str) -> str:
+    return selection.replace("=", "-").replace(";", "_").replace(":", "-")
+
+
 def evaluate_run(
-    lake: Lake, shards_root: Path, run_dir: Path, selection: str = "test"
+    lake: Lake,
+    shards_root: Path,
+    run_dir: Path,
+    selection: str = "test",
+    placement_seed: int | None = None,
 ) -> dict[str, dict[str, float]]:
+    """Evaluate on ``selection``; with ``placement_seed`` every trajectory first gets a
+    seeded random phone pose and phone-grade noise (model.perturb)."""
+    from model.perturb import random_placement
+
     model, meta = load_model(run_dir)
-    trajectories = selected_trajectories(lake, meta["dataset_digest"], selection)
+    if placement_seed is not None:
+        selection = f"{selection};placement=random:{placement_seed}"
+    trajectories = selected_trajectories(lake, meta["dataset_digest"], selection.split(";")[0])
     if not trajectories:
         raise DvseError(f"data selection {selection!r}: no trajectory")
     build(lake, shards_root, meta["rate"])
-    plots_dir = run_dir / "plots" / selection.replace("=", "-")
+    plots_dir = run_dir / "plots" / selection_slug(selection)
     plots_dir.mkdir(parents=True, exist_ok=True)
     results = evaluate(
         dvse_predictor(model),
@@ -150,6 +164,7 @@ def evaluate_run(
         trajectories,
         chunk=meta["window_s"],
         plots_dir=plots_dir,
+        perturb=None if placement_seed is None else random_placement(placement_seed),
     )
     rows = [(ref, m, v) for ref, ms in results.items() for m, v in sorted(ms.items())]
     lake.write_results(
@@ -166,7 +181,7 @@ def evaluate_run(
         },
     )
     atomic.write_bytes(
-        run_dir / f"results-{selection.replace('=', '-')}.json",
+        run_dir / f"results-{selection_slug(selection)}.json",
         json.dumps(results, indent=2).encode(),
     )
     return results

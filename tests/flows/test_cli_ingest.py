@@ -104,6 +104,7 @@ def test_train_and_evaluate_log_to_mlflow_and_the_lake(tmp_path, capsys, monkeyp
         == 0
     )
     assert capsys.readouterr().out.splitlines()[1] == "2"
+    capsys.readouterr()
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'ws' / 'mlflow.db'}")
     (run,) = mlflow.search_runs(experiment_names=["training"], output_format="list")
     assert (
@@ -113,6 +114,9 @@ def test_train_and_evaluate_log_to_mlflow_and_the_lake(tmp_path, capsys, monkeyp
     assert run.data.tags["git_commit"]
     history = mlflow.MlflowClient().get_metric_history(run.info.run_id, "val_loss")
     assert [m.step for m in history] == [1, 2]
+    assert main(["evaluate", "--placement", "random", "--seed", "3", "--json"]) == 0
+    moved = json.loads(capsys.readouterr().out)
+    assert moved["data"] == "test;placement=random:3" and moved["gnss"] != res["gnss"]
     assert main(["export", "--run", "latest"]) == 0
     assert "max |onnx - torch|" in capsys.readouterr().out
     assert "onnx_max_abs_diff_random" in mlflow.get_run(run.info.run_id).data.metrics

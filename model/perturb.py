@@ -1,0 +1,40 @@
+"""Evaluation-time phone placement: a seeded random pose and phone-grade sensor errors.
+
+A vehicle-frame source (KITTI's OXTS is bolted to the car) says nothing about placement
+robustness. ``random_placement(seed)`` turns each trajectory into a phone ride: one pose
+uniform on SO(3) per trajectory (the phone sits somewhere and stays), a zero-g offset up to
+±60 mg and a zero-rate offset up to ±1 °/s per trajectory, and white noise of 150 µg/√Hz
+and 0.005 °/s/√Hz, all drawn from ``(seed, trajectory)``: the same seed gives the same
+perturbation.
+"""
+
+from __future__ import annotations
+
+import zlib
+from collections.abc import Callable
+
+import numpy as np
+
+from pipeline import rotations as rot
+
+G = 9.80665
+Perturb = Callable[[str, np.ndarray, int], np.ndarray]
+
+
+def random_placement(seed: int) -> Perturb:
+    def perturb(trajectory_id: str, raw: np.ndarray, rate: int) -> np.ndarray:
+        """``raw`` (n, rate, 6) seconds of one trajectory, as a phone would record them."""
+        rng = np.random.default_rng([seed, zlib.crc32(trajectory_id.encode())])
+        R_p_v = rot.random_rotation(rng).T  # vehicle (or sensor) frame to the phone frame
+        acc_offset = rng.uniform(-1, 1, 3) * 0.060 * G
+        gyro_bias = np.deg2rad(rng.uniform(-1, 1, 3))
+        acc_sigma = 150e-6 * G * np.sqrt(rate / 2)
+        gyro_sigma = np.deg2rad(0.005) * np.sqrt(rate / 2)
+        out = np.empty_like(raw, dtype=np.float64)
+        out[..., :3] = raw[..., :3] @ R_p_v.T + acc_offset
+        out[..., 3:] = raw[..., 3:] @ R_p_v.T + gyro_bias
+        out[..., :3] += rng.normal(0, acc_sigma, raw[..., :3].shape)
+        out[..., 3:] += rng.normal(0, gyro_sigma, raw[..., 3:].shape)
+        return out
+
+    return perturb
