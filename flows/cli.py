@@ -650,11 +650,13 @@ def _print_results(run: str, selection: str, results: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    refs = [r for r, ms in results.items() if ms]
+    from model.evaluate import result_columns
+
+    cols = result_columns(results)
     table = Table(title=f"run {run}, data {selection}", title_justify="left")
     table.add_column("metric")
-    for ref in refs:
-        table.add_column(f"vs {ref}", justify="right")
+    for label, _, _ in cols:
+        table.add_column(label, justify="right")
     for h in (30, 60):
         for m, unit in (
             ("vel_mae", "m/s"),
@@ -665,7 +667,7 @@ def _print_results(run: str, selection: str, results: dict) -> None:
         ):
             key = f"{m}_{h}s"
             table.add_row(
-                f"{key} {unit}".strip(), *(f"{results[r].get(key, float('nan')):.2f}" for r in refs)
+                f"{key} {unit}".strip(), *(f"{ms.get(key, float('nan')):.2f}" for _, _, ms in cols)
             )
     Console().print(table)
 

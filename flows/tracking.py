@@ -121,17 +121,18 @@ def tracked_train(
 
 
 def results_markdown(run: str, selection: str, results: dict) -> str:
-    refs = [r for r, ms in results.items() if ms]
+    from model.evaluate import result_columns
+
+    cols = result_columns(results)
     lines = [
         f"### run {run}, data {selection}",
         "",
-        "| metric | " + " | ".join(f"vs {r}" for r in refs) + " |",
-        "|---|" + "---|" * len(refs),
+        "| metric | " + " | ".join(label for label, _, _ in cols) + " |",
+        "|---|" + "---|" * len(cols),
     ]
-    keys = sorted({k for r in refs for k in results[r]})
-    for k in keys:
+    for k in sorted({k for _, _, ms in cols for k in ms}):
         lines.append(
-            f"| {k} | " + " | ".join(f"{results[r].get(k, float('nan')):.3f}" for r in refs) + " |"
+            f"| {k} | " + " | ".join(f"{ms.get(k, float('nan')):.3f}" for _, _, ms in cols) + " |"
         )
     return "\n".join(lines) + "\n"
 
@@ -139,6 +140,7 @@ def results_markdown(run: str, selection: str, results: dict) -> str:
 def tracked_evaluate(
     settings, run_dir: Path, selection: str, placement_seed: int | None = None
 ) -> dict:
+    from model.evaluate import result_columns
     from model.experiment import RATE, evaluate_run, selection_slug
     from pipeline.lake import Lake
 
@@ -154,7 +156,11 @@ def tracked_evaluate(
         with mlflow.start_run(run_id=json.loads(link.read_text())["run_id"]):
             tag = "" if selection == "test" else selection_slug(selection) + "_"
             mlflow.log_metrics(
-                {f"{tag}{ref}_{k}": v for ref, ms in results.items() for k, v in ms.items()}
+                {
+                    f"{tag}{prefix}_{k}": v
+                    for _, prefix, ms in result_columns(results)
+                    for k, v in ms.items()
+                }
             )
             name = selection_slug(selection)
             mlflow.log_text(

@@ -4,7 +4,8 @@
 
     <datasets>/seconds/<trajectory_id>/raw.npy       float32 (n_seconds, rate, 6) resampled IMU
                                       /features.npy  float32 (n_seconds, 39) model.features
-                                      /labels.npy    float32 (n_seconds, 3) speed, labeled, truth
+                                      /labels.npy    float32 (n_seconds, 6) speed, labeled, truth,
+                                                     truth pose (qx, qy, qz)
                                       /meta.json     rate, n_seconds, feature names
 
 one upload at a time (memory stays bounded by the largest upload) and each shard by an
@@ -28,6 +29,7 @@ from pipeline import atomic
 from pipeline.lake import Lake
 
 SHARD_VERSION = 1
+LABELS = ["speed_mps", "labeled", "truth_speed_mps", "truth_qx", "truth_qy", "truth_qz"]
 
 
 @dataclass
@@ -56,7 +58,7 @@ def _write_shard(root: Path, tid: str, raw: np.ndarray, labels: np.ndarray, rate
                     "rate": rate,
                     "n_seconds": int(raw.shape[0]),
                     "features": FEATURES,
-                    "labels": ["speed_mps", "labeled", "truth_speed_mps"],
+                    "labels": LABELS,
                 }
             )
         )
@@ -107,11 +109,12 @@ def _sensor(imu, tid: str, sensor: str, n: int, rate: int) -> np.ndarray:
 
 def _labels(gnss, tid: str, n: int) -> np.ndarray:
     sub = gnss.filter(pc.equal(gnss.column("trajectory_id"), tid))
-    out = np.full((n, 3), np.nan, dtype=np.float32)
+    out = np.full((n, len(LABELS)), np.nan, dtype=np.float32)
     sec = sub.column("sec").to_numpy()
     out[sec, 0] = sub.column("speed_mps").to_numpy(zero_copy_only=False)
     out[sec, 1] = sub.column("labeled").to_numpy(zero_copy_only=False)
-    out[sec, 2] = sub.column("truth_speed_mps").to_numpy(zero_copy_only=False)
+    for i, name in enumerate(LABELS[2:], start=2):
+        out[sec, i] = sub.column(name).to_numpy(zero_copy_only=False)
     return out
 
 

@@ -40,6 +40,7 @@ class Windows:
     v0: np.ndarray  # (N,) GNSS speed at the window start
     gnss: np.ndarray  # (N, H) GNSS speed at the end of each second (NaN: unlabeled)
     truth: np.ndarray  # (N, H) ground truth at the end of each second (NaN: unknown)
+    pose: np.ndarray  # (N, H, 3) true phone pose per second, quaternion (x, y, z), w >= 0
 
 
 def outage_windows(shards: Shards, trajectories: list[str], horizon: int, perturb=None) -> Windows:
@@ -47,7 +48,7 @@ def outage_windows(shards: Shards, trajectories: list[str], horizon: int, pertur
     the raw samples a phone's before the per-second inputs are recomputed."""
     from model.features import per_second
 
-    feats, v0, gnss, truth = [], [], [], []
+    feats, v0, gnss, truth, pose = [], [], [], [], []
     for tid in trajectories:
         s = shards.get(tid)
         labels = np.asarray(s["labels"])
@@ -63,10 +64,18 @@ def outage_windows(shards: Shards, trajectories: list[str], horizon: int, pertur
             v0.append(labels[start, 0])
             gnss.append(labels[start + 1 : start + horizon + 1, 0])
             truth.append(labels[start + 1 : start + horizon + 1, 2])
+            q = labels[start : start + horizon, 3:6]
+            pose.append(np.full_like(q, np.nan) if perturb is not None else q)
     if not feats:
         empty = np.zeros((0, horizon))
-        return Windows(np.zeros((0, horizon, 39), np.float32), np.zeros(0), empty, empty)
-    return Windows(np.stack(feats), np.asarray(v0), np.stack(gnss), np.stack(truth))
+        return Windows(
+            np.zeros((0, horizon, 39), np.float32),
+            np.zeros(0),
+            empty,
+            empty,
+            np.zeros((0, horizon, 3)),
+        )
+    return Windows(np.stack(feats), np.asarray(v0), np.stack(gnss), np.stack(truth), np.stack(pose))
 
 
 def rollout(predict: Predictor, w: Windows, chunk: int, clamp: bool = True) -> np.ndarray:
@@ -135,6 +144,62 @@ def evaluate(
     return out
 
 
+def true_pose_integration(w: Windows, clamp: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """The reference of plain integration after the *true* phone-to-vehicle rotation:
+    ``dv_k = (R_v_p I_k) . [0, 1, 0]``, no noise model, gravity leaks (grade, body pitch)
+    left in. Returns the speeds ``(M, H)`` and which windows had a known pose ``(N,)``."""
+    from pipeline.rotations import quat_to_matrix
+
+    known = (
+        np.isfinite(w.pose).all(axis=(1, 2))
+        if w.pose.shape[-1] == 3
+        else np.zeros(len(w.v0), dtype=bool)
+    )
+    q_vec = w.pose[known]
+    q_w = np.sqrt(np.clip(1.0 - (q_vec**2).sum(-1, keepdims=True), 0.0, 1.0))
+    R = quat_to_matrix(np.concatenate([q_w, q_vec], axis=-1))  # (M, H, 3, 3)
+    dv = np.einsum("mhj,mhj->mh", R[..., 1, :], w.features[known][..., 36:39])
+    v = w.v0[known].astype(np.float64).copy()
+    out = np.empty(dv.shape)
+    for k in range(dv.shape[1]):
+        v = v + dv[:, k]
+        if clamp:
+            v = np.clip(v, 0.0, MAX_SPEED)
+        out[:, k] = v
+    return out, known
+
+
+def evaluate_reference(
+    shards: Shards, trajectories: list[str], clamp: bool = True
+) -> dict[str, dict[str, float]]:
+    """:func:`true_pose_integration` scored like a model, where the pose is known."""
+    out: dict[str, dict[str, float]] = {"gnss": {}, "truth": {}}
+    for h in HORIZONS:
+        w = outage_windows(shards, trajectories, h)
+        if not len(w.v0):
+            continue
+        v_hat, known = true_pose_integration(w, clamp)
+        if known.any():
+            out["gnss"].update(metrics(v_hat, w.gnss[known], h))
+            out["truth"].update(metrics(v_hat, w.truth[known], h))
+    return out
+
+
 def dvse_predictor(model: torch.nn.Module) -> Predictor:
     model.eval()
     return lambda features, v_r: model(features, v_r)["dv"]
+
+
+REFERENCE_KEY = "reference_true_pose"
+
+
+def result_columns(results: dict) -> list[tuple[str, str, dict[str, float]]]:
+    """``(column label, metric prefix, metrics)`` for the model and, when present, the
+    true-pose integration reference, each against GNSS and truth (non-empty only)."""
+    cols = [
+        (f"model vs {ref}", ref, ms) for ref, ms in results.items() if ref != REFERENCE_KEY and ms
+    ]
+    for ref, ms in results.get(REFERENCE_KEY, {}).items():
+        if ms:
+            cols.append((f"true pose vs {ref}", f"true_pose_{ref}", ms))
+    return cols

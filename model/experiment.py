@@ -20,7 +20,7 @@ from pathlib import Path
 import torch
 
 from model.dataset import Shards, build
-from model.evaluate import dvse_predictor, evaluate
+from model.evaluate import REFERENCE_KEY, dvse_predictor, evaluate, evaluate_reference
 from model.networks import DVSE
 from model.train import TrainConfig, train
 from model.windows import WindowDataset
@@ -166,18 +166,28 @@ def evaluate_run(
         plots_dir=plots_dir,
         perturb=None if placement_seed is None else random_placement(placement_seed),
     )
-    rows = [(ref, m, v) for ref, ms in results.items() for m, v in sorted(ms.items())]
+    rows = [
+        (meta["model"], ref, m, v) for ref, ms in results.items() for m, v in sorted(ms.items())
+    ]
+    if placement_seed is None:  # the reference needs the true pose
+        reference = evaluate_reference(Shards(shards_root), trajectories)
+        results[REFERENCE_KEY] = reference
+        rows += [
+            ("true_pose_integration", ref, m, v)
+            for ref, ms in reference.items()
+            for m, v in sorted(ms.items())
+        ]
     lake.write_results(
         run_dir.name,
         selection,
         {
             "run_id": [run_dir.name] * len(rows),
-            "model": [meta["model"]] * len(rows),
+            "model": [r[0] for r in rows],
             "selection": [selection] * len(rows),
             "dataset_digest": [meta["dataset_digest"]] * len(rows),
-            "reference": [r for r, _, _ in rows],
-            "metric": [m for _, m, _ in rows],
-            "value": [v for _, _, v in rows],
+            "reference": [r[1] for r in rows],
+            "metric": [r[2] for r in rows],
+            "value": [r[3] for r in rows],
         },
     )
     atomic.write_bytes(

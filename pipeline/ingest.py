@@ -92,14 +92,19 @@ def _day(rec: Recording) -> str:
     return dt.datetime.fromtimestamp(rec.start_utc_ms / 1000, tz=dt.UTC).strftime("%Y-%m-%d")
 
 
-def _truth_sidecar(path: Path) -> Stream | None:
+def _truth_sidecar(path: Path) -> tuple[Stream, Stream] | None:
+    """The simulator's evaluation-only truth: forward speed and phone pose (vector part of
+    the unit quaternion ``R_v_p`` with ``w >= 0``)."""
     sidecar = side_file(path, ".truth.parquet")
     if not sidecar.is_file():
         return None
-    t = pq.read_table(sidecar, columns=["t_ns", "speed_mps"])
+    t = pq.read_table(sidecar, columns=["t_ns", "speed_mps", "q_w", "q_x", "q_y", "q_z"])
+    t_ns = t.column("t_ns").to_numpy()
     speed = t.column("speed_mps").to_numpy().astype(np.float64)
     z = np.zeros_like(speed)
-    return Stream(t.column("t_ns").to_numpy(), np.stack([speed, z, z], axis=-1))
+    q = np.stack([t.column(c).to_numpy().astype(np.float64) for c in ("q_x", "q_y", "q_z")], -1)
+    q *= np.where(t.column("q_w").to_numpy() < 0, -1.0, 1.0)[:, None]
+    return Stream(t_ns, np.stack([speed, z, z], axis=-1)), Stream(t_ns, q)
 
 
 SENSORS = ("acc", "gyro", "mag")
@@ -200,9 +205,20 @@ def _tables(rec: Recording, h: str, day: str, secret: bytes, cfg: SegmentConfig)
             "horizontal_accuracy_m",
             "fix_offset_ms",
             "truth_speed_mps",
+            "truth_qx",
+            "truth_qy",
+            "truth_qz",
         ],
     )
-    for k in ("speed_mps", "speed_accuracy_mps", "horizontal_accuracy_m", "truth_speed_mps"):
+    for k in (
+        "speed_mps",
+        "speed_accuracy_mps",
+        "horizontal_accuracy_m",
+        "truth_speed_mps",
+        "truth_qx",
+        "truth_qy",
+        "truth_qz",
+    ):
         gnss[k] = np.asarray(gnss[k], dtype=np.float32)
     return {"trajectories": traj, "imu": imu, "gnss": gnss}, pieces
 
@@ -317,7 +333,9 @@ def ingest_path(
             finally:
                 up.close()
             if rec.truth_speed is None:
-                rec.truth_speed = _truth_sidecar(path)
+                truth = _truth_sidecar(path)
+                if truth is not None:
+                    rec.truth_speed, rec.truth_pose = truth
             rec = validate(rec, limits)
             day = _day(rec)
             tables, pieces = _tables(rec, h, day, secret, cfg)

@@ -95,6 +95,9 @@ SCHEMAS: dict[str, pa.Schema] = {
             ("horizontal_accuracy_m", f32),
             ("fix_offset_ms", i32),
             ("truth_speed_mps", f32),
+            ("truth_qx", f32),  # true phone pose R_v_p at the epoch (quaternion, w >= 0)
+            ("truth_qy", f32),
+            ("truth_qz", f32),
         ]
     ),
     "quarantine": pa.schema(

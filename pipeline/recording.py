@@ -86,6 +86,7 @@ class Recording:
     gnss: Fixes
     mag: Stream | None = None  # µT
     truth_speed: Stream | None = None  # ground-truth forward speed in xyz[:, 0], if known
+    truth_pose: Stream | None = None  # true R_v_p as quaternion (x, y, z), w >= 0 implied
     frame: str = "phone"
     driver_id: str | None = None  # raw identifiers: pseudonymised before the lake
     device_id: str | None = None

@@ -195,4 +195,12 @@ def labels(rec: Recording, piece: Piece) -> dict[str, np.ndarray]:
         out["truth_speed_mps"] = np.where(inside, np.interp(epochs, ts.t_ns, ts.xyz[:, 0]), np.nan)
     else:
         out["truth_speed_mps"] = np.full(k.size, np.nan)
+    for axis in "xyz":
+        out[f"truth_q{axis}"] = np.full(k.size, np.nan)
+    if rec.truth_pose is not None and len(rec.truth_pose):
+        tp = rec.truth_pose  # the pose is piecewise constant: the sample nearest the epoch
+        j = np.clip(np.searchsorted(tp.t_ns, epochs), 0, len(tp) - 1)
+        inside = (epochs >= tp.t_ns[0]) & (epochs <= tp.t_ns[-1])
+        for i, axis in enumerate("xyz"):
+            out[f"truth_q{axis}"] = np.where(inside, tp.xyz[j, i], np.nan)
     return out

@@ -98,6 +98,8 @@ def validate(rec: Recording, limits: Limits | None = None) -> Recording:
     rec.gnss = _gate_gnss(rec.gnss, rec, limits)
     if rec.truth_speed is not None:
         rec.truth_speed = _order(rec.truth_speed, "truth", rec)
+    if rec.truth_pose is not None:
+        rec.truth_pose = _order(rec.truth_pose, "truth pose", rec)
     return rec
 
 

@@ -88,6 +88,7 @@ def read(up: Upload) -> Recording:
         gyro=Stream(t_ns, gyro),
         gnss=Fixes(t_ns[first], horiz[first], nan, nan),
         truth_speed=Stream(t_ns, np.stack([v[:, VF], np.zeros(len(v)), np.zeros(len(v))], -1)),
+        truth_pose=Stream(t_ns, np.zeros((len(v), 3))),  # the sensor is the vehicle frame
         frame="vehicle",
         start_utc_ms=int(t_ns[0] // 1_000_000),
         public_benchmark=True,

@@ -98,3 +98,35 @@ def test_plots_are_written_for_both_references(shards, tmp_path):
     ]
     assert all(p.stat().st_size > 5000 for p in out.iterdir())
     assert (out / "traces_gnss_30s.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_true_pose_integration_reference_is_exact_for_exact_inputs(tmp_path):
+    from model.evaluate import evaluate_reference
+    from pipeline import rotations as rot
+
+    t = np.arange(130)
+    speed = 12 + 4 * np.sin(t / 15)
+    R = rot.euler_xyz_to_matrix(0.4, -1.1, 2.0)  # R_v_p
+    q = rot.matrix_to_quat(R)
+    d = shard_dir(tmp_path, "p")
+    d.mkdir(parents=True)
+    features = np.zeros((130, 39), np.float32)
+    # the phone measures the vehicle's forward speed change through its pose
+    features[:-1, 36:39] = np.stack([np.zeros(129), np.diff(speed), np.zeros(129)], -1) @ R
+    labels = np.zeros((130, 6), np.float32)
+    labels[:, 0], labels[:, 1], labels[:, 2] = speed, 1, speed
+    labels[:, 3:6] = q[1:]
+    for name, arr in (
+        ("raw", np.zeros((130, 2, 6), np.float32)),
+        ("features", features),
+        ("labels", labels),
+    ):
+        np.save(d / f"{name}.npy", arr)
+    (d / "meta.json").write_text("{}")
+    ref = evaluate_reference(Shards(tmp_path), ["p"])
+    assert ref["gnss"]["vel_mae_30s"] < 1e-4 and ref["truth"]["dist_mae_60s"] < 1e-2
+    # with the wrong pose (identity) the same inputs drift
+    labels[:, 3:6] = 0
+    np.save(d / "labels.npy", labels)
+    wrong = evaluate_reference(Shards(tmp_path), ["p"])
+    assert wrong["gnss"]["vel_mae_30s"] > 0.1
