@@ -114,7 +114,8 @@ def _labels(gnss, tid: str, n: int) -> np.ndarray:
     out[sec, 0] = sub.column("speed_mps").to_numpy(zero_copy_only=False)
     out[sec, 1] = sub.column("labeled").to_numpy(zero_copy_only=False)
     for i, name in enumerate(LABELS[2:], start=2):
-        out[sec, i] = sub.column(name).to_numpy(zero_copy_only=False)
+        if name in sub.column_names:  # lakes written before a column existed lack it
+            out[sec, i] = sub.column(name).to_numpy(zero_copy_only=False)
     return out
 
 

@@ -52,6 +52,7 @@ def make_lake(
             "horizontal_accuracy_m": np.full(n_sec, 3.0, np.float32),
             "fix_offset_ms": np.zeros(n_sec, np.int32),
             "truth_speed_mps": np.full(n_sec, np.nan, np.float32),
+            **{f"truth_q{a}": np.full(n_sec, np.nan, np.float32) for a in "xyz"},
         }
         manifest = {
             "upload_hash": h,
