@@ -120,6 +120,27 @@ def tracked_train(
     return run_dir
 
 
+def _logged_run(mlflow, run_dir: Path):
+    """The MLflow run a run folder was logged to, resumed; ``None`` (with a warning) when
+    the folder has none or the tracking store does not know it (a copied run folder)."""
+    import sys
+
+    link = run_dir / "mlflow.json"
+    if not link.exists():
+        return None
+    run_id = json.loads(link.read_text())["run_id"]
+    try:
+        mlflow.get_run(run_id)
+    except mlflow.exceptions.MlflowException:
+        print(
+            f"dvse: warning: MLflow run {run_id} of {run_dir.name} is not in "
+            f"{mlflow.get_tracking_uri()}; not logging there",
+            file=sys.stderr,
+        )
+        return None
+    return mlflow.start_run(run_id=run_id)
+
+
 def results_markdown(run: str, selection: str, results: dict) -> str:
     from model.evaluate import result_columns
 
@@ -150,10 +171,10 @@ def tracked_evaluate(
     )
     if placement_seed is not None:
         selection = f"{selection};placement=random:{placement_seed}"
-    link = run_dir / "mlflow.json"
-    if link.exists():
-        mlflow = _mlflow(settings)
-        with mlflow.start_run(run_id=json.loads(link.read_text())["run_id"]):
+    mlflow = _mlflow(settings)
+    logged = _logged_run(mlflow, run_dir)
+    if logged is not None:
+        with logged:
             tag = "" if selection == "test" else selection_slug(selection) + "_"
             mlflow.log_metrics(
                 {
@@ -193,10 +214,10 @@ def tracked_export(settings, run_dir: Path) -> dict:
         v_r = np.nan_to_num(np.asarray(s["labels"][:1, 0]), nan=0.0).reshape(1, 1)
     report = report_dict(export(model, run_dir / "model.onnx", real, v_r))
     (run_dir / "export.json").write_text(json.dumps(report, indent=2))
-    link = run_dir / "mlflow.json"
-    if link.exists():
-        mlflow = _mlflow(settings)
-        with mlflow.start_run(run_id=json.loads(link.read_text())["run_id"]):
+    mlflow = _mlflow(settings)
+    logged = _logged_run(mlflow, run_dir)
+    if logged is not None:
+        with logged:
             mlflow.log_artifact(str(run_dir / "model.onnx"), "onnx")
             mlflow.log_metrics(
                 {
