@@ -186,11 +186,11 @@ class Lake:
             fcntl.flock(fd, fcntl.LOCK_UN)
             os.close(fd)
 
-    def _write(self, table: str, day: str, upload_hash: str, columns: dict) -> Path:
+    def _write_file(self, path: Path, table: str, columns: dict) -> Path:
+        """Columns to one Parquet file of ``table``'s schema, atomically, the lake's way."""
         t = pa.table(columns, schema=SCHEMAS[table]).replace_schema_metadata(
             {"dvse.schema_version": str(SCHEMA_VERSION)}
         )
-        path = self.path(table, day, upload_hash)
         with atomic.file(path) as tmp:
             pq.write_table(
                 t,
@@ -201,6 +201,9 @@ class Lake:
                 use_dictionary=DICTIONARY[table],
             )
         return path
+
+    def _write(self, table: str, day: str, upload_hash: str, columns: dict) -> Path:
+        return self._write_file(self.path(table, day, upload_hash), table, columns)
 
     def commit(self, upload_hash: str, day: str, manifest: dict, tables: dict[str, dict]) -> None:
         """Write the upload's data files, then its manifest row (the commit point)."""
@@ -213,11 +216,7 @@ class Lake:
         """A split, named by its digest: writing the same split again changes nothing."""
         path = self.root / "splits" / f"kind={kind}" / f"{digest}.parquet"
         if not path.exists():
-            t = pa.table(columns, schema=SCHEMAS["splits"]).replace_schema_metadata(
-                {"dvse.schema_version": str(SCHEMA_VERSION)}
-            )
-            with atomic.file(path) as tmp:
-                pq.write_table(t, tmp, compression="zstd", use_dictionary=True)
+            self._write_file(path, "splits", columns)
         return path
 
     def write_results(self, run_id: str, selection: str, columns: dict) -> Path:
@@ -226,11 +225,9 @@ class Lake:
         import hashlib
 
         key = hashlib.sha256(f"{run_id}:{selection}".encode()).hexdigest()[:16]
-        path = self.root / "results" / f"run={run_id}" / f"{key}.parquet"
-        t = pa.table(columns, schema=SCHEMAS["results"])
-        with atomic.file(path) as tmp:
-            pq.write_table(t, tmp)
-        return path
+        return self._write_file(
+            self.root / "results" / f"run={run_id}" / f"{key}.parquet", "results", columns
+        )
 
     def read_upload(self, path: Path) -> pa.Table:
         """One upload's file of a table, dictionary columns decoded to plain strings."""
