@@ -606,14 +606,13 @@ def evaluate(
     Results go to the lake's results table: `dvse query "SELECT * FROM results"`.
     """
     from flows.tracking import tracked_evaluate
-    from model.experiment import resolve_run
+    from model.experiment import resolve_run, selection_label
 
     settings = state.settings()
     run_dir = resolve_run(settings.workspace.ensure().runs, run)
     placement_seed = seed if placement == "random" else None
     results = tracked_evaluate(settings, run_dir, selection, placement_seed)
-    if placement_seed is not None:
-        selection = f"{selection};placement=random:{placement_seed}"
+    selection = selection_label(selection, placement_seed)
     if as_json:
         click.echo(json.dumps({"run": run_dir.name, "data": selection, **results}, indent=2))
         return

@@ -16,6 +16,8 @@ import subprocess
 from collections.abc import Callable
 from pathlib import Path
 
+from model.experiment import RunPaths, selection_label
+
 TRAINING = "training"
 for _key, _value in (("DO_NOT_TRACK", "true"), ("MLFLOW_DISABLE_TELEMETRY", "true")):
     os.environ.setdefault(_key, _value)
@@ -105,7 +107,8 @@ def tracked_train(
             on_epoch=log,
             run_id=run_id,
         )
-        meta = json.loads((run_dir / "config.json").read_text())
+        paths = RunPaths(run_dir)
+        meta = json.loads(paths.config.read_text())
         mlflow.log_params(
             {
                 "dataset_digest": meta["dataset_digest"],
@@ -113,10 +116,10 @@ def tracked_train(
                 "n_val_windows": meta["n_val"],
             }
         )
-        mlflow.log_artifact(str(run_dir / "config.json"))
-        mlflow.log_artifact(str(run_dir / "history.json"))
-        mlflow.log_artifact(str(run_dir / "checkpoints" / "best.pt"), "model")
-        (run_dir / "mlflow.json").write_text(json.dumps({"run_id": active.info.run_id}))
+        mlflow.log_artifact(str(paths.config))
+        mlflow.log_artifact(str(paths.history))
+        mlflow.log_artifact(str(paths.best), "model")
+        paths.mlflow_link.write_text(json.dumps({"run_id": active.info.run_id}))
     return run_dir
 
 
@@ -125,7 +128,7 @@ def _logged_run(mlflow, run_dir: Path):
     the folder has none or the tracking store does not know it (a copied run folder)."""
     import sys
 
-    link = run_dir / "mlflow.json"
+    link = RunPaths(run_dir).mlflow_link
     if not link.exists():
         return None
     run_id = json.loads(link.read_text())["run_id"]
@@ -169,8 +172,7 @@ def tracked_evaluate(
     results = evaluate_run(
         Lake(ws.lake).init(), ws.datasets / f"rate{RATE}", run_dir, selection, placement_seed
     )
-    if placement_seed is not None:
-        selection = f"{selection};placement=random:{placement_seed}"
+    selection = selection_label(selection, placement_seed)
     mlflow = _mlflow(settings)
     logged = _logged_run(mlflow, run_dir)
     if logged is not None:
@@ -187,7 +189,7 @@ def tracked_evaluate(
             mlflow.log_text(
                 results_markdown(run_dir.name, selection, results), f"results/{name}.md"
             )
-            plots = run_dir / "plots" / name
+            plots = RunPaths(run_dir).plots(selection)
             if plots.is_dir():
                 mlflow.log_artifacts(str(plots), f"plots/{name}")
     return results
@@ -212,13 +214,14 @@ def tracked_export(settings, run_dir: Path) -> dict:
         n = min(30, s["features"].shape[0])
         real = np.asarray(s["features"][:n])[None]
         v_r = np.nan_to_num(np.asarray(s["labels"][:1, 0]), nan=0.0).reshape(1, 1)
-    report = report_dict(export(model, run_dir / "model.onnx", real, v_r))
-    (run_dir / "export.json").write_text(json.dumps(report, indent=2))
+    paths = RunPaths(run_dir)
+    report = report_dict(export(model, paths.onnx, real, v_r))
+    paths.export_report.write_text(json.dumps(report, indent=2))
     mlflow = _mlflow(settings)
     logged = _logged_run(mlflow, run_dir)
     if logged is not None:
         with logged:
-            mlflow.log_artifact(str(run_dir / "model.onnx"), "onnx")
+            mlflow.log_artifact(str(paths.onnx), "onnx")
             mlflow.log_metrics(
                 {
                     f"onnx_{k}": float(v)

@@ -120,18 +120,25 @@ def evaluate(
     clamp: bool = True,
     plots_dir=None,
     perturb=None,
+    reference: bool = False,
 ) -> dict[str, dict[str, float]]:
     """``{"gnss": {...}, "truth": {...}}`` over both horizons; with ``plots_dir``, also
-    speed traces (worst and median window) and error CDFs as PNG files there."""
+    speed traces (worst and median window) and error CDFs as PNG files there; with
+    ``reference``, also the true-pose integration under :data:`REFERENCE_KEY`, scored on
+    the same windows."""
     from model import plots
 
-    out: dict[str, dict[str, float]] = {"gnss": {}, "truth": {}}
+    out: dict = {"gnss": {}, "truth": {}}
+    if reference:
+        out[REFERENCE_KEY] = {"gnss": {}, "truth": {}}
     errors: dict[str, dict[int, np.ndarray]] = {"gnss": {}, "truth": {}}
     for h in HORIZONS:
         w = outage_windows(shards, trajectories, h, perturb)
         if not len(w.v0):
             continue
         v_hat = rollout(predict, w, chunk, clamp)
+        if reference:
+            _score_reference(w, h, clamp, out[REFERENCE_KEY])
         for ref, values in (("gnss", w.gnss), ("truth", w.truth)):
             out[ref].update(metrics(v_hat, values, h))
             ok = np.isfinite(values).all(axis=1)
@@ -176,13 +183,16 @@ def evaluate_reference(
     out: dict[str, dict[str, float]] = {"gnss": {}, "truth": {}}
     for h in HORIZONS:
         w = outage_windows(shards, trajectories, h)
-        if not len(w.v0):
-            continue
-        v_hat, known = true_pose_integration(w, clamp)
-        if known.any():
-            out["gnss"].update(metrics(v_hat, w.gnss[known], h))
-            out["truth"].update(metrics(v_hat, w.truth[known], h))
+        if len(w.v0):
+            _score_reference(w, h, clamp, out)
     return out
+
+
+def _score_reference(w: Windows, horizon: int, clamp: bool, out: dict) -> None:
+    v_hat, known = true_pose_integration(w, clamp)
+    if known.any():
+        out["gnss"].update(metrics(v_hat, w.gnss[known], horizon))
+        out["truth"].update(metrics(v_hat, w.truth[known], horizon))
 
 
 def dvse_predictor(model: torch.nn.Module) -> Predictor:

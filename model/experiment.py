@@ -20,7 +20,7 @@ from pathlib import Path
 import torch
 
 from model.dataset import Shards, build
-from model.evaluate import REFERENCE_KEY, dvse_predictor, evaluate, evaluate_reference
+from model.evaluate import REFERENCE_KEY, dvse_predictor, evaluate
 from model.networks import DVSE
 from model.train import TrainConfig, train
 from model.windows import WindowDataset
@@ -35,6 +35,8 @@ WINDOW_S = 10
 
 @dataclass(frozen=True)
 class RunPaths:
+    """The layout of one run folder: the only code that names its files."""
+
     root: Path
 
     @property
@@ -46,8 +48,35 @@ class RunPaths:
         return self.root / "checkpoints"
 
     @property
+    def best(self) -> Path:
+        return self.checkpoints / "best.pt"
+
+    @property
     def history(self) -> Path:
         return self.root / "history.json"
+
+    @property
+    def mlflow_link(self) -> Path:
+        return self.root / "mlflow.json"
+
+    @property
+    def onnx(self) -> Path:
+        return self.root / "model.onnx"
+
+    @property
+    def export_report(self) -> Path:
+        return self.root / "export.json"
+
+    def plots(self, selection: str) -> Path:
+        return self.root / "plots" / selection_slug(selection)
+
+    def results(self, selection: str) -> Path:
+        return self.root / f"results-{selection_slug(selection)}.json"
+
+
+def selection_label(selection: str, placement_seed: int | None) -> str:
+    """How an evaluation's data is named in the lake, MLflow and the run folder."""
+    return selection if placement_seed is None else f"{selection};placement=random:{placement_seed}"
 
 
 def new_run_id() -> str:
@@ -56,7 +85,7 @@ def new_run_id() -> str:
 
 def resolve_run(runs_dir: Path, run: str) -> Path:
     """``latest`` or a run id (or a unique prefix of one) to its folder."""
-    done = sorted(p for p in runs_dir.glob("*") if (p / "checkpoints" / "best.pt").exists())
+    done = sorted(p for p in runs_dir.glob("*") if RunPaths(p).best.exists())
     if not done:
         raise DvseError(f"no trained run in {runs_dir} (run `dvse train` first)")
     if run == "latest":
@@ -109,10 +138,11 @@ def train_run(
 
 
 def load_model(run_dir: Path) -> tuple[DVSE, dict]:
-    meta = json.loads((run_dir / "config.json").read_text())
+    paths = RunPaths(run_dir)
+    meta = json.loads(paths.config.read_text())
     cfg = TrainConfig(**meta["train"])
     model = DVSE(cfg.model)
-    state = torch.load(run_dir / "checkpoints" / "best.pt", map_location="cpu", weights_only=False)
+    state = torch.load(paths.best, map_location="cpu", weights_only=False)
     model.load_state_dict(state["model"])
     return model.eval(), meta
 
@@ -150,13 +180,12 @@ def evaluate_run(
     from model.perturb import random_placement
 
     model, meta = load_model(run_dir)
-    if placement_seed is not None:
-        selection = f"{selection};placement=random:{placement_seed}"
-    trajectories = selected_trajectories(lake, meta["dataset_digest"], selection.split(";")[0])
+    trajectories = selected_trajectories(lake, meta["dataset_digest"], selection)
+    selection = selection_label(selection, placement_seed)
     if not trajectories:
         raise DvseError(f"data selection {selection!r}: no trajectory")
     build(lake, shards_root, meta["rate"])
-    plots_dir = run_dir / "plots" / selection_slug(selection)
+    plots_dir = RunPaths(run_dir).plots(selection)
     plots_dir.mkdir(parents=True, exist_ok=True)
     results = evaluate(
         dvse_predictor(model),
@@ -165,18 +194,19 @@ def evaluate_run(
         chunk=meta["window_s"],
         plots_dir=plots_dir,
         perturb=None if placement_seed is None else random_placement(placement_seed),
+        reference=placement_seed is None,  # the reference needs the true pose
     )
     rows = [
-        (meta["model"], ref, m, v) for ref, ms in results.items() for m, v in sorted(ms.items())
+        (meta["model"], ref, m, v)
+        for ref, ms in results.items()
+        if ref != REFERENCE_KEY
+        for m, v in sorted(ms.items())
     ]
-    if placement_seed is None:  # the reference needs the true pose
-        reference = evaluate_reference(Shards(shards_root), trajectories)
-        results[REFERENCE_KEY] = reference
-        rows += [
-            ("true_pose_integration", ref, m, v)
-            for ref, ms in reference.items()
-            for m, v in sorted(ms.items())
-        ]
+    rows += [
+        ("true_pose_integration", ref, m, v)
+        for ref, ms in results.get(REFERENCE_KEY, {}).items()
+        for m, v in sorted(ms.items())
+    ]
     lake.write_results(
         run_dir.name,
         selection,
@@ -191,7 +221,7 @@ def evaluate_run(
         },
     )
     atomic.write_bytes(
-        run_dir / f"results-{selection_slug(selection)}.json",
+        RunPaths(run_dir).results(selection),
         json.dumps(results, indent=2).encode(),
     )
     return results
