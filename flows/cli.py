@@ -710,7 +710,7 @@ def query(state: State, sql: str, fmt: str, limit: int, params: tuple[str, ...])
 
     import duckdb
 
-    from pipeline.lake import SQL_DIR, Lake
+    from pipeline.lake import SQL_DIR, Lake, sql_parameters
 
     lake = Lake(state.settings().workspace.ensure().lake).init()
     con = lake.connect()
@@ -722,7 +722,7 @@ def query(state: State, sql: str, fmt: str, limit: int, params: tuple[str, ...])
         bound[name] = value
     if re.fullmatch(r"[a-z_][a-z0-9_]*", sql) and (SQL_DIR / f"{sql}.sql").is_file():
         sql = (SQL_DIR / f"{sql}.sql").read_text()
-    missing = sorted(set(re.findall(r"\$(\w+)", sql)) - set(bound))
+    missing = sorted(sql_parameters(sql) - set(bound))
     if missing:
         raise DvseError(f"query needs --param {' --param '.join(m + '=...' for m in missing)}")
     try:

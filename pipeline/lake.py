@@ -141,6 +141,13 @@ DICTIONARY = {
 }
 
 
+def sql_parameters(sql: str) -> set[str]:
+    """The ``$name`` parameters a query of ``sql/`` expects."""
+    import re
+
+    return set(re.findall(r"\$(\w+)", sql))
+
+
 class Lake:
     def __init__(self, root: Path) -> None:
         self.root = root

@@ -10,13 +10,12 @@ on the same lake gives the same digest, and any change of data or seed another.
 from __future__ import annotations
 
 import hashlib
-import re
 from dataclasses import dataclass
 
 import pyarrow as pa
 
 from pipeline.errors import DvseError
-from pipeline.lake import SQL_DIR, Lake
+from pipeline.lake import SQL_DIR, Lake, sql_parameters
 
 KINDS = {
     "trajectory": ("splits_trajectory.sql", {}),
@@ -42,7 +41,7 @@ class Split:
 
 
 def _params(sql: str, available: dict) -> dict:
-    names = set(re.findall(r"\$(\w+)", sql))
+    names = sql_parameters(sql)
     return {k: v for k, v in available.items() if k in names}
 
 

@@ -19,7 +19,7 @@ import pyarrow.csv as pacsv
 
 from pipeline.errors import Rejected
 from pipeline.formats.source import Upload, read_envelope
-from pipeline.formats.tables import _numbers, lines, parse_numbers
+from pipeline.formats.tables import lines, parse_numbers, skipping_into, typed_numbers
 from pipeline.recording import Fixes, Recording, Stream
 
 NAME = "gnsslogger"
@@ -112,18 +112,16 @@ def _records_csv(rows, kind, columns, types, passthrough, dropped, nullable):
     text = pc.binary_join_element_wise(rows, lit, pa.scalar("\n", pa.large_string()))
     offsets = np.frombuffer(text.buffers()[1], dtype=np.int64)[text.offset :]
     data = text.buffers()[2][int(offsets[0]) : int(offsets[len(text)])]
-    bad = [0]
-
-    def skip(_row) -> str:
-        bad[0] += 1
-        return "skip"
+    bad: list[str] = []
 
     col_types = {**types, **{c: pa.string() for c in passthrough}}
     try:
         table = pacsv.read_csv(
             pa.BufferReader(data),
             read_options=pacsv.ReadOptions(column_names=["record", *columns], block_size=8 << 20),
-            parse_options=pacsv.ParseOptions(invalid_row_handler=skip, quote_char=False),
+            parse_options=pacsv.ParseOptions(
+                invalid_row_handler=skipping_into(bad), quote_char=False
+            ),
             convert_options=pacsv.ConvertOptions(
                 include_columns=[*types, *passthrough],
                 column_types=col_types,
@@ -135,7 +133,7 @@ def _records_csv(rows, kind, columns, types, passthrough, dropped, nullable):
         return None
     cols = {c: table.column(c).combine_chunks() for c in types}
     extra = {c: table.column(c).combine_chunks() for c in passthrough}
-    return _numbers(cols, types, kind, dropped, bad[0], nullable, extra)
+    return typed_numbers(cols, types, kind, dropped, len(bad), nullable, extra)
 
 
 def _sensor(all_lines, header, names, dropped) -> tuple[Stream | None, str | None]:
@@ -168,16 +166,6 @@ def _xyz_columns(cols: list[str]) -> list[str]:
     ]
 
 
-def _keeper(store: list[str]):
-    """An invalid-row handler that keeps the rows' text and skips them."""
-
-    def keep(row) -> str:
-        store.append(row.text)
-        return "skip"
-
-    return keep
-
-
 def _fast_sensors(data: bytes, header: dict[str, list[str]], n_header_lines: int, dropped: Counter):
     """One pass of Arrow's CSV reader over the whole log for the sensor records.
 
@@ -207,7 +195,7 @@ def _fast_sensors(data: bytes, header: dict[str, list[str]], n_header_lines: int
                     column_names=names, skip_rows=n_header_lines, block_size=8 << 20
                 ),
                 parse_options=pacsv.ParseOptions(
-                    invalid_row_handler=_keeper(others), quote_char=False
+                    invalid_row_handler=skipping_into(others), quote_char=False
                 ),
                 convert_options=pacsv.ConvertOptions(
                     column_types=types, null_values=[""], strings_can_be_null=True
@@ -226,7 +214,7 @@ def _fast_sensors(data: bytes, header: dict[str, list[str]], n_header_lines: int
             wanted = {
                 c: f"f{kcols.index(c)}" for c in ["utcTimeMillis", "elapsedRealtimeNanos", *xyz]
             }
-            got = _numbers(
+            got = typed_numbers(
                 {c: sub.column(f).combine_chunks() for c, f in wanted.items()},
                 {c: types[f] for c, f in wanted.items()},
                 kind,

@@ -20,6 +20,16 @@ MAX_BAD_ROWS = 10  # a few corrupt rows are dropped and counted ...
 MAX_BAD_FRACTION = 0.01  # ... but a file with more than this is rejected
 
 
+def skipping_into(store: list[str]):
+    """An Arrow CSV invalid-row handler: keep each bad row's text in ``store``, skip it."""
+
+    def handler(row) -> str:
+        store.append(row.text)
+        return "skip"
+
+    return handler
+
+
 def lines(data: bytes, name: str) -> pa.Array:
     """The non-empty lines of a text file as one string array (no CSV semantics)."""
     if b"\0" in data[:4096]:
@@ -60,17 +70,13 @@ def read_csv(
         raise Rejected("empty", f"{name}: the file is empty")
     if b"\0" in data[:4096]:
         raise Rejected("not_text", f"{name}: binary data where CSV text was expected")
-    bad = [0]
-
-    def skip(_row) -> str:
-        bad[0] += 1
-        return "skip"
+    bad: list[str] = []
 
     def read(types: dict[str, pa.DataType]) -> pa.Table:
         return pacsv.read_csv(
             pa.py_buffer(data),
             read_options=pacsv.ReadOptions(block_size=BLOCK),
-            parse_options=pacsv.ParseOptions(invalid_row_handler=skip),
+            parse_options=pacsv.ParseOptions(invalid_row_handler=skipping_into(bad)),
             convert_options=pacsv.ConvertOptions(
                 column_types=types, strings_can_be_null=True, null_values=[""]
             ),  # "nan" is a value (validation judges it), not a null
@@ -83,7 +89,7 @@ def read_csv(
         except pa.ArrowInvalid as exc:
             if "conversion" not in str(exc).lower() and "invalid" not in str(exc).lower():
                 raise
-            bad[0] = 0
+            bad.clear()
             table = read({c: pa.large_string() for c in required})
             strings = True
     except pa.ArrowInvalid as exc:
@@ -93,15 +99,15 @@ def read_csv(
         raise Rejected(
             "missing_field", f"{name}: columns {missing} missing (found {table.column_names[:12]})"
         )
-    if bad[0] and not data.rstrip(b"\r").endswith(b"\n"):
+    if bad and not data.rstrip(b"\r").endswith(b"\n"):
         raise Rejected("truncated", f"{name}: the file ends mid-row (truncated upload?)")
     cols = {c: table.column(c).combine_chunks() for c in required}
     if not strings:
-        return _numbers(cols, required, name, dropped, bad[0], nullable)
-    return parse_numbers(cols, required, name, dropped, extra_bad=bad[0], nullable=nullable)
+        return typed_numbers(cols, required, name, dropped, len(bad), nullable)
+    return parse_numbers(cols, required, name, dropped, extra_bad=len(bad), nullable=nullable)
 
 
-def _numbers(
+def typed_numbers(
     cols: dict[str, pa.Array],
     types: dict[str, pa.DataType],
     name: str,
@@ -168,7 +174,7 @@ def parse_numbers(
     n = len(next(iter(cols.values()))) if cols else 0
     typed = _try_cast(cols, types, nullable)
     if typed is not None:  # fast path: every value parses
-        return _numbers(typed, types, name, dropped, extra_bad, nullable, passthrough)
+        return typed_numbers(typed, types, name, dropped, extra_bad, nullable, passthrough)
     ok = np.ones(n, dtype=bool)
     for c, arr in cols.items():
         valid = pc.match_substring_regex(arr, NUMBER).fill_null(False)
