@@ -278,20 +278,17 @@ def _run_ingest(settings, paths: list[Path], quiet: bool):
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from pipeline.ingest import discover, ingest_path
+    from pipeline.ingest import discover, ingest_uploads
     from pipeline.lake import Lake
     from pipeline.segment import SegmentConfig
 
     ws = settings.workspace.ensure()
     secret = settings.secret_bytes()
-    lake = Lake(ws.lake).init()
-    lake.sweep()
     cfg = SegmentConfig(**settings.ingest.model_dump())
     try:
         uploads = discover(paths or [ws.inbox])
     except FileNotFoundError as exc:
         raise DvseError(str(exc)) from None
-    results = []
     with Progress(
         TextColumn("[bold]ingesting"),
         BarColumn(),
@@ -302,11 +299,15 @@ def _run_ingest(settings, paths: list[Path], quiet: bool):
         disable=quiet,
     ) as progress:
         task = progress.add_task("ingest", total=len(uploads), name="")
-        for path in uploads:
-            progress.update(task, name=path.name[:40])
-            results.append(ingest_path(path, lake, ws.quarantine, secret, cfg))
-            progress.advance(task)
-    return results
+        return ingest_uploads(
+            uploads,
+            Lake(ws.lake),
+            ws.quarantine,
+            secret,
+            cfg,
+            on_upload=lambda p: progress.update(task, name=p.name[:40]),
+            on_result=lambda _: progress.advance(task),
+        )
 
 
 def _print_ingest(results, as_json: bool) -> None:

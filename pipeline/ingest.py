@@ -360,6 +360,29 @@ def ingest_path(
         return IngestResult(path, h, "ingested", fmt, len(pieces), n_sec, dropped=rec.dropped)
 
 
+def ingest_uploads(
+    uploads: Iterable[Path],
+    lake: Lake,
+    quarantine_dir: Path,
+    secret: bytes,
+    cfg: SegmentConfig | None = None,
+    on_upload: Callable[[Path], None] | None = None,
+    on_result: Callable[[IngestResult], None] | None = None,
+) -> list[IngestResult]:
+    """Ingest each of ``uploads`` (as :func:`discover` lists them), in order."""
+    lake.init()
+    lake.sweep()
+    results = []
+    for path in uploads:
+        if on_upload:
+            on_upload(path)
+        res = ingest_path(path, lake, quarantine_dir, secret, cfg)
+        results.append(res)
+        if on_result:
+            on_result(res)
+    return results
+
+
 def ingest(
     paths: Iterable[Path],
     lake: Lake,
@@ -368,12 +391,5 @@ def ingest(
     cfg: SegmentConfig | None = None,
     on_result: Callable[[IngestResult], None] | None = None,
 ) -> list[IngestResult]:
-    lake.init()
-    lake.sweep()
-    results = []
-    for path in discover(paths):
-        res = ingest_path(path, lake, quarantine_dir, secret, cfg)
-        results.append(res)
-        if on_result:
-            on_result(res)
-    return results
+    """Ingest the uploads that ``paths`` name (uploads or folders of uploads)."""
+    return ingest_uploads(discover(paths), lake, quarantine_dir, secret, cfg, on_result=on_result)
