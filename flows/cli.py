@@ -516,10 +516,11 @@ def _train_config(config_file: Path | None, overrides: tuple[str, ...], **flags)
 @click.option(
     "--model",
     "model_name",
-    type=click.Choice(["dvse"]),
-    default="dvse",
-    show_default=True,
-    help="Model to train (baselines join in a later issue).",
+    type=click.Choice(["dvse", "physics", "deeptrack", "vetorch"]),
+    default=None,
+    help="Model to train: DVSE, or a baseline of model.baselines (the aligned baselines "
+    "rotate each trajectory into its PCA frame from its first 100 s)  [default: the "
+    "config's arch, dvse].",
 )
 @click.option(
     "--config",
@@ -550,10 +551,10 @@ def _train_config(config_file: Path | None, overrides: tuple[str, ...], **flags)
 def train(
     state: State, model_name, config_file, overrides, epochs, seed, split_seed, digest, quiet
 ) -> None:
-    """Train DVSE on the lake's trajectory split; the run lands in <workdir>/runs/."""
+    """Train a model on the lake's trajectory split; the run lands in <workdir>/runs/."""
     from flows.tracking import tracked_train
 
-    cfg = _train_config(config_file, overrides, epochs=epochs, seed=seed)
+    cfg = _train_config(config_file, overrides, epochs=epochs, seed=seed, arch=model_name)
 
     def show(m: dict) -> None:
         if not quiet:

@@ -77,6 +77,7 @@ def tracked_train(
     on_epoch: Callable[[dict], None] | None = None,
 ) -> Path:
     from model.experiment import RATE, new_run_id, train_run
+    from model.zoo import model_name
     from pipeline.lake import Lake
 
     mlflow = _mlflow(settings)
@@ -87,7 +88,7 @@ def tracked_train(
         experiment_id=_experiment(mlflow, settings, TRAINING), run_name=run_id
     ) as active:
         mlflow.log_params(_flatten(cfg.model_dump(mode="json")))
-        mlflow.set_tags({"git_commit": git_commit(), "model": "dvse", "dvse_run": run_id})
+        mlflow.set_tags({"git_commit": git_commit(), "model": model_name(cfg), "dvse_run": run_id})
 
         def log(metrics: dict) -> None:
             mlflow.log_metrics(
@@ -207,15 +208,16 @@ def tracked_export(settings, run_dir: Path) -> dict:
     ws = settings.workspace.ensure()
     model, meta = load_model(run_dir)
     lake = Lake(ws.lake).init()
-    real = v_r = None
+    real = v_r = raw = None
     tids = selected_trajectories(lake, meta["dataset_digest"], "test")
     if tids:
         s = Shards(ws.datasets / f"rate{RATE}").get(tids[0])
         n = min(30, s["features"].shape[0])
         real = np.asarray(s["features"][:n])[None]
+        raw = np.asarray(s["raw"][:n])[None]
         v_r = np.nan_to_num(np.asarray(s["labels"][:1, 0]), nan=0.0).reshape(1, 1)
     paths = RunPaths(run_dir)
-    report = report_dict(export(model, paths.onnx, real, v_r))
+    report = report_dict(export(model, paths.onnx, real, v_r, real_raw=raw))
     paths.export_report.write_text(json.dumps(report, indent=2))
     mlflow = _mlflow(settings)
     logged = _logged_run(mlflow, run_dir)

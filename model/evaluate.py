@@ -28,8 +28,8 @@ from model.dataset import Shards
 HORIZONS = (30, 60)
 MAX_SPEED = 70.0
 
-# A rollout model: (features (B, T, 39), v_r (B, 1)) -> dv (B, T)
-Predictor = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+# A rollout model: (features (B, T, 39), v_r (B, 1), raw (B, T, rate, 6) or None) -> dv (B, T)
+Predictor = Callable[[torch.Tensor, torch.Tensor, torch.Tensor | None], torch.Tensor]
 
 
 @dataclass(frozen=True)
@@ -41,21 +41,36 @@ class Windows:
     gnss: np.ndarray  # (N, H) GNSS speed at the end of each second (NaN: unlabeled)
     truth: np.ndarray  # (N, H) ground truth at the end of each second (NaN: unknown)
     pose: np.ndarray  # (N, H, 3) true phone pose per second, quaternion (x, y, z), w >= 0
+    raw: np.ndarray | None = None  # (N, H, rate, 6) resampled samples, for raw models
 
 
-def outage_windows(shards: Shards, trajectories: list[str], horizon: int, perturb=None) -> Windows:
+def outage_windows(
+    shards: Shards,
+    trajectories: list[str],
+    horizon: int,
+    perturb=None,
+    aligned: bool = False,
+    with_raw: bool = False,
+) -> Windows:
     """Windows of ``horizon`` seconds; ``perturb(tid, raw, rate)`` (model.perturb) makes
-    the raw samples a phone's before the per-second inputs are recomputed."""
+    the raw samples a phone's, ``aligned`` then rotates them into the trajectory's PCA
+    vehicle frame (model.baselines.alignment, from its first 100 s), before the per-second
+    inputs are recomputed; ``with_raw`` keeps the samples too."""
+    from model.baselines.alignment import align_raw
     from model.features import per_second
 
-    feats, v0, gnss, truth, pose = [], [], [], [], []
+    feats, v0, gnss, truth, pose, raws = [], [], [], [], [], []
     for tid in trajectories:
         s = shards.get(tid)
         labels = np.asarray(s["labels"])
-        features = s["features"]
-        if perturb is not None:
-            raw = np.asarray(s["raw"], dtype=np.float64)
-            features = per_second(perturb(tid, raw, raw.shape[1]))
+        features, raw = s["features"], s["raw"]
+        if perturb is not None or aligned:
+            raw = np.asarray(raw, dtype=np.float64)
+            if perturb is not None:
+                raw = perturb(tid, raw, raw.shape[1])
+            if aligned:
+                raw = align_raw(raw, labels[:, 0])
+            features = per_second(raw)
         n = labels.shape[0] - 1  # seconds with a speed at their end
         for start in range(0, n - horizon + 1, horizon):
             if not np.isfinite(labels[start, 0]):
@@ -65,7 +80,10 @@ def outage_windows(shards: Shards, trajectories: list[str], horizon: int, pertur
             gnss.append(labels[start + 1 : start + horizon + 1, 0])
             truth.append(labels[start + 1 : start + horizon + 1, 2])
             q = labels[start : start + horizon, 3:6]
-            pose.append(np.full_like(q, np.nan) if perturb is not None else q)
+            moved = perturb is not None or aligned  # the stored pose is not this frame's
+            pose.append(np.full_like(q, np.nan) if moved else q)
+            if with_raw:
+                raws.append(np.asarray(raw[start : start + horizon], dtype=np.float32))
     if not feats:
         empty = np.zeros((0, horizon))
         return Windows(
@@ -74,8 +92,16 @@ def outage_windows(shards: Shards, trajectories: list[str], horizon: int, pertur
             empty,
             empty,
             np.zeros((0, horizon, 3)),
+            np.zeros((0, horizon, 1, 6), np.float32) if with_raw else None,
         )
-    return Windows(np.stack(feats), np.asarray(v0), np.stack(gnss), np.stack(truth), np.stack(pose))
+    return Windows(
+        np.stack(feats),
+        np.asarray(v0),
+        np.stack(gnss),
+        np.stack(truth),
+        np.stack(pose),
+        np.stack(raws) if with_raw else None,
+    )
 
 
 def rollout(predict: Predictor, w: Windows, chunk: int, clamp: bool = True) -> np.ndarray:
@@ -83,10 +109,12 @@ def rollout(predict: Predictor, w: Windows, chunk: int, clamp: bool = True) -> n
     n, h = w.v0.shape[0], w.features.shape[1]
     v = torch.as_tensor(w.v0, dtype=torch.float32).reshape(n, 1)
     feats = torch.as_tensor(w.features, dtype=torch.float32)
+    raw = None if w.raw is None else torch.as_tensor(w.raw, dtype=torch.float32)
     out = torch.empty(n, h)
     with torch.no_grad():
         for c0 in range(0, h, chunk):
-            dv = predict(feats[:, c0 : c0 + chunk], v)
+            sl = slice(c0, c0 + chunk)
+            dv = predict(feats[:, sl], v, None if raw is None else raw[:, sl])
             for k in range(dv.shape[1]):  # per second, so that the clamp acts at once
                 v = v + dv[:, k : k + 1]
                 if clamp:
@@ -121,6 +149,8 @@ def evaluate(
     plots_dir=None,
     perturb=None,
     reference: bool = False,
+    aligned: bool = False,
+    with_raw: bool = False,
 ) -> dict[str, dict[str, float]]:
     """``{"gnss": {...}, "truth": {...}}`` over both horizons; with ``plots_dir``, also
     speed traces (worst and median window) and error CDFs as PNG files there; with
@@ -133,7 +163,7 @@ def evaluate(
         out[REFERENCE_KEY] = {"gnss": {}, "truth": {}}
     errors: dict[str, dict[int, np.ndarray]] = {"gnss": {}, "truth": {}}
     for h in HORIZONS:
-        w = outage_windows(shards, trajectories, h, perturb)
+        w = outage_windows(shards, trajectories, h, perturb, aligned, with_raw)
         if not len(w.v0):
             continue
         v_hat = rollout(predict, w, chunk, clamp)
@@ -195,9 +225,9 @@ def _score_reference(w: Windows, horizon: int, clamp: bool, out: dict) -> None:
         out["truth"].update(metrics(v_hat, w.truth[known], horizon))
 
 
-def dvse_predictor(model: torch.nn.Module) -> Predictor:
+def model_predictor(model: torch.nn.Module) -> Predictor:
     model.eval()
-    return lambda features, v_r: model(features, v_r)["dv"]
+    return lambda features, v_r, raw=None: model(features, v_r, raw)["dv"]
 
 
 REFERENCE_KEY = "reference_true_pose"

@@ -20,10 +20,10 @@ from pathlib import Path
 import torch
 
 from model.dataset import Shards, build
-from model.evaluate import REFERENCE_KEY, dvse_predictor, evaluate
-from model.networks import DVSE
+from model.evaluate import REFERENCE_KEY, evaluate, model_predictor
 from model.train import TrainConfig, train
 from model.windows import WindowDataset
+from model.zoo import build_model, model_name
 from pipeline import atomic
 from pipeline.errors import DvseError
 from pipeline.lake import Lake
@@ -110,9 +110,10 @@ def train_run(
     if digest is None:
         digest = write(lake, assign(lake, "trajectory", split_seed, WINDOW_S))
     build(lake, shards_root, RATE)
+    aligned = build_model(cfg).aligned
     try:
-        train_ds = WindowDataset.from_lake(lake, shards_root, digest, "train")
-        val_ds = WindowDataset.from_lake(lake, shards_root, digest, "val")
+        train_ds = WindowDataset.from_lake(lake, shards_root, digest, "train", aligned)
+        val_ds = WindowDataset.from_lake(lake, shards_root, digest, "val", aligned)
     except LookupError as exc:
         raise DvseError(f"split {digest[:16]}: {exc} (simulate or ingest more data)") from None
     paths = RunPaths(runs_dir / (run_id or new_run_id()))
@@ -121,7 +122,7 @@ def train_run(
         paths.config,
         json.dumps(
             {
-                "model": "dvse",
+                "model": model_name(cfg),
                 "train": cfg.model_dump(mode="json"),
                 "dataset_digest": digest,
                 "rate": RATE,
@@ -137,11 +138,11 @@ def train_run(
     return paths.root
 
 
-def load_model(run_dir: Path) -> tuple[DVSE, dict]:
+def load_model(run_dir: Path) -> tuple[torch.nn.Module, dict]:
     paths = RunPaths(run_dir)
     meta = json.loads(paths.config.read_text())
     cfg = TrainConfig(**meta["train"])
-    model = DVSE(cfg.model)
+    model = build_model(cfg)
     state = torch.load(paths.best, map_location="cpu", weights_only=False)
     model.load_state_dict(state["model"])
     return model.eval(), meta
@@ -188,13 +189,15 @@ def evaluate_run(
     plots_dir = RunPaths(run_dir).plots(selection)
     plots_dir.mkdir(parents=True, exist_ok=True)
     results = evaluate(
-        dvse_predictor(model),
+        model_predictor(model),
         Shards(shards_root),
         trajectories,
         chunk=meta["window_s"],
         plots_dir=plots_dir,
         perturb=None if placement_seed is None else random_placement(placement_seed),
         reference=placement_seed is None,  # the reference needs the true pose
+        aligned=model.aligned,
+        with_raw=model.uses_raw,
     )
     rows = [
         (meta["model"], ref, m, v)

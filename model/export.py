@@ -1,10 +1,13 @@
-"""ONNX export of DVSE, checked against PyTorch with ONNX Runtime.
+"""ONNX export of DVSE (and of every model of model.zoo), checked against PyTorch with
+ONNX Runtime.
 
 The exported graph takes **per-second inputs**: ``features`` float32 ``(batch, seconds,
 39)`` (model.features: 18 accelerometer and 18 gyroscope statistics, then the 3
 pre-integrated accelerations) and ``v_r`` float32 ``(batch, 1)``; it returns ``dv`` and
 ``v`` float32 ``(batch, seconds)``. ``seconds`` is dynamic. On a phone the statistics are
 computed per second from the IMU (cheap) and the graph runs once per second or per window.
+Models that read raw samples (VeTorch) take a third input ``raw`` float32 ``(batch,
+seconds, rate, 6)``; the aligned baselines expect their inputs already in the PCA frame.
 """
 
 from __future__ import annotations
@@ -17,18 +20,29 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from model.networks import DVSE, n_parameters
+from model.experiment import RATE
+from model.networks import n_parameters
 from pipeline import atomic
 
 
 class _Wrapper(torch.nn.Module):
-    def __init__(self, model: DVSE) -> None:
+    def __init__(self, model: torch.nn.Module) -> None:
         super().__init__()
         self.model = model
 
-    def forward(self, features: torch.Tensor, v_r: torch.Tensor):
-        out = self.model(features, v_r)
+    def forward(self, features: torch.Tensor, v_r: torch.Tensor, raw=None):
+        out = self.model(features, v_r, raw)
         return out["dv"], out["v"]
+
+
+def _inputs(rng: np.random.Generator, batch: int, seconds: int, raw: bool) -> dict:
+    out = {
+        "features": rng.normal(0, 1, (batch, seconds, 39)).astype(np.float32),
+        "v_r": rng.uniform(0, 30, (batch, 1)).astype(np.float32),
+    }
+    if raw:
+        out["raw"] = rng.normal(0, 1, (batch, seconds, RATE, 6)).astype(np.float32)
+    return out
 
 
 @dataclass
@@ -43,18 +57,26 @@ class ExportReport:
 
 
 def export(
-    model: DVSE,
+    model: torch.nn.Module,
     path: Path,
     real: np.ndarray | None = None,
     real_v_r: np.ndarray | None = None,
     opset: int = 17,
+    real_raw: np.ndarray | None = None,
 ) -> ExportReport:
-    """Write ``path`` and check it: random inputs, and ``real`` per-second inputs if given."""
+    """Write ``path`` and check it: random inputs, and ``real`` per-second inputs if given
+    (with ``real_raw`` for a model that reads raw samples)."""
     import onnxruntime as ort
 
     model = model.eval()
     wrapper = _Wrapper(model)
-    example = (torch.randn(2, 10, 39), torch.rand(2, 1) * 20)
+    uses_raw = bool(getattr(model, "uses_raw", False))
+    names = ["features", "v_r", *(["raw"] if uses_raw else [])]
+    rng = np.random.default_rng(0)
+    example = tuple(torch.from_numpy(v) for v in _inputs(rng, 2, 10, uses_raw).values())
+    axes = {"features": {0: "batch", 1: "seconds"}, "v_r": {0: "batch"}}
+    if uses_raw:
+        axes["raw"] = {0: "batch", 1: "seconds"}
     with atomic.file(path) as tmp, warnings.catch_warnings():
         # the tracer's notes on GRU and slicing are about other graphs than this one:
         # parity is checked below, on several batch sizes and lengths
@@ -64,13 +86,12 @@ def export(
             wrapper,
             example,
             str(tmp),
-            input_names=["features", "v_r"],
+            input_names=names,
             output_names=["dv", "v"],
             opset_version=opset,
             dynamo=False,
             dynamic_axes={
-                "features": {0: "batch", 1: "seconds"},
-                "v_r": {0: "batch"},
+                **axes,
                 "dv": {0: "batch", 1: "seconds"},
                 "v": {0: "batch", 1: "seconds"},
             },
@@ -78,22 +99,23 @@ def export(
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = 1
     session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+    graph_inputs = {i.name for i in session.get_inputs()}  # an input the graph ignores is pruned
 
-    def diff(features: np.ndarray, v_r: np.ndarray) -> float:
-        f, v = torch.from_numpy(features), torch.from_numpy(v_r)
+    def diff(inputs: dict) -> float:
         with torch.no_grad():
-            dv_t, v_t = wrapper(f, v)
-        dv_o, v_o = session.run(None, {"features": features, "v_r": v_r})
+            dv_t, v_t = wrapper(*(torch.from_numpy(v) for v in inputs.values()))
+        feed = {k: v for k, v in inputs.items() if k in graph_inputs}
+        dv_o, v_o = session.run(None, feed)
         return float(max(np.abs(dv_o - dv_t.numpy()).max(), np.abs(v_o - v_t.numpy()).max()))
 
-    rng = np.random.default_rng(0)
-    rand_f = rng.normal(0, 1, (4, 30, 39)).astype(np.float32)
-    rand_v = rng.uniform(0, 30, (4, 1)).astype(np.float32)
-    d_random = diff(rand_f, rand_v)
-    d_real = (
-        diff(real.astype(np.float32), real_v_r.astype(np.float32)) if real is not None else None
-    )
-    one = {"features": rand_f[:1, :10], "v_r": rand_v[:1]}
+    d_random = diff(_inputs(rng, 4, 30, uses_raw))
+    d_real = None
+    if real is not None:
+        inputs = {"features": real.astype(np.float32), "v_r": real_v_r.astype(np.float32)}
+        if uses_raw:
+            inputs["raw"] = real_raw.astype(np.float32)
+        d_real = diff(inputs)
+    one = {k: v for k, v in _inputs(rng, 1, 10, uses_raw).items() if k in graph_inputs}
     for _ in range(5):
         session.run(None, one)
     t0 = time.perf_counter()

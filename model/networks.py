@@ -11,16 +11,30 @@ Both networks are causal: outputs at second ``t`` depend on inputs up to ``t`` o
 from __future__ import annotations
 
 from itertools import pairwise
+from typing import Literal
 
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from model.features import GRAVITY_REF
+from model.features import AXES, GRAVITY_REF, STATS
 from model.rotation import euler_xyz_to_matrix
 
-N_STATS = 18  # per sensor
+N_STATS = len(STATS) * len(AXES)  # 18 per sensor
 PREINT = slice(36, 39)
+G = 9.81
+V_SCALE = 30.0  # m/s: V_r enters the head as v / V_SCALE
+
+
+def scale_stats(stats: torch.Tensor, unit: float) -> torch.Tensor:
+    """Fixed input conditioning of one sensor's 18 statistics (:data:`STATS` x axes):
+    std, max, min, rms divided by ``unit``; skewness and kurtosis, unbounded and
+    heavy-tailed on quantised axes, through a signed ``log1p``. Data-independent, so it commutes
+    with augmentation and needs no fitted state."""
+    moments = stats[..., : 4 * len(AXES)] / unit
+    shape = stats[..., 4 * len(AXES) :]
+    shape = torch.sign(shape) * torch.log1p(shape.abs())
+    return torch.cat([moments, shape], dim=-1)
 
 
 class _Config(BaseModel):
@@ -28,8 +42,18 @@ class _Config(BaseModel):
 
 
 class NoiseNetConfig(_Config):
+    kind: Literal["gru", "lstm", "tcn", "attention"] = Field(
+        "gru", description="sequence core (the paper's network table compares the four)"
+    )
     embed: int = Field(32, ge=1, description="units of each sensor's FC embedding")
-    gru_hidden: tuple[int, ...] = Field((32, 64), description="GRU layers and their sizes")
+    gru_hidden: tuple[int, ...] = Field(
+        (32, 64), description="recurrent layers and their sizes (gru, lstm)"
+    )
+    tcn_channels: int = Field(128, ge=1, description="tcn: kernels per dilated convolution")
+    tcn_kernel: int = Field(4, ge=2, description="tcn: with 3 layers, receptive field 10")
+    tcn_layers: int = Field(3, ge=1)
+    attn_dim: int = Field(64, ge=1, description="attention: model width")
+    attn_heads: int = Field(4, ge=1)
     head: int = Field(32, ge=1, description="hidden units of the regression head")
 
 
@@ -55,8 +79,69 @@ class DVSEConfig(_Config):
     use_mtn: bool = Field(True, description="ablation: without MTN (R = identity)")
 
 
+class _Recurrent(nn.Module):
+    def __init__(self, cell: type[nn.RNNBase], sizes: list[int]) -> None:
+        super().__init__()
+        self.layers = nn.ModuleList(cell(i, o, batch_first=True) for i, o in pairwise(sizes))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for layer in self.layers:
+            x, _ = layer(x)
+        return x
+
+
+class _CausalTCN(nn.Module):
+    def __init__(self, d_in: int, channels: int, kernel: int, layers: int) -> None:
+        super().__init__()
+        self.block = TemporalBlock(d_in, channels, kernel, 1, layers)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.block(x.transpose(1, 2)).transpose(1, 2)
+
+
+class _CausalAttention(nn.Module):
+    """One Transformer encoder layer (post-norm) with a causal mask; no positional
+    encoding: the mask orders the steps, and windows are short. Written out rather than
+    ``nn.TransformerEncoderLayer``, whose fused path exports to ONNX with fixed shapes."""
+
+    def __init__(self, d_in: int, dim: int, heads: int) -> None:
+        super().__init__()
+        if dim % heads:
+            raise ValueError(f"attention width {dim} is not a multiple of {heads} heads")
+        self.heads = heads
+        self.embed = nn.Linear(d_in, dim)
+        self.qkv = nn.Linear(dim, 3 * dim)
+        self.proj = nn.Linear(dim, dim)
+        self.ff = nn.Sequential(nn.Linear(dim, dim), nn.ReLU(), nn.Linear(dim, dim))
+        self.norm1, self.norm2 = nn.LayerNorm(dim), nn.LayerNorm(dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = self.embed(x)
+        b, t, d = h.shape
+        q, k, v = (
+            z.reshape(b, t, self.heads, d // self.heads).transpose(1, 2)
+            for z in self.qkv(h).chunk(3, dim=-1)
+        )
+        scores = q @ k.transpose(-1, -2) / (d // self.heads) ** 0.5
+        future = torch.ones(t, t, dtype=torch.bool, device=x.device).triu(1)
+        y = (scores.masked_fill(future, float("-inf")).softmax(-1) @ v).transpose(1, 2)
+        h = self.norm1(h + self.proj(y.reshape(b, t, d)))
+        return self.norm2(h + self.ff(h))
+
+
+def sequence_core(cfg: NoiseNetConfig, d_in: int) -> tuple[nn.Module, int]:
+    """The noise network's causal sequence model and its output width."""
+    if cfg.kind in ("gru", "lstm"):
+        cell = nn.GRU if cfg.kind == "gru" else nn.LSTM
+        return _Recurrent(cell, [d_in, *cfg.gru_hidden]), cfg.gru_hidden[-1]
+    if cfg.kind == "tcn":
+        core = _CausalTCN(d_in, cfg.tcn_channels, cfg.tcn_kernel, cfg.tcn_layers)
+        return core, cfg.tcn_channels
+    return _CausalAttention(d_in, cfg.attn_dim, cfg.attn_heads), cfg.attn_dim
+
+
 class NoiseNet(nn.Module):
-    """FC embeddings per sensor, stacked GRUs, a head that also takes V_r: N_t."""
+    """FC embeddings per sensor, a causal sequence core, a head that also takes V_r: N_t."""
 
     def __init__(self, cfg: NoiseNetConfig) -> None:
         super().__init__()
@@ -66,20 +151,14 @@ class NoiseNet(nn.Module):
         self.gyro = nn.Sequential(
             nn.Linear(N_STATS, cfg.embed), nn.ReLU(), nn.Linear(cfg.embed, cfg.embed), nn.ReLU()
         )
-        sizes = [2 * cfg.embed, *cfg.gru_hidden]
-        self.grus = nn.ModuleList(nn.GRU(i, o, batch_first=True) for i, o in pairwise(sizes))
-        self.head = nn.Sequential(
-            nn.Linear(sizes[-1] + 1, cfg.head), nn.ReLU(), nn.Linear(cfg.head, 1)
-        )
+        self.core, width = sequence_core(cfg, 2 * cfg.embed)
+        self.head = nn.Sequential(nn.Linear(width + 1, cfg.head), nn.ReLU(), nn.Linear(cfg.head, 1))
 
     def forward(self, features: torch.Tensor, v_r: torch.Tensor) -> torch.Tensor:
-        x = torch.cat(
-            [self.acc(features[..., :N_STATS]), self.gyro(features[..., N_STATS : 2 * N_STATS])],
-            dim=-1,
-        )
-        for gru in self.grus:
-            x, _ = gru(x)
-        v = v_r.reshape(-1, 1, 1).expand(-1, x.shape[1], 1)
+        acc = scale_stats(features[..., :N_STATS], G)
+        gyro = scale_stats(features[..., N_STATS : 2 * N_STATS], 1.0)  # rad/s
+        x = self.core(torch.cat([self.acc(acc), self.gyro(gyro)], dim=-1))
+        v = (v_r / V_SCALE).reshape(-1, 1, 1).expand(-1, x.shape[1], 1)
         return self.head(torch.cat([x, v], dim=-1)).squeeze(-1)
 
 
@@ -90,7 +169,9 @@ class CausalConv(nn.Module):
         self.conv = nn.Conv1d(c_in, c_out, kernel, dilation=dilation)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, C, T)
-        return self.conv(nn.functional.pad(x, (self.pad, 0)))
+        # Left padding repeats the first step (still causal): zeros would tell the MTN
+        # that the window began in free fall, with no gravity at all.
+        return self.conv(nn.functional.pad(x, (self.pad, 0), mode="replicate"))
 
 
 class TemporalBlock(nn.Module):
@@ -126,19 +207,22 @@ class MTN(nn.Module):
     def forward(self, preint: torch.Tensor) -> torch.Tensor:
         """``(B, T, 3)`` pre-integrated acceleration to ``(B, T, 3, 3)`` rotations."""
         g = self.g_ref.to(preint.dtype).expand(*preint.shape[:-1], 3)
-        x = torch.cat([preint, g], dim=-1).transpose(1, 2)  # (B, 6, T)
+        x = (torch.cat([preint, g], dim=-1) / G).transpose(1, 2)  # (B, 6, T), in g
         angles = self.fc(self.tcn(x).transpose(1, 2))
         return euler_xyz_to_matrix(angles)
 
 
 class DVSE(nn.Module):
+    aligned = False  # no initialisation: the MTN finds the pose
+    uses_raw = False
+
     def __init__(self, cfg: DVSEConfig | None = None) -> None:
         super().__init__()
         self.cfg = cfg or DVSEConfig()
         self.noise = NoiseNet(self.cfg.noise) if self.cfg.use_noise else None
         self.mtn = MTN(self.cfg.mtn) if self.cfg.use_mtn else None
 
-    def forward(self, features: torch.Tensor, v_r: torch.Tensor) -> dict[str, torch.Tensor]:
+    def forward(self, features: torch.Tensor, v_r: torch.Tensor, raw=None) -> dict:
         """``features`` (B, T, 39), ``v_r`` (B, 1) to per-second ``dv``, ``v`` (B, T)."""
         preint = features[..., PREINT]
         if self.mtn is not None:

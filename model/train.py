@@ -14,15 +14,19 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from torch.utils.data import DataLoader, Dataset
 
-from model.augment import augment
+from model.augment import augment, rotate_raw
+from model.baselines.deeptrack import DeepTrackConfig
+from model.baselines.vetorch import VeTorchConfig
 from model.losses import LossConfig, dvse_loss
-from model.networks import DVSE, DVSEConfig
+from model.networks import DVSEConfig, n_parameters
+from model.zoo import build_model
 from pipeline import atomic
 from pipeline.errors import DvseError
 
@@ -34,7 +38,12 @@ class TrainingDiverged(DvseError):
 class TrainConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
+    arch: Literal["dvse", "physics", "deeptrack", "vetorch"] = Field(
+        "dvse", description="model to train (model.zoo)"
+    )
     model: DVSEConfig = Field(default_factory=DVSEConfig)
+    deeptrack: DeepTrackConfig = Field(default_factory=DeepTrackConfig)
+    vetorch: VeTorchConfig = Field(default_factory=VeTorchConfig)
     loss: LossConfig = Field(default_factory=LossConfig)
     lr: float = Field(1e-3, gt=0)
     batch_size: int = Field(512, ge=1)
@@ -42,14 +51,22 @@ class TrainConfig(BaseModel):
     patience: int = Field(5, ge=1, description="epochs without validation gain before stopping")
     ema_decay: float = Field(0.99, ge=0, lt=1, description="EMA of weights, per step")
     clip_norm: float = Field(1.0, gt=0)
-    augment: bool = Field(True, description="random SO(3) rotation per window (ablation)")
+    augment: bool | None = Field(
+        None,
+        description="random SO(3) rotation per window (ablation); default on, except for "
+        "the aligned baselines, whose premise is a known frame",
+    )
     seed: int = Field(0, ge=0)
     device: str = Field("auto", description="auto: CUDA if present, else CPU")
+
+    @property
+    def augments(self) -> bool:
+        return self.augment if self.augment is not None else self.arch == "dvse"
 
 
 @dataclass
 class TrainResult:
-    model: DVSE  # the EMA weights of the best epoch
+    model: torch.nn.Module  # the EMA weights of the best epoch
     best_val: float
     epochs_run: int
     stopped_early: bool
@@ -63,13 +80,22 @@ def _device(name: str) -> torch.device:
 
 
 def _batch_inputs(
-    batch: dict, cfg: TrainConfig, gen: torch.Generator, train: bool, device: torch.device
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    if train and cfg.augment:
-        features, _ = augment(batch["raw"].to(torch.float64), gen)
-    else:
-        features = batch["features"]
-    return features.to(device), batch["v_r"].to(device), batch["dv"].to(device)
+    batch: dict,
+    cfg: TrainConfig,
+    gen: torch.Generator | None,
+    train: bool,
+    device: torch.device,
+    uses_raw: bool,
+) -> tuple[dict, torch.Tensor]:
+    """Model inputs ``{features, v_r[, raw]}`` on ``device`` and the ``dv`` labels."""
+    raw, features = batch["raw"], batch["features"]
+    if train and cfg.augments:
+        features, R = augment(raw.to(torch.float64), gen)
+        raw = rotate_raw(raw, R)
+    inputs = {"features": features.to(device), "v_r": batch["v_r"].to(device)}
+    if uses_raw:
+        inputs["raw"] = raw.to(torch.float32).to(device)
+    return inputs, batch["dv"].to(device)
 
 
 def _evaluate(
@@ -79,8 +105,8 @@ def _evaluate(
     total, mae, n = 0.0, 0.0, 0
     with torch.no_grad():
         for batch in loader:
-            features, v_r, dv = _batch_inputs(batch, cfg, None, False, device)
-            out = model(features, v_r)
+            inputs, dv = _batch_inputs(batch, cfg, None, False, device, model.uses_raw)
+            out = model(**inputs)
             loss, _ = dvse_loss(out["dv"], dv, cfg.loss)
             total += float(loss) * dv.shape[0]
             mae += float((out["dv"].cumsum(1) - dv.cumsum(1)).abs().mean()) * dv.shape[0]
@@ -98,7 +124,9 @@ def train(
 ) -> TrainResult:
     device = _device(cfg.device)
     torch.manual_seed(cfg.seed)
-    model = DVSE(cfg.model).to(device)
+    model = build_model(cfg).to(device)
+    if n_parameters(model) == 0:  # physics: nothing to learn, scored on val all the same
+        return _untrained(model, cfg, val_ds, checkpoint_dir, device)
     ema = AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(cfg.ema_decay))
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs)
@@ -130,9 +158,9 @@ def train(
         model.train()
         running, seen = 0.0, 0
         for step, batch in enumerate(train_loader):
-            features, v_r, dv = _batch_inputs(batch, cfg, aug_gen, True, device)
+            inputs, dv = _batch_inputs(batch, cfg, aug_gen, True, device, model.uses_raw)
             with torch.autocast(device_type=device.type, dtype=torch.float16, enabled=use_amp):
-                out = model(features, v_r)
+                out = model(**inputs)
                 loss, _ = dvse_loss(out["dv"].float(), dv, cfg.loss)
             if not torch.isfinite(loss.detach()):
                 raise TrainingDiverged(
@@ -190,7 +218,7 @@ def train(
         )
         if on_epoch:
             on_epoch(metrics)
-    best = DVSE(cfg.model)
+    best = build_model(cfg)
     best.load_state_dict(
         torch.load(checkpoint_dir / "best.pt", map_location="cpu", weights_only=False)["model"]
     )
@@ -201,6 +229,17 @@ def train(
         state.get("stopped_early", False),
         state["history"],
     )
+
+
+def _untrained(
+    model: torch.nn.Module, cfg: TrainConfig, val_ds: Dataset, checkpoint_dir: Path, device
+) -> TrainResult:
+    metrics = {"epoch": 0, **_evaluate(model, DataLoader(val_ds, cfg.batch_size), cfg, device)}
+    _save(
+        checkpoint_dir / "best.pt",
+        {"model": model.state_dict(), "config": cfg.model_dump(), "metrics": metrics},
+    )
+    return TrainResult(model.cpu().eval(), metrics["val_loss"], 0, False, [metrics])
 
 
 def _save(path: Path, obj: dict) -> None:

@@ -5,28 +5,46 @@
 
 Each item is a dict of float32 tensors: ``raw`` (W, rate, 6), ``features`` (W, 39),
 ``dv`` (W,), ``speed`` (W,), ``v_r`` (1,), ``truth`` (W,). Shards are memory-mapped per
-worker, so memory stays flat whatever the dataset size.
+worker, so memory stays flat whatever the dataset size. With ``aligned=True`` (the PCA
+baselines) every window is first rotated into its trajectory's PCA vehicle frame
+(model.baselines.alignment, from the trajectory's first 100 s) and its features
+recomputed.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from model.augment import rotate_raw
+from model.baselines.alignment import pca_alignment
 from model.dataset import Shards
+from model.features import per_second_torch
+from model.networks import PREINT
 from pipeline.lake import Lake
 
 
 class WindowDataset(Dataset):
-    def __init__(self, windows: list[tuple[str, int]], shards_root: Path, window_s: int):
+    def __init__(
+        self,
+        windows: list[tuple[str, int]],
+        shards_root: Path,
+        window_s: int,
+        aligned: bool = False,
+    ):
         self.windows = windows
         self.window_s = window_s
         self.shards = Shards(shards_root)
+        self.aligned = aligned
+        self._rotations: dict[str, torch.Tensor] = {}
 
     @classmethod
-    def from_lake(cls, lake: Lake, shards_root: Path, digest: str, split: str) -> WindowDataset:
+    def from_lake(
+        cls, lake: Lake, shards_root: Path, digest: str, split: str, aligned: bool = False
+    ) -> WindowDataset:
         rows = (
             lake.connect()
             .sql(
@@ -38,7 +56,7 @@ class WindowDataset(Dataset):
         )
         if not rows:
             raise LookupError(f"no {split!r} windows under digest {digest[:16]}")
-        return cls([(t, s) for t, s, _ in rows], shards_root, rows[0][2])
+        return cls([(t, s) for t, s, _ in rows], shards_root, rows[0][2], aligned)
 
     def __len__(self) -> int:
         return len(self.windows)
@@ -46,4 +64,18 @@ class WindowDataset(Dataset):
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         tid, start = self.windows[i]
         w = self.shards.window(tid, start, self.window_s)
-        return {k: torch.from_numpy(v.astype("float32", copy=True)) for k, v in w.items()}
+        item = {k: torch.from_numpy(v.astype("float32", copy=True)) for k, v in w.items()}
+        if self.aligned:
+            R = self._rotation(tid)
+            raw = rotate_raw(item["raw"][None].to(torch.float64), R[None])[0]
+            item["raw"] = raw.to(torch.float32)
+            item["features"] = per_second_torch(raw).to(torch.float32)
+        return item
+
+    def _rotation(self, tid: str) -> torch.Tensor:
+        if tid not in self._rotations:
+            s = self.shards.get(tid)
+            preint = np.asarray(s["features"][:, PREINT])
+            R = pca_alignment(preint, np.asarray(s["labels"][:, 0]))
+            self._rotations[tid] = torch.from_numpy(R)
+        return self._rotations[tid]

@@ -25,7 +25,7 @@ def _shard(root, tid, speed, truth=None, motion=None):
 
 
 def oracle(bias=0.0):
-    return lambda f, v_r: f[..., 37] + bias
+    return lambda f, v_r, raw=None: f[..., 37] + bias
 
 
 @pytest.fixture
@@ -72,14 +72,14 @@ def test_rollout_feeds_back_its_own_estimate_and_clamps(shards):
     w = outage_windows(shards, ["a"], 30)
     seen = []
 
-    def spy(f, v_r):
+    def spy(f, v_r, raw=None):
         seen.append(v_r.clone())
         return torch.full(f.shape[:2], -5.0)
 
     v = rollout(spy, w, chunk=10)
     assert (v >= 0).all() and v[:, -1].max() == 0  # clamped at 0, never negative
     torch.testing.assert_close(seen[1][:, 0], torch.as_tensor(v[:, 9]))  # V_r = own estimate
-    unclamped = rollout(lambda f, v_r: torch.full(f.shape[:2], -5.0), w, 10, clamp=False)
+    unclamped = rollout(lambda f, v_r, raw=None: torch.full(f.shape[:2], -5.0), w, 10, clamp=False)
     assert unclamped.min() < -100
 
 

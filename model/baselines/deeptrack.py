@@ -1,0 +1,63 @@
+"""DeepTrack (baseline): PCA alignment, then a causal TCN on the per-second features.
+
+The network sees the 39 per-second inputs of model.features in the PCA vehicle frame
+(scaled as DVSE scales them) and regresses each second's speed change directly; there is
+no rotation network and no reference velocity: alignment does that job, once, from the
+trajectory's first 100 s with GNSS.
+"""
+
+from __future__ import annotations
+
+import torch
+from pydantic import BaseModel, ConfigDict, Field
+from torch import nn
+
+from model.networks import N_STATS, PREINT, G, TemporalBlock, scale_stats
+
+
+class DeepTrackConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    channels: int = Field(64, ge=1)
+    kernel: int = Field(3, ge=2)
+    blocks: int = Field(2, ge=1)
+    layers_per_block: int = Field(2, ge=1)
+
+
+def scaled_features(features: torch.Tensor) -> torch.Tensor:
+    """The 39 per-second inputs with DVSE's fixed scaling (statistics, and I in g)."""
+    return torch.cat(
+        [
+            scale_stats(features[..., :N_STATS], G),
+            scale_stats(features[..., N_STATS : 2 * N_STATS], 1.0),
+            features[..., PREINT] / G,
+        ],
+        dim=-1,
+    )
+
+
+class DeepTrack(nn.Module):
+    aligned = True
+    uses_raw = False
+
+    def __init__(self, cfg: DeepTrackConfig | None = None) -> None:
+        super().__init__()
+        self.cfg = cfg = cfg or DeepTrackConfig()
+        self.tcn = nn.Sequential(
+            *(
+                TemporalBlock(
+                    39 if i == 0 else cfg.channels,
+                    cfg.channels,
+                    cfg.kernel,
+                    2**i,
+                    cfg.layers_per_block,
+                )
+                for i in range(cfg.blocks)
+            )
+        )
+        self.head = nn.Linear(cfg.channels, 1)
+
+    def forward(self, features: torch.Tensor, v_r: torch.Tensor, raw=None) -> dict:
+        x = self.tcn(scaled_features(features).transpose(1, 2)).transpose(1, 2)
+        dv = self.head(x).squeeze(-1)
+        return {"dv": dv, "v": v_r.reshape(-1, 1) + dv.cumsum(dim=1)}

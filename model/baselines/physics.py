@@ -1,0 +1,28 @@
+"""Physics baseline: gravity + PCA alignment (model.baselines.alignment), then plain
+integration of the forward pre-integrated acceleration. No learning, no parameters: the
+untrained floor every learned model must beat (ai-imu-dr issue #86)."""
+
+from __future__ import annotations
+
+import torch
+from pydantic import BaseModel, ConfigDict
+from torch import nn
+
+FORWARD = 37  # preint_y among model.features.FEATURES
+
+
+class PhysicsConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Physics(nn.Module):
+    aligned = True  # inputs in the PCA vehicle frame
+    uses_raw = False
+
+    def __init__(self, cfg: PhysicsConfig | None = None) -> None:
+        super().__init__()
+        self.cfg = cfg or PhysicsConfig()
+
+    def forward(self, features: torch.Tensor, v_r: torch.Tensor, raw=None) -> dict:
+        dv = features[..., FORWARD]
+        return {"dv": dv, "v": v_r.reshape(-1, 1) + dv.cumsum(dim=1)}

@@ -1,0 +1,56 @@
+"""VeTorch (baseline): gravity + PCA alignment, then a causal TCN on the raw aligned IMU.
+
+The TCN runs over the resampled samples themselves (``rate`` per second, accelerometer in
+g and gyroscope in rad/s, vehicle frame), with dilations that span about a second; each
+second's outputs are averaged (so second ``k`` depends on samples up to its end only) and
+a linear head gives that second's speed change.
+"""
+
+from __future__ import annotations
+
+import torch
+from pydantic import BaseModel, ConfigDict, Field
+from torch import nn
+
+from model.networks import G, TemporalBlock
+
+
+class VeTorchConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    channels: int = Field(32, ge=1)
+    kernel: int = Field(3, ge=2)
+    blocks: int = Field(4, ge=1, description="dilations 1, 2, 4, ...: samples per block")
+    layers_per_block: int = Field(2, ge=1)
+
+
+class VeTorch(nn.Module):
+    aligned = True
+    uses_raw = True
+
+    def __init__(self, cfg: VeTorchConfig | None = None) -> None:
+        super().__init__()
+        self.cfg = cfg = cfg or VeTorchConfig()
+        self.tcn = nn.Sequential(
+            *(
+                TemporalBlock(
+                    6 if i == 0 else cfg.channels,
+                    cfg.channels,
+                    cfg.kernel,
+                    2**i,
+                    cfg.layers_per_block,
+                )
+                for i in range(cfg.blocks)
+            )
+        )
+        self.head = nn.Linear(cfg.channels, 1)
+
+    def forward(self, features: torch.Tensor, v_r: torch.Tensor, raw=None) -> dict:
+        if raw is None:
+            raise ValueError("VeTorch needs the raw samples (batch, seconds, rate, 6)")
+        b, t, rate, _ = raw.shape
+        scale = raw.new_tensor([G, G, G, 1.0, 1.0, 1.0])
+        x = (raw / scale).reshape(b, t * rate, 6).transpose(1, 2)  # (B, 6, T * rate)
+        y = self.tcn(x).reshape(b, -1, t, rate).mean(dim=-1).transpose(1, 2)  # (B, T, C)
+        dv = self.head(y).squeeze(-1)
+        return {"dv": dv, "v": v_r.reshape(-1, 1) + dv.cumsum(dim=1)}

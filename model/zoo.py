@@ -1,0 +1,49 @@
+"""Every model the platform trains, by name: DVSE and the baselines of model.baselines.
+
+Each model is an ``nn.Module`` with ``forward(features, v_r, raw=None) -> {"dv", "v"}``
+over per-second windows and two class attributes the harness reads: ``aligned`` (its
+inputs go through the PCA alignment of model.baselines.alignment first) and ``uses_raw``
+(it also reads the resampled raw samples).
+"""
+
+from __future__ import annotations
+
+from torch import nn
+
+from model.baselines.deeptrack import DeepTrack
+from model.baselines.physics import Physics
+from model.baselines.vetorch import VeTorch
+from model.networks import DVSE
+
+ARCHS = ("dvse", "physics", "deeptrack", "vetorch")
+
+
+def build_model(cfg) -> nn.Module:
+    """The untrained model a ``TrainConfig`` describes."""
+    if cfg.arch == "dvse":
+        return DVSE(cfg.model)
+    if cfg.arch == "physics":
+        return Physics()
+    if cfg.arch == "deeptrack":
+        return DeepTrack(cfg.deeptrack)
+    if cfg.arch == "vetorch":
+        return VeTorch(cfg.vetorch)
+    raise ValueError(f"arch {cfg.arch!r}: expected one of {', '.join(ARCHS)}")
+
+
+def model_name(cfg) -> str:
+    """How results name the model: the arch, with DVSE's variant or ablation if any."""
+    if cfg.arch != "dvse":
+        return cfg.arch
+    tags = []
+    if cfg.model.noise.kind != "gru":
+        tags.append(cfg.model.noise.kind)
+    if not cfg.model.use_noise:
+        tags.append("no_noise")
+    if not cfg.model.use_mtn:
+        tags.append("no_mtn")
+    if cfg.augment is False:
+        tags.append("no_augment")
+    if not cfg.loss.matching:
+        tags.append("no_matching")
+    return "dvse" + "".join(f"[{t}]" for t in tags)

@@ -1,0 +1,57 @@
+"""PCA alignment recovers a known phone pose from gravity, PCA and the GNSS sign."""
+
+import numpy as np
+import pytest
+
+from model.baselines.alignment import align_raw, pca_alignment
+from model.features import preintegrate
+from pipeline.rotations import random_rotation
+
+
+def _drive(R_v_p, n=120, seed=0, stop=0):
+    """Per-second vehicle-frame specific force (stops, accelerations, a little lateral),
+    seen by a phone with vehicle-to-phone rotation ``R_v_p.T``; and the GNSS speed."""
+    rng = np.random.default_rng(seed)
+    a_fwd = 1.5 * np.sin(np.arange(n) / 7.0) + rng.normal(0, 0.1, n)
+    a_lat = rng.normal(0, 0.3, n)
+    a_fwd[:stop] = a_lat[:stop] = 0.0  # parked first: gravity from the stationary seconds
+    f_vehicle = np.stack([a_lat, a_fwd, np.full(n, 9.81)], axis=1)
+    preint = f_vehicle @ R_v_p  # rows: phone-frame vectors, R_v_p maps phone to vehicle
+    v0 = 0.0 if stop else 5.0
+    speed = np.concatenate([[v0], v0 + np.cumsum(a_fwd)])
+    return preint, speed
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_recovers_a_random_pose(seed):
+    R_true = random_rotation(np.random.default_rng(seed))
+    preint, speed = _drive(R_true, seed=seed)
+    R = pca_alignment(preint, speed)
+    assert np.allclose(R @ R.T, np.eye(3), atol=1e-9) and np.linalg.det(R) > 0
+    # forward and up recovered to within a few degrees (lateral noise, finite sample)
+    assert np.degrees(np.arccos(R[1] @ R_true[1])) < 5
+    assert np.degrees(np.arccos(R[2] @ R_true[2])) < 1
+
+
+def test_the_gnss_speed_decides_the_forward_sign():
+    R_true = random_rotation(np.random.default_rng(3))
+    preint, speed = _drive(R_true)
+    flipped = pca_alignment(preint, speed[0] - (speed - speed[0]))  # a car driving backwards
+    assert pca_alignment(preint, speed)[1] @ flipped[1] < -0.99
+
+
+def test_needs_a_few_seconds():
+    with pytest.raises(ValueError, match="at least 3 seconds"):
+        pca_alignment(np.zeros((2, 3)), np.zeros(3))
+
+
+def test_align_raw_puts_the_forward_acceleration_on_y():
+    import torch
+
+    R_true = random_rotation(np.random.default_rng(5))
+    preint, speed = _drive(R_true, stop=10)
+    raw = np.zeros((len(preint), 20, 6))
+    raw[..., :3] = preint[:, None, :]
+    out = align_raw(raw, speed)
+    fwd = preintegrate(torch.from_numpy(out[..., :3])).numpy()[:, 1]
+    assert np.abs(fwd - np.diff(speed)).max() < 0.1  # heading error of a few tenths of a degree

@@ -1,0 +1,76 @@
+"""Every model of the zoo trains one step, stays causal and exports with ONNX parity."""
+
+import numpy as np
+import pytest
+import torch
+
+from model.baselines.physics import Physics
+from model.export import export
+from model.features import per_second_torch
+from model.train import TrainConfig, train
+from model.zoo import ARCHS, build_model, model_name
+from tests.model.test_train import SMALL, Windows
+
+ALL = [
+    *ARCHS,
+    *(f"dvse:{k}" for k in ("lstm", "tcn", "attention")),
+]
+
+
+def _cfg(name: str, **kw) -> TrainConfig:
+    arch, _, kind = name.partition(":")
+    model = SMALL.model_copy(update={"noise": SMALL.noise.model_copy(update={"kind": kind})})
+    base = dict(arch=arch, model=model if kind else SMALL, batch_size=16, epochs=1)
+    return TrainConfig(**{**base, **kw})
+
+
+def _inputs(b=2, t=12, rate=20, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    raw = torch.randn(b, t, rate, 6, generator=g)
+    raw[..., 2] += 9.81
+    return per_second_torch(raw.double()).float(), torch.rand(b, 1, generator=g) * 20, raw
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_trains_one_step(tmp_path, name):
+    res = train(_cfg(name), Windows(32, 0), Windows(16, 1), tmp_path)
+    assert np.isfinite(res.best_val)
+    features, v_r, raw = _inputs()
+    out = res.model(features, v_r, raw)
+    assert out["dv"].shape == (2, 12) and out["v"].shape == (2, 12)
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_causal(name):
+    torch.manual_seed(0)
+    model = build_model(_cfg(name)).eval()
+    features, v_r, raw = _inputs()
+    f2, r2 = features.clone(), raw.clone()
+    f2[:, 7:] += 3.0
+    r2[:, 7:] += 3.0
+    with torch.no_grad():
+        a, b = model(features, v_r, raw)["dv"], model(f2, v_r, r2)["dv"]
+    assert torch.allclose(a[:, :7], b[:, :7], atol=1e-6)
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_exports_with_parity(tmp_path, name):
+    torch.manual_seed(0)
+    report = export(build_model(_cfg(name)), tmp_path / "m.onnx")
+    assert report.max_abs_diff_random <= 1e-4
+
+
+def test_physics_integrates_the_forward_preintegration():
+    features, v_r, _ = _inputs()
+    out = Physics()(features, v_r)
+    assert torch.allclose(out["v"], v_r + features[..., 37].cumsum(1))
+
+
+def test_result_names_tell_variants_and_ablations_apart():
+    names = {
+        model_name(_cfg("dvse")),
+        model_name(_cfg("dvse:lstm")),
+        model_name(_cfg("dvse", augment=False)),
+        model_name(_cfg("deeptrack")),
+    }
+    assert names == {"dvse", "dvse[lstm]", "dvse[no_augment]", "deeptrack"}
