@@ -760,6 +760,57 @@ def query(state: State, sql: str, fmt: str, limit: int, params: tuple[str, ...])
             click.echo(f"({len(rows) - limit} more rows; use --format csv for all)")
 
 
+# -------------------------------------------------------------------------- benchmark
+@cli.command(context_settings=CONTEXT)
+@click.option("--quick", is_flag=True, help="Every table, small: 3 epochs on 3000 windows.")
+@click.option(
+    "--suite",
+    "suites",
+    multiple=True,
+    type=click.Choice(["accuracy", "networks", "ablations", "generalization"]),
+    help="Build only these tables (repeatable) [default: all].",
+)
+@click.option("--epochs", type=click.IntRange(min=1), default=None, help="Epochs per entry.")
+@click.option(
+    "--max-train-windows",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Seeded subsample of each training split.",
+)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--split-seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.pass_obj
+def benchmark(state: State, quick, suites, epochs, max_train_windows, seed, split_seed) -> None:
+    """The paper's tables from one command: baselines, network variants, ablations,
+    generalization (model.benchmark).
+
+    Every entry is trained and evaluated by the same harness on the same split (the
+    outage protocol of docs/metrics.md), logged as a nested MLflow run under one parent
+    in the 'benchmark' experiment; its results land in the lake's results table. The
+    tables (Markdown, Parquet), findings and bar charts go to <workdir>/benchmarks/ID/.
+    """
+    from flows.tracking import tracked_benchmark
+    from model.benchmark import SUITES, BenchmarkConfig
+
+    kw = {
+        k: v
+        for k, v in {
+            "epochs": epochs,
+            "max_train_windows": max_train_windows,
+            "seed": seed,
+            "split_seed": split_seed,
+            "suites": tuple(suites) or SUITES,
+        }.items()
+        if v is not None
+    }
+    cfg = BenchmarkConfig.quick(**kw) if quick else BenchmarkConfig(**kw)
+    out = tracked_benchmark(
+        state.settings(), cfg, on_entry=lambda what: click.echo(f"benchmark: {what}", err=True)
+    )
+    click.echo(out["text"])
+    click.echo(f"benchmark {out['id']}: {out['dir']}")
+
+
 # ------------------------------------------------------------------------------- demo
 @cli.command(context_settings=CONTEXT)
 @click.option("--drivers", type=click.IntRange(min=1), default=3, show_default=True)

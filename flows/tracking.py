@@ -19,6 +19,7 @@ from pathlib import Path
 from model.experiment import RunPaths, selection_label
 
 TRAINING = "training"
+BENCHMARK = "benchmark"
 for _key, _value in (("DO_NOT_TRACK", "true"), ("MLFLOW_DISABLE_TELEMETRY", "true")):
     os.environ.setdefault(_key, _value)
 
@@ -75,7 +76,10 @@ def tracked_train(
     split_seed: int,
     digest: str | None,
     on_epoch: Callable[[dict], None] | None = None,
+    experiment: str = TRAINING,
+    max_train_windows: int | None = None,
 ) -> Path:
+    """Train and log; inside an active MLflow run (a benchmark) the run nests under it."""
     from model.experiment import RATE, new_run_id, train_run
     from model.zoo import model_name
     from pipeline.lake import Lake
@@ -85,7 +89,9 @@ def tracked_train(
     lake = Lake(ws.lake).init()
     run_id = new_run_id()
     with mlflow.start_run(
-        experiment_id=_experiment(mlflow, settings, TRAINING), run_name=run_id
+        experiment_id=_experiment(mlflow, settings, experiment),
+        run_name=run_id,
+        nested=mlflow.active_run() is not None,
     ) as active:
         mlflow.log_params(_flatten(cfg.model_dump(mode="json")))
         mlflow.set_tags({"git_commit": git_commit(), "model": model_name(cfg), "dvse_run": run_id})
@@ -107,6 +113,7 @@ def tracked_train(
             digest,
             on_epoch=log,
             run_id=run_id,
+            max_train_windows=max_train_windows,
         )
         paths = RunPaths(run_dir)
         meta = json.loads(paths.config.read_text())
@@ -142,7 +149,7 @@ def _logged_run(mlflow, run_dir: Path):
             file=sys.stderr,
         )
         return None
-    return mlflow.start_run(run_id=run_id)
+    return mlflow.start_run(run_id=run_id, nested=mlflow.active_run() is not None)
 
 
 def results_markdown(run: str, selection: str, results: dict) -> str:
@@ -232,3 +239,118 @@ def tracked_export(settings, run_dir: Path) -> dict:
                 }
             )
     return report
+
+
+def tracked_benchmark(settings, cfg, on_entry: Callable[[str], None] | None = None) -> dict:
+    """Every selected entry of model.benchmark trained, evaluated (and, for the network
+    table, exported) as nested MLflow runs under one parent in the ``benchmark``
+    experiment; tables as Markdown and Parquet, findings and bar charts in
+    ``<workdir>/benchmarks/<id>/`` and logged to the parent."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from model import benchmark, plots
+    from model.experiment import RunPaths, new_run_id
+    from model.export import peak_memory_mb
+    from pipeline.lake import Lake
+    from pipeline.splits import assign, write
+
+    mlflow = _mlflow(settings)
+    ws = settings.workspace.ensure()
+    lake = Lake(ws.lake).init()
+    bench_id = new_run_id()
+    out_dir = ws.benchmarks / bench_id
+    out_dir.mkdir(parents=True, exist_ok=True)
+    digests: dict[str, str] = {}
+
+    def digest_for(kind: str) -> str:
+        if kind not in digests:
+            digests[kind] = write(lake, assign(lake, kind, cfg.split_seed))
+        return digests[kind]
+
+    def runner(entry, train_cfg, digest):
+        if on_entry:
+            on_entry(f"{entry.suite}/{entry.name} ({entry.split} split)")
+        run_dir = tracked_train(
+            settings,
+            train_cfg,
+            cfg.split_seed,
+            digest,
+            experiment=BENCHMARK,
+            max_train_windows=cfg.max_train_windows,
+        )
+        results = tracked_evaluate(settings, run_dir, "test")
+        deployment = None
+        if entry.suite == "networks":
+            deployment = tracked_export(settings, run_dir)
+            deployment["peak_memory_mb"] = peak_memory_mb(RunPaths(run_dir).onnx)
+            lake.write_results(
+                run_dir.name,
+                "deployment",
+                {
+                    "run_id": [run_dir.name] * 4,
+                    "model": [entry.name] * 4,
+                    "selection": ["deployment"] * 4,
+                    "dataset_digest": [digest] * 4,
+                    "reference": ["onnxruntime_cpu"] * 4,
+                    "metric": ["parameters", "file_bytes", "peak_memory_mb", "latency_ms"],
+                    "value": [
+                        float(deployment["parameters"]),
+                        float(deployment["file_bytes"]),
+                        float(deployment["peak_memory_mb"] or float("nan")),
+                        float(deployment["latency_ms_per_window"]),
+                    ],
+                },
+            )
+        return run_dir.name, results, deployment
+
+    with mlflow.start_run(
+        experiment_id=_experiment(mlflow, settings, BENCHMARK), run_name=f"benchmark-{bench_id}"
+    ):
+        mlflow.log_params(_flatten(cfg.model_dump(mode="json")))
+        mlflow.set_tags({"git_commit": git_commit(), "benchmark": bench_id})
+        outcomes = benchmark.run(cfg, digest_for, runner)
+        tables = {ref: benchmark.markdown(outcomes, ref) for ref in ("gnss", "truth")}
+        found = benchmark.findings(outcomes)
+        text = (
+            f"# Benchmark {bench_id}\n\n"
+            + "\n".join(f"- {line}" for line in found)
+            + "\n\n## Against GNSS\n\n"
+            + tables["gnss"]
+            + "\n## Against ground truth\n\n"
+            + tables["truth"]
+        )
+        (out_dir / "tables.md").write_text(text)
+        rows = [
+            (o.entry.suite, o.entry.name, o.entry.split, o.run_id, ref, m, v)
+            for o in outcomes
+            for ref in ("gnss", "truth")
+            for m, v in sorted(o.results.get(ref, {}).items())
+        ]
+        names = ("suite", "entry", "split_kind", "run_id", "reference", "metric", "value")
+        pq.write_table(
+            pa.table({n: [r[i] for r in rows] for i, n in enumerate(names)}),
+            out_dir / "tables.parquet",
+        )
+        for suite in benchmark.SUITES:
+            values = {
+                o.entry.name: {
+                    m: o.results.get("gnss", {}).get(m)
+                    for m in ("vel_mae_60s", "dist_mae_60s")
+                    if o.results.get("gnss", {}).get(m) is not None
+                }
+                for o in outcomes
+                if o.entry.suite == suite
+            }
+            if values:
+                plots.metric_bars(values, f"{suite}: 60 s against GNSS", out_dir / f"{suite}.png")
+        mlflow.log_artifacts(str(out_dir))
+        mlflow.log_metrics(
+            {
+                f"{o.entry.suite}.{o.entry.name}.{m}".replace("@", "_at_"): v
+                for o in outcomes
+                for m, v in o.results.get("gnss", {}).items()
+                if m in ("vel_mae_60s", "dist_mae_60s")
+            }
+        )
+    return {"id": bench_id, "dir": out_dir, "outcomes": outcomes, "findings": found, "text": text}

@@ -105,8 +105,10 @@ def train_run(
     digest: str | None = None,
     on_epoch: Callable[[dict], None] | None = None,
     run_id: str | None = None,
+    max_train_windows: int | None = None,
 ) -> Path:
-    """Split (if no digest is given), build features, train; returns the run folder."""
+    """Split (if no digest is given), build features, train; returns the run folder.
+    ``max_train_windows`` trains on a subsample (seeded by the training seed)."""
     if digest is None:
         digest = write(lake, assign(lake, "trajectory", split_seed, WINDOW_S))
     build(lake, shards_root, RATE)
@@ -116,6 +118,12 @@ def train_run(
         val_ds = WindowDataset.from_lake(lake, shards_root, digest, "val", aligned)
     except LookupError as exc:
         raise DvseError(f"split {digest[:16]}: {exc} (simulate or ingest more data)") from None
+    if max_train_windows is not None and len(train_ds) > max_train_windows:
+        import random
+
+        train_ds.windows = sorted(
+            random.Random(cfg.seed).sample(train_ds.windows, max_train_windows)
+        )
     paths = RunPaths(runs_dir / (run_id or new_run_id()))
     paths.root.mkdir(parents=True, exist_ok=True)
     atomic.write_bytes(

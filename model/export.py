@@ -130,3 +130,49 @@ def export(
 
 def report_dict(report: ExportReport) -> dict:
     return asdict(report)
+
+
+_PEAK_SCRIPT = """
+import sys
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+
+
+def hwm():
+    text = Path("/proc/self/status").read_text()
+    return int(text.split("VmHWM:")[1].split()[0]) / 1024
+
+
+before = hwm()
+opts = ort.SessionOptions()
+opts.intra_op_num_threads = 1
+session = ort.InferenceSession(sys.argv[1], opts, providers=["CPUExecutionProvider"])
+feed = {}
+for i in session.get_inputs():
+    shape = [1 if d == "batch" else 10 if d == "seconds" else d for d in i.shape]
+    feed[i.name] = np.zeros(shape, np.float32)
+for _ in range(10):
+    session.run(None, feed)
+print(hwm() - before)
+"""
+
+
+def peak_memory_mb(path: Path) -> float | None:
+    """Peak resident memory that loading and running the ONNX model adds (MiB), measured
+    in a fresh process after importing ONNX Runtime (its own footprint excluded); one
+    10 s window, batch 1. ``None`` where ``/proc`` is missing (not Linux)."""
+    import subprocess
+    import sys
+
+    if not Path("/proc/self/status").exists():
+        return None
+    out = subprocess.run(
+        [sys.executable, "-c", _PEAK_SCRIPT, str(path)],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=120,
+    )
+    return float(out.stdout.strip().splitlines()[-1])

@@ -22,19 +22,6 @@ from model.rotation import euler_xyz_to_matrix
 
 N_STATS = len(STATS) * len(AXES)  # 18 per sensor
 PREINT = slice(36, 39)
-G = 9.81
-V_SCALE = 30.0  # m/s: V_r enters the head as v / V_SCALE
-
-
-def scale_stats(stats: torch.Tensor, unit: float) -> torch.Tensor:
-    """Fixed input conditioning of one sensor's 18 statistics (:data:`STATS` x axes):
-    std, max, min, rms divided by ``unit``; skewness and kurtosis, unbounded and
-    heavy-tailed on quantised axes, through a signed ``log1p``. Data-independent, so it commutes
-    with augmentation and needs no fitted state."""
-    moments = stats[..., : 4 * len(AXES)] / unit
-    shape = stats[..., 4 * len(AXES) :]
-    shape = torch.sign(shape) * torch.log1p(shape.abs())
-    return torch.cat([moments, shape], dim=-1)
 
 
 class _Config(BaseModel):
@@ -155,10 +142,9 @@ class NoiseNet(nn.Module):
         self.head = nn.Sequential(nn.Linear(width + 1, cfg.head), nn.ReLU(), nn.Linear(cfg.head, 1))
 
     def forward(self, features: torch.Tensor, v_r: torch.Tensor) -> torch.Tensor:
-        acc = scale_stats(features[..., :N_STATS], G)
-        gyro = scale_stats(features[..., N_STATS : 2 * N_STATS], 1.0)  # rad/s
+        acc, gyro = features[..., :N_STATS], features[..., N_STATS : 2 * N_STATS]
         x = self.core(torch.cat([self.acc(acc), self.gyro(gyro)], dim=-1))
-        v = (v_r / V_SCALE).reshape(-1, 1, 1).expand(-1, x.shape[1], 1)
+        v = v_r.reshape(-1, 1, 1).expand(-1, x.shape[1], 1)
         return self.head(torch.cat([x, v], dim=-1)).squeeze(-1)
 
 
@@ -207,7 +193,7 @@ class MTN(nn.Module):
     def forward(self, preint: torch.Tensor) -> torch.Tensor:
         """``(B, T, 3)`` pre-integrated acceleration to ``(B, T, 3, 3)`` rotations."""
         g = self.g_ref.to(preint.dtype).expand(*preint.shape[:-1], 3)
-        x = (torch.cat([preint, g], dim=-1) / G).transpose(1, 2)  # (B, 6, T), in g
+        x = torch.cat([preint, g], dim=-1).transpose(1, 2)  # (B, 6, T)
         angles = self.fc(self.tcn(x).transpose(1, 2))
         return euler_xyz_to_matrix(angles)
 

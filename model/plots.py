@@ -63,3 +63,22 @@ def error_cdfs(errors: dict[int, np.ndarray], label: str, path: Path) -> Path | 
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
+
+
+def metric_bars(values: dict[str, dict[str, float]], title: str, path: Path) -> Path:
+    """Grouped bars: one group per metric, one bar per model (``{model: {metric: v}}``)."""
+    plt = _plt()
+    metrics = sorted({m for ms in values.values() for m in ms})
+    fig, axes = plt.subplots(1, len(metrics), figsize=(4 * len(metrics), 3.5), squeeze=False)
+    for ax, m in zip(axes[0], metrics, strict=True):
+        names = [n for n in values if m in values[n]]
+        ax.bar(range(len(names)), [values[n][m] for n in names], color="tab:blue")
+        ax.set_xticks(range(len(names)), names, rotation=35, ha="right", fontsize=8)
+        ax.set_title(m, fontsize=9)
+        ax.grid(axis="y", alpha=0.3)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

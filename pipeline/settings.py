@@ -174,6 +174,10 @@ class Workspace:
         return self.root / "datasets"
 
     @property
+    def benchmarks(self) -> Path:
+        return self.root / "benchmarks"
+
+    @property
     def mlflow_db(self) -> Path:
         return self.root / "mlflow.db"
 
@@ -196,6 +200,7 @@ class Workspace:
             "quarantine": self.quarantine,
             "datasets": self.datasets,
             "runs": self.runs,
+            "benchmarks": self.benchmarks,
             "mlartifacts": self.mlartifacts,
             "prefect": self.prefect_home,
         }

@@ -1,7 +1,7 @@
 """DeepTrack (baseline): PCA alignment, then a causal TCN on the per-second features.
 
 The network sees the 39 per-second inputs of model.features in the PCA vehicle frame
-(scaled as DVSE scales them) and regresses each second's speed change directly; there is
+(as DVSE sees them, unscaled) and regresses each second's speed change directly; there is
 no rotation network and no reference velocity: alignment does that job, once, from the
 trajectory's first 100 s with GNSS.
 """
@@ -12,7 +12,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from model.networks import N_STATS, PREINT, G, TemporalBlock, scale_stats
+from model.networks import TemporalBlock
 
 
 class DeepTrackConfig(BaseModel):
@@ -22,18 +22,6 @@ class DeepTrackConfig(BaseModel):
     kernel: int = Field(3, ge=2)
     blocks: int = Field(2, ge=1)
     layers_per_block: int = Field(2, ge=1)
-
-
-def scaled_features(features: torch.Tensor) -> torch.Tensor:
-    """The 39 per-second inputs with DVSE's fixed scaling (statistics, and I in g)."""
-    return torch.cat(
-        [
-            scale_stats(features[..., :N_STATS], G),
-            scale_stats(features[..., N_STATS : 2 * N_STATS], 1.0),
-            features[..., PREINT] / G,
-        ],
-        dim=-1,
-    )
 
 
 class DeepTrack(nn.Module):
@@ -58,6 +46,6 @@ class DeepTrack(nn.Module):
         self.head = nn.Linear(cfg.channels, 1)
 
     def forward(self, features: torch.Tensor, v_r: torch.Tensor, raw=None) -> dict:
-        x = self.tcn(scaled_features(features).transpose(1, 2)).transpose(1, 2)
+        x = self.tcn(features.transpose(1, 2)).transpose(1, 2)
         dv = self.head(x).squeeze(-1)
         return {"dv": dv, "v": v_r.reshape(-1, 1) + dv.cumsum(dim=1)}

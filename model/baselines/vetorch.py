@@ -1,7 +1,7 @@
 """VeTorch (baseline): gravity + PCA alignment, then a causal TCN on the raw aligned IMU.
 
-The TCN runs over the resampled samples themselves (``rate`` per second, accelerometer in
-g and gyroscope in rad/s, vehicle frame), with dilations that span about a second; each
+The TCN runs over the resampled samples themselves (``rate`` per second, m/s² and rad/s as
+stored, vehicle frame), with dilations that span about a second; each
 second's outputs are averaged (so second ``k`` depends on samples up to its end only) and
 a linear head gives that second's speed change.
 """
@@ -12,7 +12,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from model.networks import G, TemporalBlock
+from model.networks import TemporalBlock
 
 
 class VeTorchConfig(BaseModel):
@@ -49,8 +49,7 @@ class VeTorch(nn.Module):
         if raw is None:
             raise ValueError("VeTorch needs the raw samples (batch, seconds, rate, 6)")
         b, t, rate, _ = raw.shape
-        scale = raw.new_tensor([G, G, G, 1.0, 1.0, 1.0])
-        x = (raw / scale).reshape(b, t * rate, 6).transpose(1, 2)  # (B, 6, T * rate)
+        x = raw.reshape(b, t * rate, 6).transpose(1, 2)  # (B, 6, T * rate)
         y = self.tcn(x).reshape(b, -1, t, rate).mean(dim=-1).transpose(1, 2)  # (B, T, C)
         dv = self.head(y).squeeze(-1)
         return {"dv": dv, "v": v_r.reshape(-1, 1) + dv.cumsum(dim=1)}

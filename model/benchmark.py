@@ -1,0 +1,182 @@
+"""The paper's comparison tables from one run: baselines, network variants, ablations and
+the generalization study (paper, section 7), each entry trained and evaluated by the same
+harness (model.experiment) on the same split.
+
+Tables (``SUITES``):
+
+* ``accuracy``: the physics baseline, VeTorch, DeepTrack and DVSE;
+* ``networks``: the noise network's sequence core as GRU, LSTM (one layer, 128 units),
+  TCN (128 kernels, receptive field 10) and attention (4 heads, width 64), with parameter
+  count, ONNX size, peak memory and per-window latency (ONNX Runtime, one CPU thread);
+* ``ablations``: DVSE without the noise network, without MTN, without augmentation,
+  without loss matching;
+* ``generalization``: DVSE and DeepTrack on the traditional split against the trajectory
+  split, and DVSE on the device-grouped split.
+
+Not built yet (the note of the baselines issue says why): DeepVIP and AI-IMU.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from pydantic import BaseModel, ConfigDict, Field
+
+SUITES = ("accuracy", "networks", "ablations", "generalization")
+PAPER_RNN = {"gru_hidden": [128]}  # the network table: one layer, 128 hidden units
+
+
+@dataclass(frozen=True)
+class Entry:
+    name: str
+    suite: str
+    overrides: dict = field(default_factory=dict)
+    split: str = "trajectory"
+
+
+ENTRIES: tuple[Entry, ...] = (
+    Entry("physics", "accuracy", {"arch": "physics"}),
+    Entry("vetorch", "accuracy", {"arch": "vetorch"}),
+    Entry("deeptrack", "accuracy", {"arch": "deeptrack"}),
+    Entry("dvse", "accuracy"),
+    Entry("gru", "networks", {"model": {"noise": {"kind": "gru", **PAPER_RNN}}}),
+    Entry("lstm", "networks", {"model": {"noise": {"kind": "lstm", **PAPER_RNN}}}),
+    Entry("tcn", "networks", {"model": {"noise": {"kind": "tcn"}}}),
+    Entry("attention", "networks", {"model": {"noise": {"kind": "attention"}}}),
+    Entry("dvse", "ablations"),
+    Entry("no_noise", "ablations", {"model": {"use_noise": False}}),
+    Entry("no_mtn", "ablations", {"model": {"use_mtn": False}}),
+    Entry("no_augment", "ablations", {"augment": False}),
+    Entry("no_matching", "ablations", {"loss": {"matching": False}}),
+    Entry("dvse", "generalization"),
+    Entry("deeptrack", "generalization", {"arch": "deeptrack"}),
+    Entry("dvse@traditional", "generalization", split="traditional"),
+    Entry("deeptrack@traditional", "generalization", {"arch": "deeptrack"}, "traditional"),
+    Entry("dvse@device", "generalization", split="device"),
+)
+
+
+class BenchmarkConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    suites: tuple[str, ...] = Field(SUITES, description="which tables to build")
+    epochs: int = Field(30, ge=1)
+    max_train_windows: int | None = Field(
+        None, ge=1, description="seeded subsample of each split's training windows"
+    )
+    seed: int = Field(0, ge=0, description="training seed of every entry")
+    split_seed: int = Field(0, ge=0)
+
+    @classmethod
+    def quick(cls, **kw) -> BenchmarkConfig:
+        """Every table, small: a few epochs on a few thousand windows (2 cores, minutes)."""
+        return cls(**{"epochs": 3, "max_train_windows": 3000, **kw})
+
+
+def selected(cfg: BenchmarkConfig) -> list[Entry]:
+    unknown = set(cfg.suites) - set(SUITES)
+    if unknown:
+        raise ValueError(f"unknown suites {sorted(unknown)}; expected some of {list(SUITES)}")
+    return [e for e in ENTRIES if e.suite in cfg.suites]
+
+
+def _merge(base: dict, extra: dict) -> dict:
+    out = dict(base)
+    for k, v in extra.items():
+        out[k] = _merge(out.get(k, {}), v) if isinstance(v, dict) else v
+    return out
+
+
+def train_config(entry: Entry, cfg: BenchmarkConfig):
+    from model.train import TrainConfig
+
+    return TrainConfig(**_merge({"epochs": cfg.epochs, "seed": cfg.seed}, entry.overrides))
+
+
+@dataclass
+class Outcome:
+    entry: Entry
+    run_id: str
+    results: dict
+    deployment: dict | None = None
+    skipped: str | None = None  # why the entry has no numbers (e.g. an empty split)
+
+
+# (entry, TrainConfig, digest) -> (run id, results, deployment or None)
+Runner = Callable[[Entry, object, str], tuple[str, dict, dict | None]]
+
+
+def run(cfg: BenchmarkConfig, digest_for: Callable[[str], str], runner: Runner) -> list[Outcome]:
+    """Train and evaluate every selected entry once; ``digest_for(kind)`` gives the stored
+    split of each kind, ``runner`` trains, evaluates (and for the network table exports)."""
+    entries = selected(cfg)
+    done: dict[tuple, tuple] = {}
+    out = []
+    for e in entries:
+        key = (json.dumps(e.overrides, sort_keys=True), e.split)
+        if key not in done:
+            done[key] = runner(e, train_config(e, cfg), digest_for(e.split))
+        run_id, results, deployment = done[key]
+        out.append(Outcome(e, run_id, results, deployment))
+    return out
+
+
+METRICS = ("vel_mae", "vel_p80", "dist_mae", "dist_p80")
+
+
+def markdown(outcomes: list[Outcome], reference: str = "gnss") -> str:
+    """One Markdown table per suite, metrics against ``reference``."""
+    parts = []
+    for suite in SUITES:
+        rows = [o for o in outcomes if o.entry.suite == suite]
+        if not rows:
+            continue
+        cols = [f"{m}_{h}s" for h in (30, 60) for m in METRICS]
+        extra = (
+            ["parameters", "onnx_kb", "peak_mem_mb", "latency_ms"] if suite == "networks" else []
+        )
+        parts += [
+            f"### {suite} (against {reference}, test split of each entry's split kind)",
+            "",
+            "| model | split | " + " | ".join(cols + extra) + " |",
+            "|---|---|" + "---|" * (len(cols) + len(extra)),
+        ]
+        for o in rows:
+            if o.skipped:
+                parts.append(f"| {o.entry.name} | {o.entry.split} | skipped: {o.skipped} |")
+                continue
+            ms = o.results.get(reference, {})
+            cells = [f"{ms[c]:.2f}" if c in ms else "n/a" for c in cols]
+            if extra:
+                d = o.deployment or {}
+                cells += [
+                    f"{d.get('parameters', float('nan')):.0f}",
+                    f"{d.get('file_bytes', float('nan')) / 1024:.1f}",
+                    f"{d.get('peak_memory_mb', float('nan')):.1f}",
+                    f"{d.get('latency_ms_per_window', float('nan')):.3f}",
+                ]
+            parts.append(f"| {o.entry.name} | {o.entry.split} | " + " | ".join(cells) + " |")
+        parts.append("")
+    return "\n".join(parts)
+
+
+def findings(outcomes: list[Outcome], metric: str = "vel_mae_60s") -> list[str]:
+    """The paper's orderings, measured: does DVSE beat each baseline, is each ablation
+    worse than full DVSE (on ``metric`` against GNSS)."""
+    by = {(o.entry.suite, o.entry.name): o.results.get("gnss", {}).get(metric) for o in outcomes}
+    lines = []
+    dvse = by.get(("accuracy", "dvse")) or by.get(("ablations", "dvse"))
+    if dvse is None:
+        return lines
+    for (suite, name), v in by.items():
+        if v is None or name == "dvse":
+            continue
+        if suite == "accuracy":
+            verdict = "beats" if dvse < v else "does NOT beat"
+            lines.append(f"DVSE ({dvse:.2f}) {verdict} {name} ({v:.2f}) on {metric}")
+        if suite == "ablations":
+            verdict = "worse" if v > dvse else "NOT worse"
+            lines.append(f"{name} ({v:.2f}) is {verdict} than full DVSE ({dvse:.2f})")
+    return lines
