@@ -516,7 +516,7 @@ def _train_config(config_file: Path | None, overrides: tuple[str, ...], **flags)
 @click.option(
     "--model",
     "model_name",
-    type=click.Choice(["dvse", "physics", "deeptrack", "vetorch"]),
+    type=click.Choice(["dvse", "physics", "deeptrack", "vetorch", "aiimu"]),
     default=None,
     help="Model to train: DVSE, or a baseline of model.baselines (the aligned baselines "
     "rotate each trajectory into its PCA frame from its first 100 s)  [default: the "

@@ -40,6 +40,7 @@ ENTRIES: tuple[Entry, ...] = (
     Entry("physics", "accuracy", {"arch": "physics"}),
     Entry("vetorch", "accuracy", {"arch": "vetorch"}),
     Entry("deeptrack", "accuracy", {"arch": "deeptrack"}),
+    Entry("aiimu", "accuracy", {"arch": "aiimu"}),
     Entry("dvse", "accuracy"),
     Entry("gru", "networks", {"model": {"noise": {"kind": "gru", **PAPER_RNN}}}),
     Entry("lstm", "networks", {"model": {"noise": {"kind": "lstm", **PAPER_RNN}}}),
@@ -110,16 +111,23 @@ Runner = Callable[[Entry, object, str], tuple[str, dict, dict | None]]
 
 def run(cfg: BenchmarkConfig, digest_for: Callable[[str], str], runner: Runner) -> list[Outcome]:
     """Train and evaluate every selected entry once; ``digest_for(kind)`` gives the stored
-    split of each kind, ``runner`` trains, evaluates (and for the network table exports)."""
-    entries = selected(cfg)
-    done: dict[tuple, tuple] = {}
+    split of each kind, ``runner`` trains, evaluates (and for the network table exports).
+    An entry the data cannot support (a split with no validation windows) is reported as
+    skipped, with the reason, and the others go on."""
+    from pipeline.errors import DvseError
+
+    done: dict[tuple, Outcome] = {}
     out = []
-    for e in entries:
+    for e in selected(cfg):
         key = (json.dumps(e.overrides, sort_keys=True), e.split)
         if key not in done:
-            done[key] = runner(e, train_config(e, cfg), digest_for(e.split))
-        run_id, results, deployment = done[key]
-        out.append(Outcome(e, run_id, results, deployment))
+            try:
+                run_id, results, deployment = runner(e, train_config(e, cfg), digest_for(e.split))
+                done[key] = Outcome(e, run_id, results, deployment)
+            except DvseError as exc:
+                done[key] = Outcome(e, "", {}, None, skipped=str(exc))
+        o = done[key]
+        out.append(Outcome(e, o.run_id, o.results, o.deployment, o.skipped))
     return out
 
 

@@ -8,6 +8,8 @@ pre-integrated accelerations) and ``v_r`` float32 ``(batch, 1)``; it returns ``d
 computed per second from the IMU (cheap) and the graph runs once per second or per window.
 Models that read raw samples (VeTorch) take a third input ``raw`` float32 ``(batch,
 seconds, rate, 6)``; the aligned baselines expect their inputs already in the PCA frame.
+A model whose forward unrolls a Python loop over time (AI-IMU's filter) sets
+``export_seconds``: its graph has that many seconds, fixed (one training window).
 """
 
 from __future__ import annotations
@@ -74,9 +76,11 @@ def export(
     names = ["features", "v_r", *(["raw"] if uses_raw else [])]
     rng = np.random.default_rng(0)
     example = tuple(torch.from_numpy(v) for v in _inputs(rng, 2, 10, uses_raw).values())
-    axes = {"features": {0: "batch", 1: "seconds"}, "v_r": {0: "batch"}}
+    fixed = getattr(model, "export_seconds", None)
+    time_axis = {} if fixed else {1: "seconds"}
+    axes = {"features": {0: "batch", **time_axis}, "v_r": {0: "batch"}}
     if uses_raw:
-        axes["raw"] = {0: "batch", 1: "seconds"}
+        axes["raw"] = {0: "batch", **time_axis}
     with atomic.file(path) as tmp, warnings.catch_warnings():
         # the tracer's notes on GRU and slicing are about other graphs than this one:
         # parity is checked below, on several batch sizes and lengths
@@ -92,8 +96,8 @@ def export(
             dynamo=False,
             dynamic_axes={
                 **axes,
-                "dv": {0: "batch", 1: "seconds"},
-                "v": {0: "batch", 1: "seconds"},
+                "dv": {0: "batch", **time_axis},
+                "v": {0: "batch", **time_axis},
             },
         )
     opts = ort.SessionOptions()
@@ -108,12 +112,13 @@ def export(
         dv_o, v_o = session.run(None, feed)
         return float(max(np.abs(dv_o - dv_t.numpy()).max(), np.abs(v_o - v_t.numpy()).max()))
 
-    d_random = diff(_inputs(rng, 4, 30, uses_raw))
+    d_random = diff(_inputs(rng, 4, fixed or 30, uses_raw))
     d_real = None
     if real is not None:
-        inputs = {"features": real.astype(np.float32), "v_r": real_v_r.astype(np.float32)}
+        n = fixed or real.shape[1]
+        inputs = {"features": real[:, :n].astype(np.float32), "v_r": real_v_r.astype(np.float32)}
         if uses_raw:
-            inputs["raw"] = real_raw.astype(np.float32)
+            inputs["raw"] = real_raw[:, :n].astype(np.float32)
         d_real = diff(inputs)
     one = {k: v for k, v in _inputs(rng, 1, 10, uses_raw).items() if k in graph_inputs}
     for _ in range(5):
@@ -151,7 +156,7 @@ opts.intra_op_num_threads = 1
 session = ort.InferenceSession(sys.argv[1], opts, providers=["CPUExecutionProvider"])
 feed = {}
 for i in session.get_inputs():
-    shape = [1 if d == "batch" else 10 if d == "seconds" else d for d in i.shape]
+    shape = [1 if d == "batch" else 10 if not isinstance(d, int) else d for d in i.shape]
     feed[i.name] = np.zeros(shape, np.float32)
 for _ in range(10):
     session.run(None, feed)

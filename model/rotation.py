@@ -39,3 +39,23 @@ def random_rotation(
     """``n`` rotation matrices uniform on SO(3)."""
     q = torch.randn(n, 4, generator=generator, dtype=torch.float64)
     return quat_to_matrix(q).to(dtype)
+
+
+def skew(v: torch.Tensor) -> torch.Tensor:
+    """``(..., 3)`` vectors to ``(..., 3, 3)`` cross-product matrices: ``skew(a) @ b = a x b``."""
+    x, y, z = v.unbind(-1)
+    o = torch.zeros_like(x)
+    rows = [[o, -z, y], [z, o, -x], [-y, x, o]]
+    return torch.stack([torch.stack(r, dim=-1) for r in rows], dim=-2)
+
+
+def so3_exp(phi: torch.Tensor) -> torch.Tensor:
+    """Rodrigues: ``(..., 3)`` rotation vectors to ``(..., 3, 3)`` matrices (series near 0)."""
+    theta2 = (phi * phi).sum(-1, keepdim=True)[..., None]
+    theta = theta2.clamp(min=1e-24).sqrt()
+    small = theta2 < 1e-8
+    a = torch.where(small, 1 - theta2 / 6, theta.sin() / theta)
+    b = torch.where(small, 0.5 - theta2 / 24, (1 - theta.cos()) / theta2.clamp(min=1e-24))
+    K = skew(phi)
+    eye = torch.eye(3, dtype=phi.dtype, device=phi.device).expand_as(K)
+    return eye + a * K + b * (K @ K)

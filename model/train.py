@@ -22,6 +22,7 @@ from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from torch.utils.data import DataLoader, Dataset
 
 from model.augment import augment, rotate_raw
+from model.baselines.aiimu import AIIMUConfig
 from model.baselines.deeptrack import DeepTrackConfig
 from model.baselines.vetorch import VeTorchConfig
 from model.losses import LossConfig, dvse_loss
@@ -38,12 +39,13 @@ class TrainingDiverged(DvseError):
 class TrainConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    arch: Literal["dvse", "physics", "deeptrack", "vetorch"] = Field(
+    arch: Literal["dvse", "physics", "deeptrack", "vetorch", "aiimu"] = Field(
         "dvse", description="model to train (model.zoo)"
     )
     model: DVSEConfig = Field(default_factory=DVSEConfig)
     deeptrack: DeepTrackConfig = Field(default_factory=DeepTrackConfig)
     vetorch: VeTorchConfig = Field(default_factory=VeTorchConfig)
+    aiimu: AIIMUConfig = Field(default_factory=AIIMUConfig)
     loss: LossConfig = Field(default_factory=LossConfig)
     lr: float = Field(1e-3, gt=0)
     batch_size: int = Field(512, ge=1)

@@ -10,12 +10,13 @@ from __future__ import annotations
 
 from torch import nn
 
+from model.baselines.aiimu import AIIMU
 from model.baselines.deeptrack import DeepTrack
 from model.baselines.physics import Physics
 from model.baselines.vetorch import VeTorch
 from model.networks import DVSE
 
-ARCHS = ("dvse", "physics", "deeptrack", "vetorch")
+ARCHS = ("dvse", "physics", "deeptrack", "vetorch", "aiimu")
 
 
 def build_model(cfg) -> nn.Module:
@@ -28,6 +29,8 @@ def build_model(cfg) -> nn.Module:
         return DeepTrack(cfg.deeptrack)
     if cfg.arch == "vetorch":
         return VeTorch(cfg.vetorch)
+    if cfg.arch == "aiimu":
+        return AIIMU(cfg.aiimu)
     raise ValueError(f"arch {cfg.arch!r}: expected one of {', '.join(ARCHS)}")
 
 

@@ -74,3 +74,11 @@ def test_result_names_tell_variants_and_ablations_apart():
         model_name(_cfg("deeptrack")),
     }
     assert names == {"dvse", "dvse[lstm]", "dvse[no_augment]", "deeptrack"}
+
+
+def test_the_cli_offers_every_model_of_the_zoo():
+    from flows.cli import cli
+
+    train = cli.commands["train"]
+    choice = next(p for p in train.params if p.name == "model_name").type
+    assert tuple(choice.choices) == ARCHS
