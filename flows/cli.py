@@ -516,11 +516,11 @@ def _train_config(config_file: Path | None, overrides: tuple[str, ...], **flags)
 @click.option(
     "--model",
     "model_name",
-    type=click.Choice(["dvse", "physics", "deeptrack", "vetorch", "aiimu"]),
+    type=click.Choice(["dvse", "physics", "deeptrack", "vetorch", "aiimu", "deepvip"]),
     default=None,
-    help="Model to train: DVSE, or a baseline of model.baselines (the aligned baselines "
-    "rotate each trajectory into its PCA frame from its first 100 s)  [default: the "
-    "config's arch, dvse].",
+    help="Model to train: DVSE, or a baseline of model.baselines (physics, deeptrack, "
+    "vetorch and aiimu rotate each trajectory into its PCA frame from its first 100 s; "
+    "deepvip into the world frame per second)  [default: the config's arch, dvse].",
 )
 @click.option(
     "--config",

@@ -4,7 +4,7 @@ harness (model.experiment) on the same split.
 
 Tables (``SUITES``):
 
-* ``accuracy``: the physics baseline, VeTorch, DeepTrack and DVSE;
+* ``accuracy``: the physics baseline, VeTorch, DeepTrack, DeepVIP, AI-IMU and DVSE;
 * ``networks``: the noise network's sequence core as GRU, LSTM (one layer, 128 units),
   TCN (128 kernels, receptive field 10) and attention (4 heads, width 64), with parameter
   count, ONNX size, peak memory and per-window latency (ONNX Runtime, one CPU thread);
@@ -13,7 +13,6 @@ Tables (``SUITES``):
 * ``generalization``: DVSE and DeepTrack on the traditional split against the trajectory
   split, and DVSE on the device-grouped split.
 
-Not built yet (the note of the baselines issue says why): DeepVIP and AI-IMU.
 """
 
 from __future__ import annotations
@@ -40,6 +39,7 @@ ENTRIES: tuple[Entry, ...] = (
     Entry("physics", "accuracy", {"arch": "physics"}),
     Entry("vetorch", "accuracy", {"arch": "vetorch"}),
     Entry("deeptrack", "accuracy", {"arch": "deeptrack"}),
+    Entry("deepvip", "accuracy", {"arch": "deepvip"}),
     Entry("aiimu", "accuracy", {"arch": "aiimu"}),
     Entry("dvse", "accuracy"),
     Entry("gru", "networks", {"model": {"noise": {"kind": "gru", **PAPER_RNN}}}),

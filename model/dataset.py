@@ -1,11 +1,15 @@
 """Training data on disk: per-trajectory shards of per-second inputs, and windows over them.
 
-``build`` turns every committed trajectory of the lake that has no shard yet into
+``build`` turns every committed trajectory of the lake that has no shard yet (or one of an
+older ``SHARD_VERSION``) into
 
     <datasets>/seconds/<trajectory_id>/raw.npy       float32 (n_seconds, rate, 6) resampled IMU
                                       /features.npy  float32 (n_seconds, 39) model.features
                                       /labels.npy    float32 (n_seconds, 6) speed, labeled, truth,
                                                      truth pose (qx, qy, qz)
+                                      /mag.npy       float32 (n_seconds, 3) magnetometer (µT,
+                                                     phone frame) at each second's middle;
+                                                     NaN where the upload has none
                                       /meta.json     rate, n_seconds, feature names
 
 one upload at a time (memory stays bounded by the largest upload) and each shard by an
@@ -28,7 +32,7 @@ from model.features import FEATURES, per_second, resample
 from pipeline import atomic
 from pipeline.lake import Lake
 
-SHARD_VERSION = 1
+SHARD_VERSION = 2  # 2: mag.npy
 LABELS = ["speed_mps", "labeled", "truth_speed_mps", "truth_qx", "truth_qy", "truth_qz"]
 
 
@@ -44,13 +48,25 @@ def shard_dir(root: Path, trajectory_id: str) -> Path:
     return root / "seconds" / trajectory_id
 
 
-def _write_shard(root: Path, tid: str, raw: np.ndarray, labels: np.ndarray, rate: int) -> int:
+def write_shard(
+    root: Path,
+    tid: str,
+    raw: np.ndarray,
+    labels: np.ndarray,
+    rate: int,
+    mag: np.ndarray | None = None,
+    features: np.ndarray | None = None,
+) -> int:
+    """One trajectory's shard, atomically; ``features`` default to model.features of the
+    stored ``raw`` (tests pass their own), ``mag`` to NaN (no magnetometer)."""
     target = shard_dir(root, tid)
     raw = raw.astype(np.float32)  # features from the stored samples: reproducible
+    n = raw.shape[0]
     with atomic.directory(target) as tmp:
         np.save(tmp / "raw.npy", raw)
-        np.save(tmp / "features.npy", per_second(raw))
+        np.save(tmp / "features.npy", per_second(raw) if features is None else features)
         np.save(tmp / "labels.npy", labels.astype(np.float32))
+        np.save(tmp / "mag.npy", np.full((n, 3), np.nan, np.float32) if mag is None else mag)
         (tmp / "meta.json").write_text(
             json.dumps(
                 {
@@ -68,7 +84,8 @@ def _write_shard(root: Path, tid: str, raw: np.ndarray, labels: np.ndarray, rate
 def build(
     lake: Lake, root: Path, rate: int = 50, on_trajectory: Callable[[str, bool], None] | None = None
 ) -> BuildSummary:
-    """Shards for the lake's committed trajectories that have none yet (incremental)."""
+    """Shards for the lake's committed trajectories that have none yet, or an outdated
+    one (incremental)."""
     con = lake.connect()
     rows = con.sql(
         "SELECT trajectory_id, upload_hash, day, n_seconds FROM trajectories "
@@ -77,7 +94,7 @@ def build(
     summary = BuildSummary()
     by_upload: dict[tuple[str, str], list[tuple[str, int]]] = {}
     for tid, h, day, n in rows:
-        if (shard_dir(root, tid) / "meta.json").exists():
+        if _current(shard_dir(root, tid)):
             summary.skipped += 1
             if on_trajectory:
                 on_trajectory(tid, False)
@@ -88,7 +105,8 @@ def build(
         gnss = lake.read_upload(lake.path("gnss", day, h))
         for tid, n in trajs:
             raw = np.concatenate([_sensor(imu, tid, s, n, rate) for s in ("acc", "gyro")], axis=-1)
-            summary.bytes += _write_shard(root, tid, raw, _labels(gnss, tid, n), rate)
+            mag = _sensor(imu, tid, "mag", n, 1)[:, 0]
+            summary.bytes += write_shard(root, tid, raw, _labels(gnss, tid, n), rate, mag)
             summary.built += 1
             summary.seconds += n
             if on_trajectory:
@@ -96,11 +114,19 @@ def build(
     return summary
 
 
+def _current(d: Path) -> bool:
+    meta = d / "meta.json"
+    return meta.exists() and json.loads(meta.read_text()).get("shard_version") == SHARD_VERSION
+
+
 def _sensor(imu, tid: str, sensor: str, n: int, rate: int) -> np.ndarray:
+    """``(n, rate, 3)`` resampled samples of one sensor; NaN where the sensor is absent."""
     mask = pc.and_(
         pc.equal(imu.column("trajectory_id"), tid), pc.equal(imu.column("sensor"), sensor)
     )
     sub = imu.filter(mask)
+    if sub.num_rows == 0:
+        return np.full((n, rate, 3), np.nan)
     t = sub.column("t_ns").to_numpy()
     xyz = np.stack([sub.column(c).to_numpy() for c in ("x", "y", "z")], axis=-1)
     order = np.argsort(t, kind="stable")
@@ -129,10 +155,11 @@ class Shards:
     def get(self, tid: str) -> dict[str, np.ndarray]:
         if tid not in self._open:
             d = shard_dir(self.root, tid)
-            if not (d / "meta.json").exists():
-                raise FileNotFoundError(f"{d}: no shard (run `dvse dataset build`)")
+            if not _current(d):
+                raise FileNotFoundError(f"{d}: no current shard (run `dvse dataset build`)")
             self._open[tid] = {
-                k: np.load(d / f"{k}.npy", mmap_mode="r") for k in ("raw", "features", "labels")
+                k: np.load(d / f"{k}.npy", mmap_mode="r")
+                for k in ("raw", "features", "labels", "mag")
             }
         return self._open[tid]
 

@@ -49,13 +49,14 @@ def outage_windows(
     trajectories: list[str],
     horizon: int,
     perturb=None,
-    aligned: bool = False,
+    alignment: str | None = None,
     with_raw: bool = False,
 ) -> Windows:
     """Windows of ``horizon`` seconds; ``perturb(tid, raw, rate)`` (model.perturb) makes
-    the raw samples a phone's, ``aligned`` then rotates them into the trajectory's PCA
-    vehicle frame (model.baselines.alignment, from its first 100 s), before the per-second
-    inputs are recomputed; ``with_raw`` keeps the samples too."""
+    the raw samples a phone's, ``alignment`` then rotates them into the frame a baseline
+    expects (model.baselines.alignment: ``pca`` from the trajectory's first 100 s, ``world``
+    per second), before the per-second inputs are recomputed; ``with_raw`` keeps the
+    samples too."""
     from model.baselines.alignment import align_raw
     from model.features import per_second
 
@@ -64,12 +65,12 @@ def outage_windows(
         s = shards.get(tid)
         labels = np.asarray(s["labels"])
         features, raw = s["features"], s["raw"]
-        if perturb is not None or aligned:
+        if perturb is not None or alignment is not None:
             raw = np.asarray(raw, dtype=np.float64)
             if perturb is not None:
                 raw = perturb(tid, raw, raw.shape[1])
-            if aligned:
-                raw = align_raw(raw, labels[:, 0])
+            if alignment is not None:
+                raw = align_raw(raw, labels[:, 0], np.asarray(s["mag"]), alignment)
             features = per_second(raw)
         n = labels.shape[0] - 1  # seconds with a speed at their end
         for start in range(0, n - horizon + 1, horizon):
@@ -80,7 +81,9 @@ def outage_windows(
             gnss.append(labels[start + 1 : start + horizon + 1, 0])
             truth.append(labels[start + 1 : start + horizon + 1, 2])
             q = labels[start : start + horizon, 3:6]
-            moved = perturb is not None or aligned  # the stored pose is not this frame's
+            moved = (
+                perturb is not None or alignment is not None
+            )  # the stored pose is not this frame's
             pose.append(np.full_like(q, np.nan) if moved else q)
             if with_raw:
                 raws.append(np.asarray(raw[start : start + horizon], dtype=np.float32))
@@ -149,7 +152,7 @@ def evaluate(
     plots_dir=None,
     perturb=None,
     reference: bool = False,
-    aligned: bool = False,
+    alignment: str | None = None,
     with_raw: bool = False,
 ) -> dict[str, dict[str, float]]:
     """``{"gnss": {...}, "truth": {...}}`` over both horizons; with ``plots_dir``, also
@@ -163,7 +166,7 @@ def evaluate(
         out[REFERENCE_KEY] = {"gnss": {}, "truth": {}}
     errors: dict[str, dict[int, np.ndarray]] = {"gnss": {}, "truth": {}}
     for h in HORIZONS:
-        w = outage_windows(shards, trajectories, h, perturb, aligned, with_raw)
+        w = outage_windows(shards, trajectories, h, perturb, alignment, with_raw)
         if not len(w.v0):
             continue
         v_hat = rollout(predict, w, chunk, clamp)

@@ -112,10 +112,10 @@ def train_run(
     if digest is None:
         digest = write(lake, assign(lake, "trajectory", split_seed, WINDOW_S))
     build(lake, shards_root, RATE)
-    aligned = build_model(cfg).aligned
+    alignment = build_model(cfg).alignment
     try:
-        train_ds = WindowDataset.from_lake(lake, shards_root, digest, "train", aligned)
-        val_ds = WindowDataset.from_lake(lake, shards_root, digest, "val", aligned)
+        train_ds = WindowDataset.from_lake(lake, shards_root, digest, "train", alignment)
+        val_ds = WindowDataset.from_lake(lake, shards_root, digest, "val", alignment)
     except LookupError as exc:
         raise DvseError(f"split {digest[:16]}: {exc} (simulate or ingest more data)") from None
     if max_train_windows is not None and len(train_ds) > max_train_windows:
@@ -189,6 +189,11 @@ def evaluate_run(
     from model.perturb import random_placement
 
     model, meta = load_model(run_dir)
+    if placement_seed is not None and model.alignment == "world":
+        raise DvseError(
+            f"{meta['model']}: --placement random rotates the IMU but not the magnetometer, "
+            "so a world-aligned model cannot be evaluated that way"
+        )
     trajectories = selected_trajectories(lake, meta["dataset_digest"], selection)
     selection = selection_label(selection, placement_seed)
     if not trajectories:
@@ -204,7 +209,7 @@ def evaluate_run(
         plots_dir=plots_dir,
         perturb=None if placement_seed is None else random_placement(placement_seed),
         reference=placement_seed is None,  # the reference needs the true pose
-        aligned=model.aligned,
+        alignment=model.alignment,
         with_raw=model.uses_raw,
     )
     rows = [

@@ -66,7 +66,9 @@ class DVSEConfig(_Config):
     use_mtn: bool = Field(True, description="ablation: without MTN (R = identity)")
 
 
-class _Recurrent(nn.Module):
+class Recurrent(nn.Module):
+    """Stacked recurrent layers of the given sizes, batch first, outputs of the last."""
+
     def __init__(self, cell: type[nn.RNNBase], sizes: list[int]) -> None:
         super().__init__()
         self.layers = nn.ModuleList(cell(i, o, batch_first=True) for i, o in pairwise(sizes))
@@ -120,7 +122,7 @@ def sequence_core(cfg: NoiseNetConfig, d_in: int) -> tuple[nn.Module, int]:
     """The noise network's causal sequence model and its output width."""
     if cfg.kind in ("gru", "lstm"):
         cell = nn.GRU if cfg.kind == "gru" else nn.LSTM
-        return _Recurrent(cell, [d_in, *cfg.gru_hidden]), cfg.gru_hidden[-1]
+        return Recurrent(cell, [d_in, *cfg.gru_hidden]), cfg.gru_hidden[-1]
     if cfg.kind == "tcn":
         core = _CausalTCN(d_in, cfg.tcn_channels, cfg.tcn_kernel, cfg.tcn_layers)
         return core, cfg.tcn_channels
@@ -199,7 +201,7 @@ class MTN(nn.Module):
 
 
 class DVSE(nn.Module):
-    aligned = False  # no initialisation: the MTN finds the pose
+    alignment = None  # no initialisation: the MTN finds the pose
     uses_raw = False
 
     def __init__(self, cfg: DVSEConfig | None = None) -> None:

@@ -24,6 +24,7 @@ from torch.utils.data import DataLoader, Dataset
 from model.augment import augment, rotate_raw
 from model.baselines.aiimu import AIIMUConfig
 from model.baselines.deeptrack import DeepTrackConfig
+from model.baselines.deepvip import DeepVIPConfig
 from model.baselines.vetorch import VeTorchConfig
 from model.losses import LossConfig, dvse_loss
 from model.networks import DVSEConfig, n_parameters
@@ -39,13 +40,14 @@ class TrainingDiverged(DvseError):
 class TrainConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    arch: Literal["dvse", "physics", "deeptrack", "vetorch", "aiimu"] = Field(
+    arch: Literal["dvse", "physics", "deeptrack", "vetorch", "aiimu", "deepvip"] = Field(
         "dvse", description="model to train (model.zoo)"
     )
     model: DVSEConfig = Field(default_factory=DVSEConfig)
     deeptrack: DeepTrackConfig = Field(default_factory=DeepTrackConfig)
     vetorch: VeTorchConfig = Field(default_factory=VeTorchConfig)
     aiimu: AIIMUConfig = Field(default_factory=AIIMUConfig)
+    deepvip: DeepVIPConfig = Field(default_factory=DeepVIPConfig)
     loss: LossConfig = Field(default_factory=LossConfig)
     lr: float = Field(1e-3, gt=0)
     batch_size: int = Field(512, ge=1)
@@ -55,8 +57,8 @@ class TrainConfig(BaseModel):
     clip_norm: float = Field(1.0, gt=0)
     augment: bool | None = Field(
         None,
-        description="random SO(3) rotation per window (ablation); default on, except for "
-        "the aligned baselines, whose premise is a known frame",
+        description="random SO(3) rotation per window (ablation); default on for DVSE, off "
+        "for the baselines, whose premise is a known frame",
     )
     seed: int = Field(0, ge=0)
     device: str = Field("auto", description="auto: CUDA if present, else CPU")

@@ -5,10 +5,10 @@
 
 Each item is a dict of float32 tensors: ``raw`` (W, rate, 6), ``features`` (W, 39),
 ``dv`` (W,), ``speed`` (W,), ``v_r`` (1,), ``truth`` (W,). Shards are memory-mapped per
-worker, so memory stays flat whatever the dataset size. With ``aligned=True`` (the PCA
-baselines) every window is first rotated into its trajectory's PCA vehicle frame
-(model.baselines.alignment, from the trajectory's first 100 s) and its features
-recomputed.
+worker, so memory stays flat whatever the dataset size. With an ``alignment`` (the
+baselines: ``pca`` from the trajectory's first 100 s, or ``world`` per second; see
+model.baselines.alignment) every window is first rotated into that frame and its
+features recomputed.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import torch
 from torch.utils.data import Dataset
 
 from model.augment import rotate_raw
-from model.baselines.alignment import pca_alignment
+from model.baselines.alignment import rotations
 from model.dataset import Shards
 from model.features import per_second_torch
 from model.networks import PREINT
@@ -33,17 +33,22 @@ class WindowDataset(Dataset):
         windows: list[tuple[str, int]],
         shards_root: Path,
         window_s: int,
-        aligned: bool = False,
+        alignment: str | None = None,
     ):
         self.windows = windows
         self.window_s = window_s
         self.shards = Shards(shards_root)
-        self.aligned = aligned
+        self.alignment = alignment
         self._rotations: dict[str, torch.Tensor] = {}
 
     @classmethod
     def from_lake(
-        cls, lake: Lake, shards_root: Path, digest: str, split: str, aligned: bool = False
+        cls,
+        lake: Lake,
+        shards_root: Path,
+        digest: str,
+        split: str,
+        alignment: str | None = None,
     ) -> WindowDataset:
         rows = (
             lake.connect()
@@ -56,7 +61,7 @@ class WindowDataset(Dataset):
         )
         if not rows:
             raise LookupError(f"no {split!r} windows under digest {digest[:16]}")
-        return cls([(t, s) for t, s, _ in rows], shards_root, rows[0][2], aligned)
+        return cls([(t, s) for t, s, _ in rows], shards_root, rows[0][2], alignment)
 
     def __len__(self) -> int:
         return len(self.windows)
@@ -65,17 +70,22 @@ class WindowDataset(Dataset):
         tid, start = self.windows[i]
         w = self.shards.window(tid, start, self.window_s)
         item = {k: torch.from_numpy(v.astype("float32", copy=True)) for k, v in w.items()}
-        if self.aligned:
-            R = self._rotation(tid)
-            raw = rotate_raw(item["raw"][None].to(torch.float64), R[None])[0]
+        if self.alignment is not None:
+            R = self._rotations_of(tid)[start : start + self.window_s]
+            raw = rotate_raw(item["raw"][:, None].to(torch.float64), R)[:, 0]
             item["raw"] = raw.to(torch.float32)
             item["features"] = per_second_torch(raw).to(torch.float32)
         return item
 
-    def _rotation(self, tid: str) -> torch.Tensor:
+    def _rotations_of(self, tid: str) -> torch.Tensor:
+        """Per-second rotations ``(n, 3, 3)`` of a trajectory (cached per worker)."""
         if tid not in self._rotations:
             s = self.shards.get(tid)
-            preint = np.asarray(s["features"][:, PREINT])
-            R = pca_alignment(preint, np.asarray(s["labels"][:, 0]))
+            R = rotations(
+                self.alignment,
+                np.asarray(s["features"][:, PREINT]),
+                np.asarray(s["labels"][:, 0]),
+                np.asarray(s["mag"]),
+            )
             self._rotations[tid] = torch.from_numpy(R)
         return self._rotations[tid]

@@ -1,9 +1,10 @@
 """Every model the platform trains, by name: DVSE and the baselines of model.baselines.
 
 Each model is an ``nn.Module`` with ``forward(features, v_r, raw=None) -> {"dv", "v"}``
-over per-second windows and two class attributes the harness reads: ``aligned`` (its
-inputs go through the PCA alignment of model.baselines.alignment first) and ``uses_raw``
-(it also reads the resampled raw samples).
+over per-second windows and class attributes the harness reads: ``alignment`` (``None``,
+or the kind of model.baselines.alignment its inputs go through first: ``pca``, ``world``),
+``uses_raw`` (it also reads the resampled raw samples) and, for graphs that unroll a loop
+over time, ``export_seconds``.
 """
 
 from __future__ import annotations
@@ -12,11 +13,12 @@ from torch import nn
 
 from model.baselines.aiimu import AIIMU
 from model.baselines.deeptrack import DeepTrack
+from model.baselines.deepvip import DeepVIP
 from model.baselines.physics import Physics
 from model.baselines.vetorch import VeTorch
 from model.networks import DVSE
 
-ARCHS = ("dvse", "physics", "deeptrack", "vetorch", "aiimu")
+ARCHS = ("dvse", "physics", "deeptrack", "vetorch", "aiimu", "deepvip")
 
 
 def build_model(cfg) -> nn.Module:
@@ -31,6 +33,8 @@ def build_model(cfg) -> nn.Module:
         return VeTorch(cfg.vetorch)
     if cfg.arch == "aiimu":
         return AIIMU(cfg.aiimu)
+    if cfg.arch == "deepvip":
+        return DeepVIP(cfg.deepvip)
     raise ValueError(f"arch {cfg.arch!r}: expected one of {', '.join(ARCHS)}")
 
 

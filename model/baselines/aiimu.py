@@ -56,7 +56,7 @@ class AIIMUConfig(BaseModel):
 
 
 class AIIMU(nn.Module):
-    aligned = True
+    alignment = "pca"
     uses_raw = True
     export_seconds = 10  # the filter loop unrolls into the ONNX graph: one window, fixed
 

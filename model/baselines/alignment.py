@@ -1,4 +1,8 @@
-"""Phone-to-vehicle alignment from gravity and PCA, as the PCA baselines need it.
+"""Alignments the baselines need: phone-to-vehicle from gravity and PCA (VeTorch,
+DeepTrack, physics, AI-IMU), and phone-to-world per second from gravity and the
+magnetometer (DeepVIP). DVSE needs neither: its MTN estimates the rotation.
+
+PCA alignment:
 
 VeTorch, DeepTrack and the physics baseline assume the IMU is already in the vehicle
 frame; the paper initialises them "using the first 100 seconds of the test trajectory"
@@ -14,6 +18,12 @@ pre-integrated acceleration ``I_k`` of its first ``init_s`` seconds:
 
 The rotation's rows are the vehicle axes in phone coordinates (x right, y forward, z up),
 so ``R @ a_phone`` is the vehicle-frame vector, as for the simulator's pose.
+
+World alignment (DeepVIP's per-second coordinate transformation): for every second ``k``,
+up from the mean specific force of the last ``GRAVITY_S`` seconds (a phone's gravity
+sensor is such a low-pass filter), east = magnetometer x up, north = up x east; rows
+(east, north, up). Where the upload has no magnetometer, east is the phone's x axis made
+horizontal: the heading is then arbitrary but fixed in the phone.
 """
 
 from __future__ import annotations
@@ -22,6 +32,8 @@ import numpy as np
 
 INIT_S = 100
 STATIONARY_MPS = 0.5
+GRAVITY_S = 5
+KINDS = ("pca", "world")
 
 
 def pca_alignment(preint: np.ndarray, speed: np.ndarray, init_s: int = INIT_S) -> np.ndarray:
@@ -48,13 +60,51 @@ def pca_alignment(preint: np.ndarray, speed: np.ndarray, init_s: int = INIT_S) -
     return np.stack([right, forward, up])
 
 
-def align_raw(raw: np.ndarray, speed: np.ndarray, init_s: int = INIT_S) -> np.ndarray:
-    """Raw samples ``(n, rate, 6)`` of one trajectory in its PCA vehicle frame."""
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def world_rotations(preint: np.ndarray, mag: np.ndarray, gravity_s: int = GRAVITY_S) -> np.ndarray:
+    """``(n, 3)`` pre-integrated acceleration and magnetometer (NaN: none) to ``(n, 3, 3)``
+    phone-to-world (east, north, up) rotations, causal."""
+    preint = np.asarray(preint, dtype=np.float64)
+    c = np.cumsum(np.vstack([np.zeros((1, 3)), preint]), axis=0)
+    k = np.arange(1, len(preint) + 1)
+    lo = np.maximum(k - gravity_s, 0)
+    up = _unit((c[k] - c[lo]) / (k - lo)[:, None])
+    mag = np.asarray(mag, dtype=np.float64)
+    phone_x = np.broadcast_to([1.0, 0.0, 0.0], up.shape)
+    heading = np.where(np.isfinite(mag).all(axis=1, keepdims=True), mag, np.nan)
+    east = np.cross(heading, up)
+    fallback = phone_x - (phone_x * up).sum(-1, keepdims=True) * up
+    bad = ~np.isfinite(east).all(axis=1) | (np.linalg.norm(np.nan_to_num(east), axis=1) < 1e-9)
+    east[bad] = fallback[bad]
+    east = _unit(east)
+    north = np.cross(up, east)
+    return np.stack([east, north, up], axis=1)
+
+
+def rotations(kind: str, preint: np.ndarray, speed: np.ndarray, mag: np.ndarray) -> np.ndarray:
+    """Per-second rotations ``(n, 3, 3)`` of one trajectory for alignment ``kind``."""
+    if kind == "pca":
+        return np.broadcast_to(pca_alignment(preint, speed), (len(preint), 3, 3)).copy()
+    if kind == "world":
+        return world_rotations(preint, mag)
+    raise ValueError(f"alignment {kind!r}: expected one of {', '.join(KINDS)}")
+
+
+def align_raw(
+    raw: np.ndarray, speed: np.ndarray, mag: np.ndarray | None = None, kind: str = "pca"
+) -> np.ndarray:
+    """Raw samples ``(n, rate, 6)`` of one trajectory in the frame of alignment ``kind``."""
     import torch
 
     from model.augment import rotate_raw
     from model.features import preintegrate
 
     t = torch.from_numpy(np.asarray(raw, dtype=np.float64))
-    R = pca_alignment(preintegrate(t[..., :3]).numpy(), speed, init_s)
-    return rotate_raw(t[None], torch.from_numpy(R)[None])[0].numpy()
+    n = t.shape[0]
+    mag = np.full((n, 3), np.nan) if mag is None else mag
+    R = rotations(kind, preintegrate(t[..., :3]).numpy(), speed, mag)
+    # each second as its own batch element: one rotation per second
+    return rotate_raw(t[:, None], torch.from_numpy(R))[:, 0].numpy()

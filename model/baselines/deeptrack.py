@@ -25,7 +25,7 @@ class DeepTrackConfig(BaseModel):
 
 
 class DeepTrack(nn.Module):
-    aligned = True
+    alignment = "pca"
     uses_raw = False
 
     def __init__(self, cfg: DeepTrackConfig | None = None) -> None:

@@ -16,7 +16,7 @@ class PhysicsConfig(BaseModel):
 
 
 class Physics(nn.Module):
-    aligned = True  # inputs in the PCA vehicle frame
+    alignment = "pca"  # inputs in the PCA vehicle frame
     uses_raw = False
 
     def __init__(self, cfg: PhysicsConfig | None = None) -> None:

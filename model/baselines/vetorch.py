@@ -25,7 +25,7 @@ class VeTorchConfig(BaseModel):
 
 
 class VeTorch(nn.Module):
-    aligned = True
+    alignment = "pca"
     uses_raw = True
 
     def __init__(self, cfg: VeTorchConfig | None = None) -> None:

@@ -1,27 +1,20 @@
 """The outage protocol on shards whose answer is known in closed form."""
 
-import json
-
 import numpy as np
 import pytest
 import torch
 
-from model.dataset import Shards, shard_dir
+from model.dataset import Shards, shard_dir, write_shard
 from model.evaluate import HORIZONS, evaluate, metrics, outage_windows, rollout
 
 
 def _shard(root, tid, speed, truth=None, motion=None):
     n = len(speed)
-    d = shard_dir(root, tid)
-    d.mkdir(parents=True)
     features = np.zeros((n, 39), np.float32)
     motion = speed if motion is None else motion  # the car's speed (the IMU never drops)
     features[:-1, 37] = np.diff(motion)  # the oracle's side channel: true dv of each second
     labels = np.stack([speed, np.isfinite(speed), speed if truth is None else truth], -1)
-    np.save(d / "raw.npy", np.zeros((n, 2, 6), np.float32))
-    np.save(d / "features.npy", features)
-    np.save(d / "labels.npy", labels.astype(np.float32))
-    (d / "meta.json").write_text(json.dumps({"n_seconds": n}))
+    write_shard(root, tid, np.zeros((n, 2, 6)), labels, 2, features=features)
 
 
 def oracle(bias=0.0):
@@ -109,20 +102,13 @@ def test_true_pose_integration_reference_is_exact_for_exact_inputs(tmp_path):
     R = rot.euler_xyz_to_matrix(0.4, -1.1, 2.0)  # R_v_p
     q = rot.matrix_to_quat(R)
     d = shard_dir(tmp_path, "p")
-    d.mkdir(parents=True)
     features = np.zeros((130, 39), np.float32)
     # the phone measures the vehicle's forward speed change through its pose
     features[:-1, 36:39] = np.stack([np.zeros(129), np.diff(speed), np.zeros(129)], -1) @ R
     labels = np.zeros((130, 6), np.float32)
     labels[:, 0], labels[:, 1], labels[:, 2] = speed, 1, speed
     labels[:, 3:6] = q[1:]
-    for name, arr in (
-        ("raw", np.zeros((130, 2, 6), np.float32)),
-        ("features", features),
-        ("labels", labels),
-    ):
-        np.save(d / f"{name}.npy", arr)
-    (d / "meta.json").write_text("{}")
+    write_shard(tmp_path, "p", np.zeros((130, 2, 6)), labels, 2, features=features)
     ref = evaluate_reference(Shards(tmp_path), ["p"])
     assert ref["gnss"]["vel_mae_30s"] < 1e-4 and ref["truth"]["dist_mae_60s"] < 1e-2
     # with the wrong pose (identity) the same inputs drift

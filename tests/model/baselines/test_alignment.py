@@ -55,3 +55,24 @@ def test_align_raw_puts_the_forward_acceleration_on_y():
     out = align_raw(raw, speed)
     fwd = preintegrate(torch.from_numpy(out[..., :3])).numpy()[:, 1]
     assert np.abs(fwd - np.diff(speed)).max() < 0.1  # heading error of a few tenths of a degree
+
+
+def test_world_alignment_recovers_east_north_up():
+    from model.baselines.alignment import world_rotations
+
+    R_true = random_rotation(np.random.default_rng(11))  # phone to world (E, N, U)
+    n = 20
+    g_world = np.tile([0.0, 0.0, 9.81], (n, 1))
+    m_world = np.tile([0.0, 20.0, -40.0], (n, 1))  # north and down, northern hemisphere
+    R = world_rotations(g_world @ R_true, m_world @ R_true)
+    assert np.allclose(R, R_true[None], atol=1e-9)
+
+
+def test_world_alignment_without_magnetometer_keeps_up_right():
+    from model.baselines.alignment import world_rotations
+
+    R_true = random_rotation(np.random.default_rng(12))
+    g = np.tile([0.0, 0.0, 9.81], (5, 1)) @ R_true
+    R = world_rotations(g, np.full((5, 3), np.nan))
+    assert np.allclose(R[:, 2], R_true[2], atol=1e-9)  # up is right, the heading arbitrary
+    assert np.allclose(R @ R.transpose(0, 2, 1), np.eye(3), atol=1e-9)
