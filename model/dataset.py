@@ -62,7 +62,7 @@ def write_shard(
     target = shard_dir(root, tid)
     raw = raw.astype(np.float32)  # features from the stored samples: reproducible
     n = raw.shape[0]
-    with atomic.directory(target) as tmp:
+    with atomic.directory(target, replace=True) as tmp:  # an outdated shard is rebuilt
         np.save(tmp / "raw.npy", raw)
         np.save(tmp / "features.npy", per_second(raw) if features is None else features)
         np.save(tmp / "labels.npy", labels.astype(np.float32))

@@ -56,20 +56,29 @@ def file(target: Path) -> Iterator[Path]:
 
 
 @contextlib.contextmanager
-def directory(target: Path) -> Iterator[Path]:
+def directory(target: Path, replace: bool = False) -> Iterator[Path]:
     """Yield a temporary folder to fill; it is renamed to ``target`` when the block succeeds.
 
-    ``target`` must not exist yet (folders are not replaced, so nothing is lost).
+    ``target`` must not exist yet, unless ``replace``: then the old folder is moved aside
+    only once the new one is complete, and removed after the new one is in place (a crash
+    in between leaves the old one as a hidden temporary that ``sweep`` collects, and no
+    half-written ``target``).
     """
-    if target.exists():
+    if target.exists() and not replace:
         raise FileExistsError(f"{target} already exists")
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = _tmp_sibling(target)
     tmp.mkdir()
+    old = None
     try:
         yield tmp
+        if target.exists():
+            old = _tmp_sibling(target)
+            os.rename(target, old)
         os.rename(tmp, target)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
+        if old is not None and old.exists():
+            shutil.rmtree(old, ignore_errors=True)
     _fsync_dir(target.parent)

@@ -98,3 +98,21 @@ def test_torch_dataset_streams_a_split(world):
     assert torch.isfinite(batch["dv"]).all()  # windows are fully labeled
     with pytest.raises(LookupError):
         WindowDataset.from_lake(lake, root / "datasets", "0" * 64, "train")
+
+
+def test_outdated_shards_are_rebuilt_with_the_magnetometer(world):
+    root, lake = world
+    out = root / "datasets-old"
+    build(lake, out, rate=50)
+    tid = lake.connect().sql("SELECT min(trajectory_id) FROM trajectories").fetchall()[0][0]
+    meta_path = shard_dir(out, tid) / "meta.json"
+    meta = json.loads(meta_path.read_text())
+    meta_path.write_text(json.dumps({**meta, "shard_version": 1}))  # as an older build left it
+    with pytest.raises(FileNotFoundError, match="no current shard"):
+        Shards(out).get(tid)
+    again = build(lake, out, rate=50)
+    assert again.built == 1
+    mag = np.asarray(Shards(out).get(tid)["mag"])
+    assert mag.shape == (meta["n_seconds"], 3)
+    # the simulated phones have a magnetometer: tens of µT, finite every second
+    assert np.isfinite(mag).all() and 10 < np.linalg.norm(mag, axis=1).mean() < 100

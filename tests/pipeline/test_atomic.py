@@ -28,3 +28,17 @@ def test_file_replaces_only_on_success(tmp_path):
         tmp.write_bytes(b"new")
     assert target.read_bytes() == b"new"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.json"]
+
+
+def test_directory_replace_swaps_only_a_complete_folder(tmp_path):
+    target = tmp_path / "shard"
+    with atomic.directory(target) as tmp:
+        (tmp / "v").write_text("1")
+    with pytest.raises(RuntimeError), atomic.directory(target, replace=True) as tmp:
+        (tmp / "v").write_text("half")
+        raise RuntimeError("crash mid-write")
+    assert (target / "v").read_text() == "1"  # the old one stays whole
+    with atomic.directory(target, replace=True) as tmp:
+        (tmp / "v").write_text("2")
+    assert (target / "v").read_text() == "2"
+    assert [p.name for p in tmp_path.iterdir()] == ["shard"]  # nothing left aside
