@@ -702,17 +702,17 @@ def _print_results(run: str, selection: str, results: dict) -> None:
 def query(state: State, sql: str, fmt: str, limit: int, params: tuple[str, ...]) -> None:
     """Run SQL, or a named query of sql/, against the lake's catalog views.
 
-    Views: uploads, trajectories, imu, gnss, quarantine, splits (sql/catalog.sql) and the
-    table macro windows(window_s). Named queries are sql/*.sql files without their
-    extension, e.g. `dvse query stats_split_hours --param digest=ab12`.
+    Views: uploads, trajectories, imu, gnss, quarantine, splits, results
+    (sql/catalog.sql) and the table macro windows(window_s). Named queries are sql/*.sql
+    files without their extension (and without `results_` for the analysts' ones):
+    `dvse query stats_split_hours --param digest=ab12`, `dvse query leaderboard`,
+    `dvse query by_device_class`, `dvse query by_speed_band`, `dvse query change`.
 
         dvse query "SELECT source_format, count(*) FROM trajectories GROUP BY 1"
     """
-    import re
-
     import duckdb
 
-    from pipeline.lake import SQL_DIR, Lake, sql_parameters
+    from pipeline.lake import Lake, named_query, sql_parameters
 
     lake = Lake(state.settings().workspace.ensure().lake).init()
     con = lake.connect()
@@ -722,8 +722,7 @@ def query(state: State, sql: str, fmt: str, limit: int, params: tuple[str, ...])
         if not sep or not name.isidentifier():
             raise click.BadParameter(f"{p!r}: expected NAME=VALUE", param_hint="--param")
         bound[name] = value
-    if re.fullmatch(r"[a-z_][a-z0-9_]*", sql) and (SQL_DIR / f"{sql}.sql").is_file():
-        sql = (SQL_DIR / f"{sql}.sql").read_text()
+    sql = named_query(sql) or sql
     missing = sorted(sql_parameters(sql) - set(bound))
     if missing:
         raise DvseError(f"query needs --param {' --param '.join(m + '=...' for m in missing)}")

@@ -17,8 +17,10 @@ where the source has ground truth):
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
+from itertools import pairwise
 
 import numpy as np
 import torch
@@ -42,6 +44,7 @@ class Windows:
     truth: np.ndarray  # (N, H) ground truth at the end of each second (NaN: unknown)
     pose: np.ndarray  # (N, H, 3) true phone pose per second, quaternion (x, y, z), w >= 0
     raw: np.ndarray | None = None  # (N, H, rate, 6) resampled samples, for raw models
+    trajectory: np.ndarray | None = None  # (N,) trajectory id of each window
 
 
 def outage_windows(
@@ -60,7 +63,7 @@ def outage_windows(
     from model.baselines.alignment import align_raw
     from model.features import per_second
 
-    feats, v0, gnss, truth, pose, raws = [], [], [], [], [], []
+    feats, v0, gnss, truth, pose, raws, tids = [], [], [], [], [], [], []
     for tid in trajectories:
         s = shards.get(tid)
         labels = np.asarray(s["labels"])
@@ -87,6 +90,7 @@ def outage_windows(
             pose.append(np.full_like(q, np.nan) if moved else q)
             if with_raw:
                 raws.append(np.asarray(raw[start : start + horizon], dtype=np.float32))
+            tids.append(tid)
     if not feats:
         empty = np.zeros((0, horizon))
         return Windows(
@@ -104,6 +108,7 @@ def outage_windows(
         np.stack(truth),
         np.stack(pose),
         np.stack(raws) if with_raw else None,
+        np.asarray(tids),
     )
 
 
@@ -154,17 +159,22 @@ def evaluate(
     reference: bool = False,
     alignment: str | None = None,
     with_raw: bool = False,
+    device_class: dict[str, str] | None = None,
 ) -> dict[str, dict[str, float]]:
     """``{"gnss": {...}, "truth": {...}}`` over both horizons; with ``plots_dir``, also
     speed traces (worst and median window) and error CDFs as PNG files there; with
     ``reference``, also the true-pose integration under :data:`REFERENCE_KEY`, scored on
-    the same windows."""
+    the same windows; under :data:`BREAKDOWN_KEY` the same metrics per speed band (mean
+    GNSS speed of the window) and, given ``device_class`` (trajectory to class), per
+    device class: ``{"speed_band=10-20": {"gnss": {...}, ...}, ...}``."""
     from model import plots
 
     out: dict = {"gnss": {}, "truth": {}}
     if reference:
         out[REFERENCE_KEY] = {"gnss": {}, "truth": {}}
     errors: dict[str, dict[int, np.ndarray]] = {"gnss": {}, "truth": {}}
+    groups: dict[str, dict] = {}
+    out[BREAKDOWN_KEY] = groups
     for h in HORIZONS:
         w = outage_windows(shards, trajectories, h, perturb, alignment, with_raw)
         if not len(w.v0):
@@ -172,6 +182,10 @@ def evaluate(
         v_hat = rollout(predict, w, chunk, clamp)
         if reference:
             _score_reference(w, h, clamp, out[REFERENCE_KEY])
+        for name, mask in _groups(w, device_class).items():
+            g = groups.setdefault(name, {"gnss": {}, "truth": {}})
+            for ref, values in (("gnss", w.gnss), ("truth", w.truth)):
+                g[ref].update(metrics(v_hat[mask], values[mask], h))
         for ref, values in (("gnss", w.gnss), ("truth", w.truth)):
             out[ref].update(metrics(v_hat, values, h))
             ok = np.isfinite(values).all(axis=1)
@@ -181,6 +195,28 @@ def evaluate(
     if plots_dir is not None:
         for ref, errs in errors.items():
             plots.error_cdfs(errs, ref, plots_dir / f"error_cdf_{ref}.png")
+    return out
+
+
+SPEED_BANDS = (0.0, 5.0, 15.0, 25.0)  # m/s: lower edges, as sql/stats_split_hours.sql
+BREAKDOWN_KEY = "breakdown"
+
+
+def _groups(w: Windows, device_class: dict[str, str] | None) -> dict[str, np.ndarray]:
+    """Window masks per ``speed_band=LO-HI`` and ``device_class=NAME``."""
+    out = {}
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a window without any GNSS: NaN
+        mean = np.nanmean(w.gnss, axis=1)
+    for lo, hi in pairwise([*SPEED_BANDS, np.inf]):
+        label = f"{lo:g}-{hi:g}" if np.isfinite(hi) else f"{lo:g}+"
+        mask = (mean >= lo) & (mean < hi)
+        if mask.any():
+            out[f"speed_band={label}"] = mask
+    if device_class and w.trajectory is not None:
+        classes = np.asarray([device_class.get(t, "unknown") for t in w.trajectory])
+        for c in sorted(set(classes)):
+            out[f"device_class={c}"] = classes == c
     return out
 
 
@@ -240,7 +276,9 @@ def result_columns(results: dict) -> list[tuple[str, str, dict[str, float]]]:
     """``(column label, metric prefix, metrics)`` for the model and, when present, the
     true-pose integration reference, each against GNSS and truth (non-empty only)."""
     cols = [
-        (f"model vs {ref}", ref, ms) for ref, ms in results.items() if ref != REFERENCE_KEY and ms
+        (f"model vs {ref}", ref, ms)
+        for ref, ms in results.items()
+        if ref not in (REFERENCE_KEY, BREAKDOWN_KEY) and ms
     ]
     for ref, ms in results.get(REFERENCE_KEY, {}).items():
         if ms:

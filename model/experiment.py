@@ -20,7 +20,7 @@ from pathlib import Path
 import torch
 
 from model.dataset import Shards, build
-from model.evaluate import REFERENCE_KEY, evaluate, model_predictor
+from model.evaluate import BREAKDOWN_KEY, REFERENCE_KEY, evaluate, model_predictor
 from model.train import TrainConfig, train
 from model.windows import WindowDataset
 from model.zoo import build_model, model_name
@@ -173,6 +173,44 @@ def selected_trajectories(lake: Lake, digest: str, selection: str) -> list[str]:
     return sorted(r[0] for r in rows)
 
 
+def result_rows(lake: Lake, meta: dict, run_id: str, selection: str, results: dict) -> dict:
+    """The long-form rows of one evaluation for the lake's ``results`` table: the model,
+    the true-pose reference, and the model per breakdown group."""
+    rows = []  # (model, reference, metric, value, breakdown, group)
+    for key, ms in results.items():
+        if key in (REFERENCE_KEY, BREAKDOWN_KEY):
+            continue
+        rows += [(meta["model"], key, m, v, "all", "") for m, v in sorted(ms.items())]
+    for ref, ms in results.get(REFERENCE_KEY, {}).items():
+        rows += [("true_pose_integration", ref, m, v, "all", "") for m, v in sorted(ms.items())]
+    for group, by_ref in results.get(BREAKDOWN_KEY, {}).items():
+        breakdown, _, value = group.partition("=")
+        for ref, ms in by_ref.items():
+            rows += [(meta["model"], ref, m, v, breakdown, value) for m, v in sorted(ms.items())]
+    kinds = (
+        lake.connect()
+        .sql(
+            "SELECT DISTINCT kind FROM splits WHERE digest = $d",
+            params={"d": meta["dataset_digest"]},
+        )
+        .fetchall()
+    )
+    n = len(rows)
+    return {
+        "run_id": [run_id] * n,
+        "model": [r[0] for r in rows],
+        "selection": [selection] * n,
+        "dataset_digest": [meta["dataset_digest"]] * n,
+        "reference": [r[1] for r in rows],
+        "metric": [r[2] for r in rows],
+        "value": [float(r[3]) for r in rows],
+        "split_kind": [kinds[0][0] if kinds else ""] * n,
+        "breakdown": [r[4] for r in rows],
+        "group_value": [r[5] for r in rows],
+        "evaluated_at": [dt.datetime.now(dt.UTC)] * n,
+    }
+
+
 def selection_slug(selection: str) -> str:
     return selection.replace("=", "-").replace(";", "_").replace(":", "-")
 
@@ -211,30 +249,12 @@ def evaluate_run(
         reference=placement_seed is None,  # the reference needs the true pose
         alignment=model.alignment,
         with_raw=model.uses_raw,
+        device_class=dict(
+            lake.connect().sql("SELECT trajectory_id, device_class FROM trajectories").fetchall()
+        ),
     )
-    rows = [
-        (meta["model"], ref, m, v)
-        for ref, ms in results.items()
-        if ref != REFERENCE_KEY
-        for m, v in sorted(ms.items())
-    ]
-    rows += [
-        ("true_pose_integration", ref, m, v)
-        for ref, ms in results.get(REFERENCE_KEY, {}).items()
-        for m, v in sorted(ms.items())
-    ]
     lake.write_results(
-        run_dir.name,
-        selection,
-        {
-            "run_id": [run_dir.name] * len(rows),
-            "model": [r[0] for r in rows],
-            "selection": [selection] * len(rows),
-            "dataset_digest": [meta["dataset_digest"]] * len(rows),
-            "reference": [r[1] for r in rows],
-            "metric": [r[2] for r in rows],
-            "value": [r[3] for r in rows],
-        },
+        run_dir.name, selection, result_rows(lake, meta, run_dir.name, selection, results)
     )
     atomic.write_bytes(
         RunPaths(run_dir).results(selection),

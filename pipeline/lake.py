@@ -130,6 +130,11 @@ SCHEMAS: dict[str, pa.Schema] = {
             ("reference", s),
             ("metric", s),
             ("value", pa.float64()),
+            # added after schema 1 (additive: older files read these as NULL)
+            ("split_kind", s),
+            ("breakdown", s),  # all, speed_band, device_class
+            ("group_value", s),  # e.g. 10-20 (m/s), phone_mid; empty for all
+            ("evaluated_at", pa.timestamp("us", tz="UTC")),
         ]
     ),
 }
@@ -139,6 +144,19 @@ DICTIONARY = {
     name: [f.name for f in schema if pa.types.is_string(f.type) or pa.types.is_dictionary(f.type)]
     for name, schema in SCHEMAS.items()
 }
+
+
+def named_query(name: str) -> str | None:
+    """The text of the named query ``sql/NAME.sql`` (or ``sql/results_NAME.sql``, the
+    analysts' queries: ``leaderboard``, ``by_device_class`` ...), ``None`` if there is none."""
+    import re
+
+    if not re.fullmatch(r"[a-z_][a-z0-9_]*", name):
+        return None
+    for candidate in (SQL_DIR / f"{name}.sql", SQL_DIR / f"results_{name}.sql"):
+        if candidate.is_file():
+            return candidate.read_text()
+    return None
 
 
 def sql_parameters(sql: str) -> set[str]:

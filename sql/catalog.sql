@@ -37,8 +37,20 @@ SELECT *
 FROM read_parquet('{lake}/splits/**/*.parquet', union_by_name = true,
                   hive_partitioning = false);
 
--- Evaluation results in long form: one row per (run, data selection, reference, metric).
+-- Evaluation results in long form: one row per (run, data selection, reference, metric,
+-- breakdown group). The typed empty row set first gives files written before a column
+-- existed NULL there (UNION BY NAME), so every query sees every column.
 CREATE OR REPLACE VIEW results AS
+SELECT *
+FROM (
+    SELECT
+        NULL::VARCHAR AS run_id, NULL::VARCHAR AS model, NULL::VARCHAR AS selection,
+        NULL::VARCHAR AS dataset_digest, NULL::VARCHAR AS reference, NULL::VARCHAR AS metric,
+        NULL::DOUBLE AS value, NULL::VARCHAR AS split_kind, NULL::VARCHAR AS breakdown,
+        NULL::VARCHAR AS group_value, NULL::TIMESTAMPTZ AS evaluated_at
+    WHERE false
+)
+UNION ALL BY NAME
 SELECT *
 FROM read_parquet('{lake}/results/**/*.parquet', union_by_name = true,
                   hive_partitioning = false);

@@ -1,0 +1,90 @@
+"""The analysts' queries (sql/results_*.sql) over a lake with known results."""
+
+import datetime as dt
+
+import pytest
+
+from pipeline.lake import Lake, named_query
+
+
+def _write(lake, run, model, when, values, split_kind="trajectory", groups=None):
+    rows = [("gnss", m, v, "all", "") for m, v in values.items()]
+    rows += [("truth", "vel_mae_60s", values["vel_mae_60s"] + 0.1, "all", "")]
+    for (breakdown, group), v in (groups or {}).items():
+        rows += [("gnss", "vel_mae_60s", v, breakdown, group)]
+        rows += [("gnss", "windows_60s", 7.0, breakdown, group)]
+    n = len(rows)
+    lake.write_results(
+        run,
+        "test",
+        {
+            "run_id": [run] * n,
+            "model": [model] * n,
+            "selection": ["test"] * n,
+            "dataset_digest": ["d" * 64] * n,
+            "reference": [r[0] for r in rows],
+            "metric": [r[1] for r in rows],
+            "value": [r[2] for r in rows],
+            "split_kind": [split_kind] * n,
+            "breakdown": [r[3] for r in rows],
+            "group_value": [r[4] for r in rows],
+            "evaluated_at": [when] * n,
+        },
+    )
+
+
+@pytest.fixture
+def lake(tmp_path):
+    lake = Lake(tmp_path / "lake").init()
+    t0 = dt.datetime(2026, 12, 1, tzinfo=dt.UTC)
+    day = dt.timedelta(days=1)
+    _write(lake, "r1", "dvse", t0, {"vel_mae_60s": 3.0, "dist_mae_60s": 150.0})
+    _write(
+        lake,
+        "r2",
+        "dvse",
+        t0 + day,
+        {"vel_mae_60s": 2.5, "dist_mae_60s": 120.0},
+        groups={("device_class", "phone_low"): 3.5, ("device_class", "phone_high"): 2.0},
+    )
+    _write(lake, "r3", "physics", t0, {"vel_mae_60s": 2.8, "dist_mae_60s": 140.0})
+    _write(lake, "r4", "dvse", t0, {"vel_mae_60s": 1.2, "dist_mae_60s": 60.0}, "traditional")
+    return lake
+
+
+def _rows(lake, name):
+    rel = lake.connect().sql(named_query(name))
+    return [dict(zip(rel.columns, r, strict=True)) for r in rel.fetchall()]
+
+
+def test_leaderboard_ranks_each_models_latest_run_per_split_kind(lake):
+    rows = _rows(lake, "leaderboard")
+    assert [(r["model"], r["split_kind"], r["run_id"]) for r in rows] == [
+        ("dvse", "traditional", "r4"),
+        ("dvse", "trajectory", "r2"),  # the latest dvse run, not its better-or-worse past
+        ("physics", "trajectory", "r3"),
+    ]
+    assert rows[1]["vel_mae_60s"] == 2.5 and rows[1]["truth_vel_mae_60s"] == 2.6
+
+
+def test_change_compares_the_latest_run_with_the_one_before(lake):
+    rows = {r["metric"]: r for r in _rows(lake, "change")}
+    assert rows["vel_mae_60s"]["previous"] == 3.0 and rows["vel_mae_60s"]["latest"] == 2.5
+    assert rows["vel_mae_60s"]["change"] == -0.5 and rows["dist_mae_60s"]["change_pct"] == -20.0
+    assert {r["run_id"] for r in rows.values()} == {"r2"}  # physics has no previous run
+
+
+def test_breakdown_by_device_class(lake):
+    rows = _rows(lake, "by_device_class")
+    assert [(r["device_class"], r["vel_mae_60s"], r["windows"]) for r in rows] == [
+        ("phone_high", 2.0, 7),
+        ("phone_low", 3.5, 7),
+    ]
+
+
+def test_breakdown_by_speed_band_is_empty_without_such_rows(lake):
+    assert _rows(lake, "by_speed_band") == []
+
+
+def test_named_queries_refuse_paths():
+    assert named_query("../catalog") is None and named_query("leaderboard") is not None
