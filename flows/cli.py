@@ -560,8 +560,9 @@ def train(
         if not quiet:
             click.echo(
                 f"epoch {m['epoch']:3d}  train_loss {m['train_loss']:.4f}  "
-                f"val_loss {m['val_loss']:.4f}  val_vel_mae_window "
-                f"{m['val_vel_mae_window']:.3f} m/s  lr {m['lr']:.2e}"
+                f"val_loss {m['val_loss']:.4f}  "
+                + "".join(f"{k} {v:.3f} m/s  " for k, v in m.items() if k.startswith("val_vel"))
+                + f"lr {m['lr']:.2e}"
             )
 
     run_dir = tracked_train(state.settings(), cfg, split_seed, digest, on_epoch=show)
@@ -574,7 +575,7 @@ def train(
     "run",
     default="latest",
     show_default=True,
-    help="'latest' or a run id (or a unique prefix).",
+    help="'latest', 'champion' (the registry's alias) or a run id (or a unique prefix).",
 )
 @click.option(
     "--data",
@@ -607,11 +608,12 @@ def evaluate(
 
     Results go to the lake's results table: `dvse query "SELECT * FROM results"`.
     """
+    from flows.registry import run_folder
     from flows.tracking import tracked_evaluate
-    from model.experiment import resolve_run, selection_label
+    from model.experiment import selection_label
 
     settings = state.settings()
-    run_dir = resolve_run(settings.workspace.ensure().runs, run)
+    run_dir = run_folder(settings, run)
     placement_seed = seed if placement == "random" else None
     results = tracked_evaluate(settings, run_dir, selection, placement_seed)
     selection = selection_label(selection, placement_seed)
@@ -621,23 +623,44 @@ def evaluate(
     _print_results(run_dir.name, selection, results)
 
 
+@cli.command(context_settings=CONTEXT)
+@click.option("--run", "run", default="latest", show_default=True, help="'latest' or a run id.")
+@click.pass_obj
+def promote(state: State, run: str) -> None:
+    """Register a run's model (ONNX, exported first if needed) and make it the champion,
+    whatever the current champion scores: the manual override of the nightly flow's
+    champion/challenger rule."""
+    from flows.registry import promote as set_champion
+    from flows.registry import register, run_folder
+    from flows.tracking import tracked_export
+    from model.experiment import RunPaths
+
+    settings = state.settings()
+    run_dir = run_folder(settings, run)
+    if not RunPaths(run_dir).onnx.exists():
+        tracked_export(settings, run_dir)
+    version = register(settings, run_dir)
+    set_champion(settings, version, "promoted by hand (dvse promote)")
+    click.echo(f"run {run_dir.name}: registered as dvse version {version}, now the champion")
+
+
 @cli.command("export", context_settings=CONTEXT)
 @click.option(
     "--run",
     "run",
     default="latest",
     show_default=True,
-    help="'latest' or a run id (or a unique prefix).",
+    help="'latest', 'champion' (the registry's alias) or a run id (or a unique prefix).",
 )
 @click.pass_obj
 def export_cmd(state: State, run: str) -> None:
     """Export a run to ONNX (per-second inputs in, dv and v out; see model/export.py),
     checked against PyTorch with ONNX Runtime."""
+    from flows.registry import run_folder
     from flows.tracking import tracked_export
-    from model.experiment import resolve_run
 
     settings = state.settings()
-    run_dir = resolve_run(settings.workspace.ensure().runs, run)
+    run_dir = run_folder(settings, run)
     r = tracked_export(settings, run_dir)
     real = "n/a" if r["max_abs_diff_real"] is None else f"{r['max_abs_diff_real']:.1e}"
     click.echo(
@@ -757,6 +780,77 @@ def query(state: State, sql: str, fmt: str, limit: int, params: tuple[str, ...])
         Console().print(table)
         if len(rows) > limit:
             click.echo(f"({len(rows) - limit} more rows; use --format csv for all)")
+
+
+# ------------------------------------------------------------------------------ flows
+FLOW_NAMES = ["ingest", "build-dataset", "train", "evaluate", "benchmark", "nightly"]
+
+
+@cli.command("flow", context_settings=CONTEXT)
+@click.argument("name", type=click.Choice(FLOW_NAMES))
+@click.option(
+    "--param",
+    "params",
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="A flow parameter (VALUE as JSON where it parses, else a string), e.g. "
+    "--param epochs=3 --param overrides='{\"lr\": 3e-4}'.",
+)
+@click.pass_obj
+def flow_cmd(state: State, name: str, params: tuple[str, ...]) -> None:
+    """Run one Prefect flow now (flows/orchestration.py), tracked by the Prefect server
+    of the settings (embedded: an ephemeral one with its state in the workspace)."""
+    from flows.environment import prefect_environment
+
+    settings = state.settings()
+    prefect_environment(settings)
+    from flows.orchestration import run_flow
+
+    kwargs: dict = {}
+    for p in params:
+        key, sep, value = p.partition("=")
+        if not sep or not key.isidentifier():
+            raise click.BadParameter(f"{p!r}: expected KEY=VALUE", param_hint="--param")
+        try:
+            kwargs[key] = json.loads(value)
+        except ValueError:
+            kwargs[key] = value
+    if state.workdir is not None:
+        kwargs.setdefault("workdir", str(state.workdir))
+    result = run_flow(name, settings, **kwargs)
+    click.echo(json.dumps(result, indent=2, default=str))
+
+
+@cli.command(context_settings=CONTEXT)
+@click.option(
+    "--ingest-every",
+    type=click.IntRange(min=1),
+    default=900,
+    show_default=True,
+    help="Seconds between ingestion runs.",
+)
+@click.option(
+    "--nightly-cron", default="0 2 * * *", show_default=True, help="When the nightly flow runs."
+)
+@click.pass_obj
+def serve(state: State, ingest_every: int, nightly_cron: str) -> None:
+    """Serve the deployments of prefect.yaml from this process, with no work pool: ingest
+    every 15 minutes, nightly at 02:00 (the production stack runs the same flows from a
+    `process` work pool instead). Runs until interrupted."""
+    from flows.environment import prefect_environment
+
+    settings = state.settings()
+    prefect_environment(settings)
+    from prefect import serve as prefect_serve
+
+    from flows.orchestration import ingest_flow, nightly_flow
+
+    workdir = {"workdir": str(state.workdir)} if state.workdir is not None else {}
+    click.echo(f"serving ingest (every {ingest_every} s) and nightly ({nightly_cron})")
+    prefect_serve(
+        ingest_flow.to_deployment(name="ingest", interval=ingest_every, parameters=workdir),
+        nightly_flow.to_deployment(name="nightly", cron=nightly_cron, parameters=workdir),
+    )
 
 
 # -------------------------------------------------------------------------- benchmark

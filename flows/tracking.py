@@ -4,7 +4,8 @@ The embedded default is ``sqlite:///<workdir>/mlflow.db`` with artifacts under
 ``<workdir>/mlartifacts``; the tracking URI is set when a command runs, never at import.
 Each training run records the full config (params), the git commit, the dataset digest,
 per-epoch metrics with stable names (``train_loss``, ``val_loss``,
-``val_vel_mae_window``), and its artifacts; each evaluation adds ``<reference>_<metric>``
+``val_vel_mae_10s``: over the 10 s validation windows), the dataset and split as an
+MLflow input, and its artifacts; each evaluation adds ``<reference>_<metric>``
 metrics (``gnss_vel_mae_60s`` ...) and a Markdown results table.
 """
 
@@ -24,7 +25,7 @@ for _key, _value in (("DO_NOT_TRACK", "true"), ("MLFLOW_DISABLE_TELEMETRY", "tru
     os.environ.setdefault(_key, _value)
 
 
-def _mlflow(settings):
+def connect_mlflow(settings):
     import logging
 
     import mlflow
@@ -78,20 +79,21 @@ def tracked_train(
     on_epoch: Callable[[dict], None] | None = None,
     experiment: str = TRAINING,
     max_train_windows: int | None = None,
+    parent_run_id: str | None = None,
 ) -> Path:
-    """Train and log; inside an active MLflow run (a benchmark) the run nests under it."""
+    """Train and log; with ``parent_run_id`` (a benchmark) the run nests under it."""
     from model.experiment import RATE, new_run_id, train_run
     from model.zoo import model_name
     from pipeline.lake import Lake
 
-    mlflow = _mlflow(settings)
+    mlflow = connect_mlflow(settings)
     ws = settings.workspace.ensure()
     lake = Lake(ws.lake).init()
     run_id = new_run_id()
     with mlflow.start_run(
         experiment_id=_experiment(mlflow, settings, experiment),
         run_name=run_id,
-        nested=mlflow.active_run() is not None,
+        parent_run_id=parent_run_id,
     ) as active:
         mlflow.log_params(_flatten(cfg.model_dump(mode="json")))
         mlflow.set_tags({"git_commit": git_commit(), "model": model_name(cfg), "dvse_run": run_id})
@@ -124,6 +126,7 @@ def tracked_train(
                 "n_val_windows": meta["n_val"],
             }
         )
+        _log_split(mlflow, lake, meta["dataset_digest"])
         mlflow.log_artifact(str(paths.config))
         mlflow.log_artifact(str(paths.history))
         mlflow.log_artifact(str(paths.best), "model")
@@ -131,7 +134,32 @@ def tracked_train(
     return run_dir
 
 
-def _logged_run(mlflow, run_dir: Path):
+def _log_split(mlflow, lake, digest: str) -> None:
+    """The dataset version as an MLflow input: the lake, the split kind and its digest."""
+    from mlflow.data.meta_dataset import MetaDataset
+    from mlflow.data.sources import LocalArtifactDatasetSource
+
+    rows = (
+        lake.connect()
+        .sql(
+            "SELECT kind, seed, window_s, split, count(*) FROM splits WHERE digest = $d "
+            "GROUP BY ALL ORDER BY split",
+            params={"d": digest},
+        )
+        .fetchall()
+    )
+    kind, seed, window_s = rows[0][:3] if rows else ("unknown", -1, -1)
+    ds = MetaDataset(
+        source=LocalArtifactDatasetSource(str(lake.root.resolve())),
+        name=f"{kind}-split-seed{seed}",
+        digest=digest[:16],
+    )
+    tags = {"split_kind": kind, "split_seed": str(seed), "window_s": str(window_s)}
+    tags.update({f"windows_{r[3]}": str(r[4]) for r in rows})
+    mlflow.log_input(ds, context="training", tags={**tags, "split_digest": digest})
+
+
+def logged_run(mlflow, run_dir: Path):
     """The MLflow run a run folder was logged to, resumed; ``None`` (with a warning) when
     the folder has none or the tracking store does not know it (a copied run folder)."""
     import sys
@@ -170,7 +198,11 @@ def results_markdown(run: str, selection: str, results: dict) -> str:
 
 
 def tracked_evaluate(
-    settings, run_dir: Path, selection: str, placement_seed: int | None = None
+    settings,
+    run_dir: Path,
+    selection: str,
+    placement_seed: int | None = None,
+    digest: str | None = None,
 ) -> dict:
     from model.evaluate import result_columns
     from model.experiment import RATE, evaluate_run, selection_slug
@@ -178,11 +210,18 @@ def tracked_evaluate(
 
     ws = settings.workspace.ensure()
     results = evaluate_run(
-        Lake(ws.lake).init(), ws.datasets / f"rate{RATE}", run_dir, selection, placement_seed
+        Lake(ws.lake).init(),
+        ws.datasets / f"rate{RATE}",
+        run_dir,
+        selection,
+        placement_seed,
+        digest,
     )
-    selection = selection_label(selection, placement_seed)
-    mlflow = _mlflow(settings)
-    logged = _logged_run(mlflow, run_dir)
+    own = json.loads(RunPaths(run_dir).config.read_text())["dataset_digest"]
+    foreign = digest if digest is not None and digest != own else None
+    selection = selection_label(selection, placement_seed, foreign)
+    mlflow = connect_mlflow(settings)
+    logged = logged_run(mlflow, run_dir)
     if logged is not None:
         with logged:
             tag = "" if selection == "test" else selection_slug(selection) + "_"
@@ -226,8 +265,8 @@ def tracked_export(settings, run_dir: Path) -> dict:
     paths = RunPaths(run_dir)
     report = report_dict(export(model, paths.onnx, real, v_r, real_raw=raw))
     paths.export_report.write_text(json.dumps(report, indent=2))
-    mlflow = _mlflow(settings)
-    logged = _logged_run(mlflow, run_dir)
+    mlflow = connect_mlflow(settings)
+    logged = logged_run(mlflow, run_dir)
     if logged is not None:
         with logged:
             mlflow.log_artifact(str(paths.onnx), "onnx")
@@ -241,7 +280,9 @@ def tracked_export(settings, run_dir: Path) -> dict:
     return report
 
 
-def tracked_benchmark(settings, cfg, on_entry: Callable[[str], None] | None = None) -> dict:
+def tracked_benchmark(
+    settings, cfg, on_entry: Callable[[str], None] | None = None, execute=None
+) -> dict:
     """Every selected entry of model.benchmark trained, evaluated (and, for the network
     table, exported) as nested MLflow runs under one parent in the ``benchmark``
     experiment; tables as Markdown and Parquet, findings and bar charts in
@@ -255,7 +296,7 @@ def tracked_benchmark(settings, cfg, on_entry: Callable[[str], None] | None = No
     from pipeline.lake import Lake
     from pipeline.splits import assign, write
 
-    mlflow = _mlflow(settings)
+    mlflow = connect_mlflow(settings)
     ws = settings.workspace.ensure()
     lake = Lake(ws.lake).init()
     bench_id = new_run_id()
@@ -278,6 +319,7 @@ def tracked_benchmark(settings, cfg, on_entry: Callable[[str], None] | None = No
             digest,
             experiment=BENCHMARK,
             max_train_windows=cfg.max_train_windows,
+            parent_run_id=parent_id,
         )
         results = tracked_evaluate(settings, run_dir, "test")
         deployment = None
@@ -306,10 +348,11 @@ def tracked_benchmark(settings, cfg, on_entry: Callable[[str], None] | None = No
 
     with mlflow.start_run(
         experiment_id=_experiment(mlflow, settings, BENCHMARK), run_name=f"benchmark-{bench_id}"
-    ):
+    ) as parent:
+        parent_id = parent.info.run_id
         mlflow.log_params(_flatten(cfg.model_dump(mode="json")))
         mlflow.set_tags({"git_commit": git_commit(), "benchmark": bench_id})
-        outcomes = benchmark.run(cfg, digest_for, runner)
+        outcomes = benchmark.run(cfg, digest_for, runner, execute or benchmark.sequential)
         tables = {ref: benchmark.markdown(outcomes, ref) for ref in ("gnss", "truth")}
         found = benchmark.findings(outcomes)
         text = (

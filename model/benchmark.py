@@ -107,26 +107,55 @@ class Outcome:
 
 # (entry, TrainConfig, digest) -> (run id, results, deployment or None)
 Runner = Callable[[Entry, object, str], tuple[str, dict, dict | None]]
+# (runner, jobs) -> one result per job, or the DvseError that stopped it; sequential by
+# default, a Prefect flow fans the jobs out as parallel tasks
+Executor = Callable[[Runner, list[tuple]], list]
 
 
-def run(cfg: BenchmarkConfig, digest_for: Callable[[str], str], runner: Runner) -> list[Outcome]:
-    """Train and evaluate every selected entry once; ``digest_for(kind)`` gives the stored
-    split of each kind, ``runner`` trains, evaluates (and for the network table exports).
-    An entry the data cannot support (a split with no validation windows) is reported as
-    skipped, with the reason, and the others go on."""
+def sequential(runner: Runner, jobs: list[tuple]) -> list:
     from pipeline.errors import DvseError
 
+    out = []
+    for job in jobs:
+        try:
+            out.append(runner(*job))
+        except DvseError as exc:
+            out.append(exc)
+    return out
+
+
+def run(
+    cfg: BenchmarkConfig,
+    digest_for: Callable[[str], str],
+    runner: Runner,
+    execute: Executor = sequential,
+) -> list[Outcome]:
+    """Train and evaluate every selected entry once (``dvse`` appears in three tables and
+    trains once); ``digest_for(kind)`` gives the stored split of each kind, ``runner``
+    trains, evaluates (and for the network table exports). An entry the data cannot
+    support (a split with no validation windows) is reported as skipped, with the reason,
+    and the others go on."""
+    from pipeline.errors import DvseError
+
+    keyed: dict[tuple, Entry] = {}
+    for e in selected(cfg):
+        keyed.setdefault((json.dumps(e.overrides, sort_keys=True), e.split), e)
     done: dict[tuple, Outcome] = {}
+    jobs, job_keys = [], []
+    for key, e in keyed.items():
+        try:
+            jobs.append((e, train_config(e, cfg), digest_for(e.split)))
+            job_keys.append(key)
+        except DvseError as exc:
+            done[key] = Outcome(e, "", {}, None, skipped=str(exc))
+    for key, res in zip(job_keys, execute(runner, jobs), strict=True):
+        if isinstance(res, Exception):
+            done[key] = Outcome(keyed[key], "", {}, None, skipped=str(res))
+        else:
+            done[key] = Outcome(keyed[key], *res)
     out = []
     for e in selected(cfg):
-        key = (json.dumps(e.overrides, sort_keys=True), e.split)
-        if key not in done:
-            try:
-                run_id, results, deployment = runner(e, train_config(e, cfg), digest_for(e.split))
-                done[key] = Outcome(e, run_id, results, deployment)
-            except DvseError as exc:
-                done[key] = Outcome(e, "", {}, None, skipped=str(exc))
-        o = done[key]
+        o = done[(json.dumps(e.overrides, sort_keys=True), e.split)]
         out.append(Outcome(e, o.run_id, o.results, o.deployment, o.skipped))
     return out
 

@@ -74,8 +74,14 @@ class RunPaths:
         return self.root / f"results-{selection_slug(selection)}.json"
 
 
-def selection_label(selection: str, placement_seed: int | None) -> str:
-    """How an evaluation's data is named in the lake, MLflow and the run folder."""
+def selection_label(
+    selection: str, placement_seed: int | None, foreign_digest: str | None = None
+) -> str:
+    """How an evaluation's data is named in the lake, MLflow and the run folder: the
+    selection, ``@<digest prefix>`` when it is another split's than the run's own, and the
+    placement perturbation if any."""
+    if foreign_digest is not None:
+        selection = f"{selection}@{foreign_digest[:12]}"
     return selection if placement_seed is None else f"{selection};placement=random:{placement_seed}"
 
 
@@ -221,9 +227,12 @@ def evaluate_run(
     run_dir: Path,
     selection: str = "test",
     placement_seed: int | None = None,
+    digest: str | None = None,
 ) -> dict[str, dict[str, float]]:
     """Evaluate on ``selection``; with ``placement_seed`` every trajectory first gets a
-    seeded random phone pose and phone-grade noise (model.perturb)."""
+    seeded random phone pose and phone-grade noise (model.perturb); with ``digest``, the
+    test split is that split's instead of the run's own (champion against challenger on
+    the challenger's split); it is then named ``test@<digest prefix>``."""
     from model.perturb import random_placement
 
     model, meta = load_model(run_dir)
@@ -232,8 +241,11 @@ def evaluate_run(
             f"{meta['model']}: --placement random rotates the IMU but not the magnetometer, "
             "so a world-aligned model cannot be evaluated that way"
         )
+    foreign = digest if digest is not None and digest != meta["dataset_digest"] else None
+    if foreign is not None:
+        meta = {**meta, "dataset_digest": foreign}
     trajectories = selected_trajectories(lake, meta["dataset_digest"], selection)
-    selection = selection_label(selection, placement_seed)
+    selection = selection_label(selection, placement_seed, foreign)
     if not trajectories:
         raise DvseError(f"data selection {selection!r}: no trajectory")
     build(lake, shards_root, meta["rate"])

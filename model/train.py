@@ -106,7 +106,7 @@ def _evaluate(
     model: torch.nn.Module, loader: DataLoader, cfg: TrainConfig, device: torch.device
 ) -> dict[str, float]:
     model.eval()
-    total, mae, n = 0.0, 0.0, 0
+    total, mae, n, seconds = 0.0, 0.0, 0, 0
     with torch.no_grad():
         for batch in loader:
             inputs, dv = _batch_inputs(batch, cfg, None, False, device, model.uses_raw)
@@ -115,7 +115,9 @@ def _evaluate(
             total += float(loss) * dv.shape[0]
             mae += float((out["dv"].cumsum(1) - dv.cumsum(1)).abs().mean()) * dv.shape[0]
             n += dv.shape[0]
-    return {"val_loss": total / max(n, 1), "val_vel_mae_window": mae / max(n, 1)}
+            seconds = dv.shape[1]
+    # stable name: the window length says the horizon (cumulative speed error from V_r)
+    return {"val_loss": total / max(n, 1), f"val_vel_mae_{seconds}s": mae / max(n, 1)}
 
 
 def train(

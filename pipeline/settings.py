@@ -53,6 +53,25 @@ class IngestSettings(BaseModel):
     handling_rad_s: float = Field(0.25, gt=0, description="tilt rate that means phone handling")
 
 
+class OrchestrationSettings(BaseModel):
+    """How the Prefect flows run their tasks (flows/orchestration.py)."""
+
+    task_runner: Literal["threads", "dask"] = Field(
+        "threads", description="threads: one machine; dask: a Dask cluster (prefect-dask)"
+    )
+    max_workers: int = Field(
+        4, ge=1, description="concurrent tasks (threads or local Dask workers)"
+    )
+    dask_address: str | None = Field(
+        None, description="scheduler of an existing Dask cluster; default: a local cluster"
+    )
+    retries: int = Field(2, ge=0, description="retries of a failed ingestion task")
+    retry_delay_s: float = Field(5.0, ge=0)
+    nightly_metric: str = Field(
+        "vel_mae_60s", description="champion/challenger: lower is better, against GNSS"
+    )
+
+
 class Settings(BaseSettings):
     """Resolved platform settings."""
 
@@ -78,6 +97,7 @@ class Settings(BaseSettings):
     )
     simulate: SimulateSettings = Field(default_factory=SimulateSettings)
     ingest: IngestSettings = Field(default_factory=IngestSettings)
+    orchestration: OrchestrationSettings = Field(default_factory=OrchestrationSettings)
 
     @field_validator("workdir")
     @classmethod

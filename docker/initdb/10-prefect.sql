@@ -1,0 +1,2 @@
+-- The MLflow database is POSTGRES_DB; Prefect gets its own.
+CREATE DATABASE prefect;

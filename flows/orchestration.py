@@ -1,0 +1,282 @@
+"""Prefect flows: thin wrappers that schedule the plain functions of pipeline/ and model/
+(each works without Prefect) and report what they did.
+
+    ingest          scan the inbox, one task per upload (retries, bounded concurrency),
+                    a summary table artifact; counts logged to MLflow ("ingestion")
+    build-dataset   the trajectory split of what the lake holds now, and the shards
+    train           one model config per run (MLflow "training")
+    evaluate        the outage protocol on a run
+    benchmark       model.benchmark's entries fanned out as parallel tasks
+    nightly         build-dataset, train DVSE, evaluate, and promote it to the registry
+                    alias "champion" only if it beats the champion on the same test split
+
+Flow parameters are plain values (``workdir`` and the like), so deployments can schedule
+them; the settings resolve inside the flow as the CLI resolves them (env, dvse.toml).
+The task runner is a setting (``orchestration.task_runner``): threads by default, or
+prefect-dask's ``DaskTaskRunner`` (a local cluster, or ``orchestration.dask_address``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from prefect import flow, get_run_logger, task
+from prefect.artifacts import create_markdown_artifact, create_table_artifact
+from prefect.cache_policies import NONE
+from prefect.task_runners import ThreadPoolTaskRunner
+
+from flows.environment import prefect_environment
+from pipeline.errors import ConfigError
+from pipeline.settings import Settings, load_settings
+
+INGESTION = "ingestion"
+
+
+def task_runner(settings: Settings):
+    o = settings.orchestration
+    if o.task_runner == "dask":
+        from prefect_dask import DaskTaskRunner
+
+        if o.dask_address:
+            return DaskTaskRunner(address=o.dask_address)
+        return DaskTaskRunner(cluster_kwargs={"n_workers": o.max_workers, "threads_per_worker": 1})
+    return ThreadPoolTaskRunner(max_workers=o.max_workers)
+
+
+def _default_runner():
+    """The task runner of the environment's settings, for deployments that import this
+    module (a worker); threads if the settings do not resolve here."""
+    try:
+        return task_runner(load_settings())
+    except ConfigError:  # a worker whose settings do not resolve still gets a runner
+        return ThreadPoolTaskRunner(max_workers=4)
+
+
+def _settings(workdir: str | None) -> Settings:
+    settings = load_settings(workdir=Path(workdir) if workdir else None)
+    prefect_environment(settings)
+    return settings
+
+
+# ------------------------------------------------------------------------------ ingest
+@task(name="ingest-upload", cache_policy=NONE, retries=2, retry_delay_seconds=5)
+def ingest_upload(path: str, settings: Settings) -> dict:
+    """One upload into the lake (or quarantine); a transient error (disk, lock) raises and
+    the task is retried; a bad upload is not an error: it is quarantined."""
+    from pipeline.ingest import ingest_path
+    from pipeline.lake import Lake
+    from pipeline.segment import SegmentConfig
+
+    ws = settings.workspace
+    res = ingest_path(
+        Path(path),
+        Lake(ws.lake),
+        ws.quarantine,
+        settings.secret_bytes(),
+        SegmentConfig(**settings.ingest.model_dump()),
+    )
+    return {
+        "upload": Path(path).name,
+        "status": res.status,
+        "format": res.source_format or "",
+        "trajectories": res.n_trajectories,
+        "seconds": res.n_seconds,
+        "reason_code": res.reason_code or "",
+    }
+
+
+@flow(name="ingest", task_runner=_default_runner())
+def ingest_flow(paths: list[str] | None = None, workdir: str | None = None) -> dict:
+    """Ingest the inbox (or ``paths``): one task per upload, with retries."""
+    from pipeline.ingest import discover
+    from pipeline.lake import Lake
+
+    settings = _settings(workdir)
+    ws = settings.workspace.ensure()
+    lake = Lake(ws.lake).init()
+    lake.sweep()
+    uploads = discover([Path(p) for p in paths] if paths else [ws.inbox])
+    o = settings.orchestration
+    one = ingest_upload.with_options(retries=o.retries, retry_delay_seconds=o.retry_delay_s)
+    futures = [one.submit(str(u), settings) for u in uploads]
+    rows = [f.result() for f in futures]
+    counts = {
+        s: sum(r["status"] == s for r in rows) for s in ("ingested", "duplicate", "quarantined")
+    }
+    if rows:
+        create_table_artifact(
+            key="ingest-summary",
+            table=rows,
+            description=f"{len(rows)} uploads: " + ", ".join(f"{n} {s}" for s, n in counts.items()),
+        )
+    _log_counts(settings, counts, len(rows))
+    get_run_logger().info("ingest: %s", counts)
+    return {"uploads": len(rows), **counts}
+
+
+def _log_counts(settings: Settings, counts: dict, n: int) -> None:
+    from flows.tracking import _experiment, connect_mlflow
+
+    mlflow = connect_mlflow(settings)
+    with mlflow.start_run(experiment_id=_experiment(mlflow, settings, INGESTION)):
+        mlflow.log_metrics({f"uploads_{k}": float(v) for k, v in counts.items()})
+        mlflow.log_metric("uploads", float(n))
+
+
+# ---------------------------------------------------------------------- build-dataset
+@flow(name="build-dataset")
+def build_dataset_flow(
+    split_seed: int = 0, kind: str = "trajectory", workdir: str | None = None
+) -> str:
+    """The split of everything the lake holds now (new trajectories change its digest)
+    and the shards of the trajectories that have none; returns the digest."""
+    from model.dataset import build
+    from model.experiment import RATE, WINDOW_S
+    from pipeline.lake import Lake
+    from pipeline.splits import assign, write
+
+    settings = _settings(workdir)
+    ws = settings.workspace.ensure()
+    lake = Lake(ws.lake).init()
+    digest = write(lake, assign(lake, kind, split_seed, WINDOW_S))
+    summary = build(lake, ws.datasets / f"rate{RATE}", RATE)
+    get_run_logger().info(
+        "split %s %s; shards: %d built, %d there", kind, digest[:16], summary.built, summary.skipped
+    )
+    return digest
+
+
+# ------------------------------------------------------------------ train / evaluate
+@flow(name="train")
+def train_flow(
+    arch: str = "dvse",
+    overrides: dict | None = None,
+    epochs: int | None = None,
+    split_seed: int = 0,
+    digest: str | None = None,
+    workdir: str | None = None,
+) -> str:
+    """Train one model config (``overrides``: TrainConfig fields, nested dicts)."""
+    from flows.tracking import tracked_train
+    from model.benchmark import _merge
+    from model.train import TrainConfig
+
+    settings = _settings(workdir)
+    data = _merge({"arch": arch}, overrides or {})
+    if epochs is not None:
+        data["epochs"] = epochs
+    run_dir = tracked_train(settings, TrainConfig(**data), split_seed, digest)
+    return run_dir.name
+
+
+@flow(name="evaluate")
+def evaluate_flow(run: str = "latest", selection: str = "test", workdir: str | None = None) -> dict:
+    from flows.registry import run_folder
+    from flows.tracking import results_markdown, tracked_evaluate
+
+    settings = _settings(workdir)
+    run_dir = run_folder(settings, run)
+    results = tracked_evaluate(settings, run_dir, selection)
+    create_markdown_artifact(
+        key="evaluation", markdown=results_markdown(run_dir.name, selection, results)
+    )
+    return results
+
+
+# -------------------------------------------------------------------------- benchmark
+@task(name="benchmark-entry", cache_policy=NONE)
+def benchmark_entry(runner, entry, train_cfg, digest):
+    return runner(entry, train_cfg, digest)
+
+
+@flow(name="benchmark", task_runner=_default_runner())
+def benchmark_flow(
+    quick: bool = True,
+    suites: list[str] | None = None,
+    epochs: int | None = None,
+    workdir: str | None = None,
+) -> str:
+    """model.benchmark's entries as parallel tasks (one per distinct training)."""
+    from flows.tracking import tracked_benchmark
+    from model.benchmark import SUITES, BenchmarkConfig
+    from pipeline.errors import DvseError
+
+    settings = _settings(workdir)
+    kw = {"suites": tuple(suites or SUITES), **({"epochs": epochs} if epochs else {})}
+    cfg = BenchmarkConfig.quick(**kw) if quick else BenchmarkConfig(**kw)
+
+    def parallel(runner, jobs):
+        futures = [benchmark_entry.submit(runner, *job) for job in jobs]
+        out = []
+        for f in futures:
+            try:
+                out.append(f.result())
+            except DvseError as exc:
+                out.append(exc)
+        return out
+
+    out = tracked_benchmark(settings, cfg, execute=parallel)
+    create_markdown_artifact(key="benchmark", markdown=out["text"])
+    return out["id"]
+
+
+# ---------------------------------------------------------------------------- nightly
+@flow(name="nightly")
+def nightly_flow(
+    split_seed: int = 0,
+    epochs: int | None = None,
+    overrides: dict | None = None,
+    workdir: str | None = None,
+) -> dict:
+    """Champion/challenger: build the dataset, train DVSE, evaluate it and the champion on
+    the same (new) test split, promote the challenger only if it is better."""
+    from flows import registry
+    from flows.tracking import tracked_evaluate, tracked_export
+
+    settings = _settings(workdir)
+    log = get_run_logger()
+    metric = settings.orchestration.nightly_metric
+    digest = build_dataset_flow(split_seed=split_seed, workdir=workdir)
+    run_id = train_flow(overrides=overrides, epochs=epochs, digest=digest, workdir=workdir)
+    runs = settings.workspace.runs
+    challenger = tracked_evaluate(settings, runs / run_id, "test").get("gnss", {}).get(metric)
+    current = registry.champion(settings)
+    champion_score = None
+    if current is not None:
+        version, champ_run = current
+        champion_results = tracked_evaluate(settings, runs / champ_run, "test", digest=digest)
+        champion_score = champion_results.get("gnss", {}).get(metric)
+    decision = registry.decide(challenger, champion_score, metric)
+    tracked_export(settings, runs / run_id)
+    version = registry.register(settings, runs / run_id)
+    if decision.promote:
+        registry.promote(settings, version, decision.reason)
+    log.info("nightly: run %s (version %s): %s", run_id, version, decision.reason)
+    create_markdown_artifact(
+        key="nightly",
+        markdown=f"run `{run_id}`, registry version {version}: **{decision.reason}**",
+    )
+    return {
+        "run": run_id,
+        "version": version,
+        "promoted": decision.promote,
+        "reason": decision.reason,
+        "challenger": challenger,
+        "champion": champion_score,
+    }
+
+
+def run_flow(name: str, settings: Settings, **params):
+    """Run flow ``name`` now with the task runner of ``settings``."""
+    prefect_environment(settings)
+    return FLOWS[name].with_options(task_runner=task_runner(settings))(**params)
+
+
+FLOWS = {
+    "ingest": ingest_flow,
+    "build-dataset": build_dataset_flow,
+    "train": train_flow,
+    "evaluate": evaluate_flow,
+    "benchmark": benchmark_flow,
+    "nightly": nightly_flow,
+}

@@ -1,0 +1,54 @@
+# Prefect deployments of the DVSE Platform (flows/orchestration.py).
+#
+# Production: the `worker` service of docker-compose.yml registers these with
+# `prefect deploy --all` and runs them from the `dvse-process` work pool.
+# Locally, `dvse serve` serves the scheduled ones (ingest, nightly) from one process with
+# no work pool, and `dvse flow NAME` runs any of them once.
+name: dvse-platform
+prefect-version: 3.9.4
+
+build: null
+push: null
+pull:
+  - prefect.deployments.steps.set_working_directory:
+      directory: /app  # the repository inside the platform image (see Dockerfile)
+
+definitions:
+  work_pool: &process_pool
+    name: dvse-process
+    work_queue_name: default
+
+deployments:
+  - name: ingest
+    description: Ingest the inbox every 15 minutes (one task per upload, with retries).
+    entrypoint: flows/orchestration.py:ingest_flow
+    work_pool: *process_pool
+    schedules:
+      - interval: 900
+  - name: nightly
+    description: >-
+      Build the dataset, train DVSE, evaluate it and promote it to `champion` only if it
+      beats the current champion on the same test split.
+    entrypoint: flows/orchestration.py:nightly_flow
+    work_pool: *process_pool
+    schedules:
+      - cron: "0 2 * * *"
+        timezone: UTC
+  - name: build-dataset
+    description: The trajectory split of the lake as it is now, and its shards.
+    entrypoint: flows/orchestration.py:build_dataset_flow
+    work_pool: *process_pool
+  - name: train
+    description: Train one model config (parameters arch, overrides, epochs).
+    entrypoint: flows/orchestration.py:train_flow
+    work_pool: *process_pool
+  - name: evaluate
+    description: The outage protocol on a run (latest, champion or an id).
+    entrypoint: flows/orchestration.py:evaluate_flow
+    work_pool: *process_pool
+  - name: benchmark
+    description: The paper's tables, entries as parallel tasks.
+    entrypoint: flows/orchestration.py:benchmark_flow
+    work_pool: *process_pool
+    parameters:
+      quick: false

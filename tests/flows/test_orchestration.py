@@ -1,0 +1,113 @@
+"""Prefect flows under one session-scoped test harness: retries, Dask, champion/challenger."""
+
+from __future__ import annotations
+
+import shutil
+
+import pytest
+
+from flows.registry import Decision, decide
+
+
+def _settings(workdir, monkeypatch, **env):
+    from pipeline.settings import load_settings
+
+    for k, v in env.items():
+        monkeypatch.setenv(k, v)
+    return load_settings(workdir=workdir)
+
+
+def _uploads(fleet, inbox):
+    shutil.copytree(fleet, inbox)
+    from pipeline.ingest import discover
+
+    return discover([inbox])
+
+
+def test_ingest_flow_retries_a_task_that_fails_once(prefect_harness, fleet, tmp_path, monkeypatch):
+    import pipeline.ingest as ingest_module
+    from flows.orchestration import run_flow
+
+    uploads = _uploads(fleet, tmp_path / "w" / "inbox")
+    real = ingest_module.ingest_path
+    calls = []
+
+    def flaky(path, *args, **kwargs):
+        calls.append(path.name)
+        if len(calls) == 1:
+            raise OSError("disk hiccup")  # transient: the task must be retried
+        return real(path, *args, **kwargs)
+
+    monkeypatch.setattr(ingest_module, "ingest_path", flaky)
+    settings = _settings(
+        tmp_path / "w",
+        monkeypatch,
+        DVSE_ORCHESTRATION__RETRY_DELAY_S="0",
+        DVSE_ORCHESTRATION__MAX_WORKERS="2",
+    )
+    out = run_flow("ingest", settings, workdir=str(tmp_path / "w"))
+    assert out == {
+        "uploads": len(uploads),
+        "ingested": len(uploads),
+        "duplicate": 0,
+        "quarantined": 0,
+    }
+    assert len(calls) == len(uploads) + 1  # one retry
+    again = run_flow("ingest", settings, workdir=str(tmp_path / "w"))
+    assert again["duplicate"] == len(uploads) and again["ingested"] == 0
+
+
+def test_ingest_flow_on_a_local_dask_cluster(prefect_harness, fleet, tmp_path, monkeypatch):
+    from flows.orchestration import run_flow, task_runner
+
+    uploads = _uploads(fleet, tmp_path / "w" / "inbox")
+    settings = _settings(
+        tmp_path / "w",
+        monkeypatch,
+        DVSE_ORCHESTRATION__TASK_RUNNER="dask",
+        DVSE_ORCHESTRATION__MAX_WORKERS="2",
+    )
+    assert type(task_runner(settings)).__name__ == "DaskTaskRunner"
+    out = run_flow("ingest", settings, workdir=str(tmp_path / "w"))
+    assert out["ingested"] == len(uploads)
+    from pipeline.lake import Lake
+
+    con = Lake(settings.workspace.lake).connect()
+    assert con.sql("SELECT count(*) FROM uploads").fetchall()[0][0] == len(uploads)
+
+
+def test_nightly_keeps_the_champion_when_the_challenger_is_worse(
+    prefect_harness, fleet, tmp_path, monkeypatch
+):
+    from flows import registry
+    from flows.orchestration import run_flow
+
+    w = str(tmp_path / "w")
+    _uploads(fleet, tmp_path / "w" / "inbox")
+    settings = _settings(tmp_path / "w", monkeypatch)
+    run_flow("ingest", settings, workdir=w)
+    # the champion: the physics baseline (no training: the test stays fast and its
+    # quality does not hang on a few epochs)
+    first = run_flow("nightly", settings, overrides={"arch": "physics"}, workdir=w)
+    assert first["promoted"] and "no champion yet" in first["reason"]
+    assert registry.champion(settings) == (first["version"], first["run"])
+    # the challenger: plain integration of the phone's y axis (no MTN, no noise network)
+    worse = {"model": {"use_mtn": False, "use_noise": False}}
+    second = run_flow("nightly", settings, overrides=worse, workdir=w)
+    assert not second["promoted"], second
+    assert second["challenger"] > second["champion"]
+    assert "keeping the champion" in second["reason"]
+    assert registry.champion(settings) == (first["version"], first["run"])  # unchanged
+    assert second["version"] != first["version"]  # the challenger is registered, not promoted
+    from flows.registry import run_folder
+
+    assert run_folder(settings, "champion").name == first["run"]
+
+
+@pytest.mark.parametrize(
+    ("challenger", "champion", "promote"),
+    [(2.0, None, True), (2.0, 3.0, True), (3.0, 3.0, False), (4.0, 3.0, False), (None, 3.0, False)],
+)
+def test_decide(challenger, champion, promote):
+    d = decide(challenger, champion, "vel_mae_60s")
+    assert isinstance(d, Decision) and d.promote is promote and "vel_mae_60s" in d.reason
