@@ -159,15 +159,20 @@ def _log_split(mlflow, lake, digest: str) -> None:
     mlflow.log_input(ds, context="training", tags={**tags, "split_digest": digest})
 
 
+def logged_run_id(run_dir: Path) -> str | None:
+    """The MLflow run id a run folder was logged to (``None``: never logged)."""
+    link = RunPaths(run_dir).mlflow_link
+    return json.loads(link.read_text())["run_id"] if link.exists() else None
+
+
 def logged_run(mlflow, run_dir: Path):
     """The MLflow run a run folder was logged to, resumed; ``None`` (with a warning) when
     the folder has none or the tracking store does not know it (a copied run folder)."""
     import sys
 
-    link = RunPaths(run_dir).mlflow_link
-    if not link.exists():
+    run_id = logged_run_id(run_dir)
+    if run_id is None:
         return None
-    run_id = json.loads(link.read_text())["run_id"]
     try:
         mlflow.get_run(run_id)
     except mlflow.exceptions.MlflowException:

@@ -1,0 +1,80 @@
+"""MLflow tracking and the model registry on both backends the platform runs on: SQLite
+(the embedded default) and PostgreSQL (the production stack's; here the machine's own)."""
+
+from __future__ import annotations
+
+import uuid
+
+import pytest
+
+PG = "postgresql://postgres@127.0.0.1:5432"
+
+
+@pytest.fixture
+def postgres_uri():
+    psycopg = pytest.importorskip("psycopg")
+    name = f"dvse_test_{uuid.uuid4().hex[:10]}"
+    try:
+        admin = psycopg.connect(f"{PG}/postgres", connect_timeout=5, autocommit=True)
+    except psycopg.OperationalError as exc:
+        pytest.skip(f"no PostgreSQL at {PG}: {exc}")
+    with admin.cursor() as cur:
+        cur.execute(f"CREATE DATABASE {name}")
+    yield f"{PG}/{name}"
+    import sqlalchemy
+
+    sqlalchemy.orm.close_all_sessions()
+    with admin.cursor() as cur:
+        cur.execute(
+            "SELECT pg_terminate_backend(pid) FROM pg_stat_activity WHERE datname = %s", (name,)
+        )
+        cur.execute(f"DROP DATABASE IF EXISTS {name}")
+    admin.close()
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def tracking_uri(request, tmp_path):
+    if request.param == "sqlite":
+        return f"sqlite:///{tmp_path / 'mlflow.db'}"
+    return request.getfixturevalue("postgres_uri")
+
+
+def test_a_training_run_logs_and_registers(tracking_uri, fleet, tmp_path, monkeypatch):
+    from flows import registry
+    from flows.tracking import (
+        connect_mlflow,
+        logged_run_id,
+        tracked_evaluate,
+        tracked_export,
+        tracked_train,
+    )
+    from model.networks import DVSEConfig, MTNConfig, NoiseNetConfig
+    from model.train import TrainConfig
+    from pipeline.ingest import ingest
+    from pipeline.lake import Lake
+    from pipeline.settings import load_settings
+
+    monkeypatch.setenv("DVSE_MLFLOW_TRACKING_URI", tracking_uri)
+    settings = load_settings(workdir=tmp_path / "w")
+    ws = settings.workspace.ensure()
+    ingest([fleet], Lake(ws.lake).init(), ws.quarantine, b"k" * 32)
+    small = DVSEConfig(noise=NoiseNetConfig(embed=8, gru_hidden=(8,)), mtn=MTNConfig(channels=8))
+    run_dir = tracked_train(settings, TrainConfig(model=small, epochs=2, batch_size=256), 0, None)
+    tracked_evaluate(settings, run_dir, "test")
+    tracked_export(settings, run_dir)
+    version = registry.register(settings, run_dir)
+    registry.promote(settings, version, "test")
+
+    mlflow = connect_mlflow(settings)
+    assert mlflow.get_tracking_uri() == tracking_uri
+    run = mlflow.get_run(logged_run_id(run_dir))
+    assert run.data.params["model.noise.kind"] == "gru" and run.data.params["epochs"] == "2"
+    assert len(run.data.tags["git_commit"]) >= 7
+    history = mlflow.MlflowClient().get_metric_history(run.info.run_id, "val_vel_mae_10s")
+    assert [m.step for m in history] == [1, 2]
+    assert "gnss_vel_mae_60s" in run.data.metrics
+    (dataset,) = run.inputs.dataset_inputs
+    tags = {t.key: t.value for t in dataset.tags}
+    assert tags["split_kind"] == "trajectory" and len(tags["split_digest"]) == 64
+    assert registry.champion(settings) == (version, run_dir.name)
+    assert registry.run_folder(settings, "champion") == run_dir
