@@ -771,15 +771,27 @@ def query(state: State, sql: str, fmt: str, limit: int, params: tuple[str, ...])
         w.writerows(rows)
         click.echo(buf.getvalue(), nl=False)
     else:
-        from rich.console import Console
-        from rich.table import Table
+        _print_table(cols, rows, limit)
 
-        table = Table(*cols)
-        for r in rows[:limit]:
-            table.add_row(*("" if v is None else str(v) for v in r))
-        Console().print(table)
-        if len(rows) > limit:
-            click.echo(f"({len(rows) - limit} more rows; use --format csv for all)")
+
+def _print_table(cols: list[str], rows: list, limit: int = 50, title: str | None = None) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(*cols, title=title)
+    for r in rows[:limit]:
+        table.add_row(*("" if v is None else str(v) for v in r))
+    Console(width=max(100, Console().width)).print(table)
+    if len(rows) > limit:
+        click.echo(f"({len(rows) - limit} more rows; use --format csv for all)")
+
+
+def _print_query(name: str, title: str, workdir_settings) -> None:
+    """A named query of sql/ against the workspace's lake, as a table."""
+    from pipeline.lake import Lake, named_query
+
+    rel = Lake(workdir_settings.workspace.lake).connect().sql(named_query(name))
+    _print_table(rel.columns, rel.fetchall(), title=title)
 
 
 # ------------------------------------------------------------------------------ flows
@@ -918,7 +930,7 @@ def benchmark(state: State, quick, suites, epochs, max_train_windows, seed, spli
 @click.option(
     "--epochs",
     type=click.IntRange(min=1),
-    default=5,
+    default=10,
     show_default=True,
     help="DVSE training epochs (the demo's model is not meant to be good).",
 )
@@ -930,9 +942,12 @@ def demo(state: State, drivers: int, hours: float, seed: int, epochs: int, quiet
     Stage 1: simulate a small fleet (all three upload formats) into the workspace inbox.
     Stage 2: ingest the inbox into the lake and show what landed.
     Stage 3: assign the trajectory split and build the per-second training inputs.
-    Stage 4: train DVSE briefly (logged to MLflow), evaluate it with the outage protocol,
-    export it to ONNX. Later stages (baselines, flows) join as they are built.
+    Stage 4: train DVSE briefly and the physics baseline (logged to MLflow), evaluate both
+    with the outage protocol, export DVSE to ONNX and register it (the first one becomes
+    the champion), print the leaderboard. The scheduled version of this chain is the
+    nightly flow (`dvse flow nightly`, `dvse serve`).
     """
+    from flows.registry import champion, promote, register
     from flows.tracking import tracked_evaluate, tracked_export, tracked_train
     from model.dataset import build
     from model.train import TrainConfig
@@ -977,17 +992,23 @@ def demo(state: State, drivers: int, hours: float, seed: int, epochs: int, quiet
         else (lambda m: click.echo(f"train: epoch {m['epoch']} val_loss {m['val_loss']:.3f}")),
     )
     click.echo(f"run {run_dir.name} ({epochs} epochs: a demo, not a trained model)")
-    _print_results(run_dir.name, "test", tracked_evaluate(settings, run_dir, "test"))
+    dvse_results = tracked_evaluate(settings, run_dir, "test")
+    _print_results(run_dir.name, "test", dvse_results)
     r = tracked_export(settings, run_dir)
     click.echo(
         f"onnx: {r['path']} ({r['parameters']} parameters, max |onnx - torch| "
         f"{r['max_abs_diff_random']:.1e})"
     )
-    click.echo(
-        "demo: stages 1-4 done (simulate, ingest, dataset, train/evaluate/export). "
-        "Baselines and flows are not built yet."
-    )
-    click.echo(f"try: dvse query stats_split_hours --param digest={digest[:16]}")
+    physics = tracked_train(settings, TrainConfig(arch="physics", seed=seed), seed, digest)
+    tracked_evaluate(settings, physics, "test")
+    click.echo(f"run {physics.name}: the physics baseline (PCA alignment, no learning)")
+    version = register(settings, run_dir)
+    if champion(settings) is None:
+        promote(settings, version, "the demo's first DVSE")
+    click.echo(f"registry: dvse version {version}; champion: version {champion(settings)[0]}")
+    _print_query("leaderboard", "leaderboard (latest run per model, test split)", settings)
+    click.echo("demo: done (simulate, ingest, dataset, train DVSE and physics, evaluate, export).")
+    click.echo("try: dvse query leaderboard | dvse query by_speed_band | dvse benchmark --quick")
     click.echo(f"     mlflow ui --backend-store-uri {settings.resolved_mlflow_uri}")
 
 

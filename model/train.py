@@ -18,7 +18,7 @@ from typing import Literal
 
 import torch
 from pydantic import BaseModel, ConfigDict, Field
-from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+from torch.optim.swa_utils import AveragedModel
 from torch.utils.data import DataLoader, Dataset
 
 from model.augment import augment, rotate_raw
@@ -53,7 +53,12 @@ class TrainConfig(BaseModel):
     batch_size: int = Field(512, ge=1)
     epochs: int = Field(30, ge=1)
     patience: int = Field(5, ge=1, description="epochs without validation gain before stopping")
-    ema_decay: float = Field(0.99, ge=0, lt=1, description="EMA of weights, per step")
+    ema_decay: float = Field(
+        0.99,
+        ge=0,
+        lt=1,
+        description="EMA of weights, per step, warmed up as min(decay, (1 + n) / (10 + n))",
+    )
     clip_norm: float = Field(1.0, gt=0)
     augment: bool | None = Field(
         None,
@@ -133,7 +138,7 @@ def train(
     model = build_model(cfg).to(device)
     if n_parameters(model) == 0:  # physics: nothing to learn, scored on val all the same
         return _untrained(model, cfg, val_ds, checkpoint_dir, device)
-    ema = AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(cfg.ema_decay))
+    ema = AveragedModel(model, avg_fn=_ema(cfg.ema_decay))
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs)
     use_amp = device.type == "cuda"
@@ -235,6 +240,18 @@ def train(
         state.get("stopped_early", False),
         state["history"],
     )
+
+
+def _ema(decay: float):
+    """EMA with warm-up (as TensorFlow's ExponentialMovingAverage with ``num_updates``):
+    early averages follow training instead of staying near the random initial weights,
+    which matters for short runs (a demo, a quick benchmark)."""
+
+    def avg(averaged: torch.Tensor, current: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
+        d = min(decay, (1.0 + float(n)) / (10.0 + float(n)))
+        return d * averaged + (1.0 - d) * current
+
+    return avg
 
 
 def _untrained(

@@ -99,6 +99,8 @@ def test_console_script_runs_demo(tmp_path):
             "2",
             "--hours",
             "0.06",
+            "--epochs",
+            "2",
             "--quiet",
         ],
         capture_output=True,
@@ -111,8 +113,10 @@ def test_console_script_runs_demo(tmp_path):
     assert re.search(r"Ingestion: [1-9]\d* ingested, 0 duplicate, 0 quarantined", res.stdout)
     hours = float(re.search(r"lake: ([\d.]+) h of trajectories", res.stdout).group(1))
     assert hours > 0.02
-    assert "stages 1-4 done" in res.stdout and "split: trajectory" in res.stdout
+    assert "demo: done" in res.stdout and "split: trajectory" in res.stdout
     assert "vel_mae_30s" in res.stdout and "onnx:" in res.stdout
+    assert "the physics baseline" in res.stdout and "champion: version 1" in res.stdout
+    assert "leaderboard" in res.stdout and "mlflow ui --backend-store-uri sqlite:" in res.stdout
     assert re.search(r"dataset: [1-9]\d* trajectories built", res.stdout)
     for sub in ("inbox", "lake", "quarantine", "datasets", "mlartifacts", "prefect"):
         assert (tmp_path / "ws" / sub).is_dir()
