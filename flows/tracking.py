@@ -94,6 +94,7 @@ def tracked_train(
         experiment_id=_experiment(mlflow, settings, experiment),
         run_name=run_id,
         parent_run_id=parent_run_id,
+        nested=mlflow.active_run() is not None,  # the parent, in this thread
     ) as active:
         mlflow.log_params(_flatten(cfg.model_dump(mode="json")))
         mlflow.set_tags({"git_commit": git_commit(), "model": model_name(cfg), "dvse_run": run_id})

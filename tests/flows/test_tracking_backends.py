@@ -78,3 +78,36 @@ def test_a_training_run_logs_and_registers(tracking_uri, fleet, tmp_path, monkey
     assert tags["split_kind"] == "trajectory" and len(tags["split_digest"]) == 64
     assert registry.champion(settings) == (version, run_dir.name)
     assert registry.run_folder(settings, "champion") == run_dir
+
+
+def test_benchmark_nests_its_entries_under_one_parent_run(fleet, tmp_path, monkeypatch):
+    import pyarrow.parquet as pq
+
+    from flows.tracking import connect_mlflow, tracked_benchmark
+    from model.benchmark import BenchmarkConfig
+    from pipeline.ingest import ingest
+    from pipeline.lake import Lake
+    from pipeline.settings import load_settings
+
+    settings = load_settings(workdir=tmp_path / "w")
+    ws = settings.workspace.ensure()
+    ingest([fleet], Lake(ws.lake).init(), ws.quarantine, b"k" * 32)
+    cfg = BenchmarkConfig(suites=("accuracy",), epochs=1, max_train_windows=64)
+    out = tracked_benchmark(settings, cfg)
+    names = [o.entry.name for o in out["outcomes"]]
+    assert names == ["physics", "vetorch", "deeptrack", "deepvip", "aiimu", "dvse"]
+    assert all(o.results["gnss"]["vel_mae_60s"] >= 0 for o in out["outcomes"] if not o.skipped)
+    assert (out["dir"] / "tables.md").read_text().count("| dvse |") == 2  # gnss and truth
+    assert (out["dir"] / "accuracy.png").stat().st_size > 5000
+    assert pq.read_table(out["dir"] / "tables.parquet").num_rows > 6 * 8
+    mlflow = connect_mlflow(settings)
+    (parent,) = mlflow.search_runs(
+        experiment_names=["benchmark"], filter_string="tags.benchmark != ''", output_format="list"
+    )
+    children = mlflow.search_runs(
+        experiment_names=["benchmark"],
+        filter_string=f"tags.mlflow.parentRunId = '{parent.info.run_id}'",
+        output_format="list",
+    )
+    assert len(children) == 6
+    assert "tables.md" in {a.path for a in mlflow.MlflowClient().list_artifacts(parent.info.run_id)}
