@@ -115,10 +115,10 @@ def ingest_flow(paths: list[str] | None = None, workdir: str | None = None) -> d
 
 
 def _log_counts(settings: Settings, counts: dict, n: int) -> None:
-    from flows.tracking import _experiment, connect_mlflow
+    from flows.tracking import connect_mlflow, experiment_id
 
     mlflow = connect_mlflow(settings)
-    with mlflow.start_run(experiment_id=_experiment(mlflow, settings, INGESTION)):
+    with mlflow.start_run(experiment_id=experiment_id(mlflow, settings, INGESTION)):
         mlflow.log_metrics({f"uploads_{k}": float(v) for k, v in counts.items()})
         mlflow.log_metric("uploads", float(n))
 

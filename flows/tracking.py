@@ -36,7 +36,7 @@ def connect_mlflow(settings):
     return mlflow
 
 
-def _experiment(mlflow, settings, name: str) -> str:
+def experiment_id(mlflow, settings, name: str) -> str:
     found = mlflow.get_experiment_by_name(name)
     if found is not None:
         return found.experiment_id
@@ -91,7 +91,7 @@ def tracked_train(
     lake = Lake(ws.lake).init()
     run_id = new_run_id()
     with mlflow.start_run(
-        experiment_id=_experiment(mlflow, settings, experiment),
+        experiment_id=experiment_id(mlflow, settings, experiment),
         run_name=run_id,
         parent_run_id=parent_run_id,
         nested=mlflow.active_run() is not None,  # the parent, in this thread
@@ -353,7 +353,7 @@ def tracked_benchmark(
         return run_dir.name, results, deployment
 
     with mlflow.start_run(
-        experiment_id=_experiment(mlflow, settings, BENCHMARK), run_name=f"benchmark-{bench_id}"
+        experiment_id=experiment_id(mlflow, settings, BENCHMARK), run_name=f"benchmark-{bench_id}"
     ) as parent:
         parent_id = parent.info.run_id
         mlflow.log_params(_flatten(cfg.model_dump(mode="json")))

@@ -76,6 +76,7 @@ def outage_windows(
                 raw = align_raw(raw, labels[:, 0], np.asarray(s["mag"]), alignment)
             features = per_second(raw)
         n = labels.shape[0] - 1  # seconds with a speed at their end
+        moved = perturb is not None or alignment is not None  # the stored pose is not this frame's
         for start in range(0, n - horizon + 1, horizon):
             if not np.isfinite(labels[start, 0]):
                 continue  # no GNSS at the start: nothing to start from
@@ -84,9 +85,6 @@ def outage_windows(
             gnss.append(labels[start + 1 : start + horizon + 1, 0])
             truth.append(labels[start + 1 : start + horizon + 1, 2])
             q = labels[start : start + horizon, 3:6]
-            moved = (
-                perturb is not None or alignment is not None
-            )  # the stored pose is not this frame's
             pose.append(np.full_like(q, np.nan) if moved else q)
             if with_raw:
                 raws.append(np.asarray(raw[start : start + horizon], dtype=np.float32))
