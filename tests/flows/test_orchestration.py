@@ -111,3 +111,19 @@ def test_nightly_keeps_the_champion_when_the_challenger_is_worse(
 def test_decide(challenger, champion, promote):
     d = decide(challenger, champion, "vel_mae_60s")
     assert isinstance(d, Decision) and d.promote is promote and "vel_mae_60s" in d.reason
+
+
+def test_serve_serves_ingest_every_15_minutes_and_nightly_at_2(tmp_path, monkeypatch):
+    import prefect
+
+    from flows.cli import main
+
+    served = []
+    monkeypatch.setattr(prefect, "serve", lambda *deployments: served.extend(deployments))
+    assert main(["--workdir", str(tmp_path / "w"), "serve"]) == 0
+    by_name = {d.name: d for d in served}
+    assert set(by_name) == {"ingest", "nightly"}
+    ingest, nightly = by_name["ingest"], by_name["nightly"]
+    assert ingest.schedules[0].schedule.interval.total_seconds() == 900
+    assert nightly.schedules[0].schedule.cron == "0 2 * * *"
+    assert ingest.parameters == {"workdir": str(tmp_path / "w")}
