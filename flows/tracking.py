@@ -324,7 +324,7 @@ def tracked_benchmark(
             cfg.split_seed,
             digest,
             experiment=BENCHMARK,
-            max_train_windows=cfg.max_train_windows,
+            max_train_windows=entry.max_train_windows(cfg),
             parent_run_id=parent_id,
         )
         results = tracked_evaluate(settings, run_dir, "test")

@@ -25,6 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 SUITES = ("accuracy", "networks", "ablations", "generalization")
 PAPER_RNN = {"gru_hidden": [128]}  # the network table: one layer, 128 hidden units
+AIIMU_DEFAULT_WINDOWS = 20000  # the share's base when the benchmark sets no cap
 
 
 @dataclass(frozen=True)
@@ -33,6 +34,14 @@ class Entry:
     suite: str
     overrides: dict = field(default_factory=dict)
     split: str = "trajectory"
+    window_share: float = 1.0  # of the training windows; AI-IMU's filter is ~50x dearer
+
+    def max_train_windows(self, cfg: BenchmarkConfig) -> int | None:
+        """This entry's cap on training windows: the benchmark's, times its share."""
+        if self.window_share >= 1.0:
+            return cfg.max_train_windows
+        base = cfg.max_train_windows or AIIMU_DEFAULT_WINDOWS
+        return max(1, int(base * self.window_share))
 
 
 ENTRIES: tuple[Entry, ...] = (
@@ -40,7 +49,7 @@ ENTRIES: tuple[Entry, ...] = (
     Entry("vetorch", "accuracy", {"arch": "vetorch"}),
     Entry("deeptrack", "accuracy", {"arch": "deeptrack"}),
     Entry("deepvip", "accuracy", {"arch": "deepvip"}),
-    Entry("aiimu", "accuracy", {"arch": "aiimu"}),
+    Entry("aiimu", "accuracy", {"arch": "aiimu"}, window_share=0.25),
     Entry("dvse", "accuracy"),
     Entry("gru", "networks", {"model": {"noise": {"kind": "gru", **PAPER_RNN}}}),
     Entry("lstm", "networks", {"model": {"noise": {"kind": "lstm", **PAPER_RNN}}}),
