@@ -293,6 +293,8 @@ def tracked_benchmark(
     table, exported) as nested MLflow runs under one parent in the ``benchmark``
     experiment; tables as Markdown and Parquet, findings and bar charts in
     ``<workdir>/benchmarks/<id>/`` and logged to the parent."""
+    import datetime as dt
+
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -348,6 +350,10 @@ def tracked_benchmark(
                         float(deployment["peak_memory_mb"] or float("nan")),
                         float(deployment["latency_ms_per_window"]),
                     ],
+                    "split_kind": [entry.split] * 4,
+                    "breakdown": ["all"] * 4,
+                    "group_value": [""] * 4,
+                    "evaluated_at": [dt.datetime.now(dt.UTC)] * 4,
                 },
             )
         return run_dir.name, results, deployment

@@ -92,10 +92,11 @@ def test_benchmark_nests_its_entries_under_one_parent_run(fleet, tmp_path, monke
     settings = load_settings(workdir=tmp_path / "w")
     ws = settings.workspace.ensure()
     ingest([fleet], Lake(ws.lake).init(), ws.quarantine, b"k" * 32)
-    cfg = BenchmarkConfig(suites=("accuracy",), epochs=1, max_train_windows=64)
+    cfg = BenchmarkConfig(suites=("accuracy", "networks"), epochs=1, max_train_windows=64)
     out = tracked_benchmark(settings, cfg)
     names = [o.entry.name for o in out["outcomes"]]
-    assert names == ["physics", "vetorch", "deeptrack", "deepvip", "aiimu", "dvse"]
+    assert names[:6] == ["physics", "vetorch", "deeptrack", "deepvip", "aiimu", "dvse"]
+    assert names[6:] == ["gru", "lstm", "tcn", "attention"]
     assert all(o.results["gnss"]["vel_mae_60s"] >= 0 for o in out["outcomes"] if not o.skipped)
     assert (out["dir"] / "tables.md").read_text().count("| dvse |") == 2  # gnss and truth
     assert (out["dir"] / "accuracy.png").stat().st_size > 5000
@@ -109,5 +110,14 @@ def test_benchmark_nests_its_entries_under_one_parent_run(fleet, tmp_path, monke
         filter_string=f"tags.mlflow.parentRunId = '{parent.info.run_id}'",
         output_format="list",
     )
-    assert len(children) == 6
+    assert len(children) == 10
+    deployment = (
+        Lake(ws.lake)
+        .connect()
+        .sql("SELECT model, metric, value FROM results WHERE selection = 'deployment'")
+        .fetchall()
+    )
+    assert {m for m, _, _ in deployment} == {"gru", "lstm", "tcn", "attention"}
+    assert all(v > 0 for _, metric, v in deployment if metric != "peak_memory_mb")
+    assert "| lstm |" in (out["dir"] / "tables.md").read_text()
     assert "tables.md" in {a.path for a in mlflow.MlflowClient().list_artifacts(parent.info.run_id)}
