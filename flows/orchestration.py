@@ -99,9 +99,15 @@ def ingest_flow(paths: list[str] | None = None, workdir: str | None = None) -> d
     o = settings.orchestration
     one = ingest_upload.with_options(retries=o.retries, retry_delay_seconds=o.retry_delay_s)
     futures = [one.submit(str(u), settings) for u in uploads]
-    rows = [f.result() for f in futures]
+    rows = []
+    for u, f in zip(uploads, futures, strict=True):
+        try:
+            rows.append(f.result())
+        except Exception as exc:  # retries exhausted: report it with the others, then fail
+            rows.append({"upload": u.name, "status": "failed", "reason_code": repr(exc)[:200]})
     counts = {
-        s: sum(r["status"] == s for r in rows) for s in ("ingested", "duplicate", "quarantined")
+        s: sum(r["status"] == s for r in rows)
+        for s in ("ingested", "duplicate", "quarantined", "failed")
     }
     if rows:
         create_table_artifact(
@@ -111,6 +117,11 @@ def ingest_flow(paths: list[str] | None = None, workdir: str | None = None) -> d
         )
     _log_counts(settings, counts, len(rows))
     get_run_logger().info("ingest: %s", counts)
+    if counts["failed"]:
+        raise RuntimeError(
+            f"{counts['failed']} of {len(rows)} uploads failed after retries (the lake holds "
+            "none of them half-written; the next run retries them)"
+        )
     return {"uploads": len(rows), **counts}
 
 

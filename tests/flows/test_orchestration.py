@@ -51,10 +51,35 @@ def test_ingest_flow_retries_a_task_that_fails_once(prefect_harness, fleet, tmp_
         "ingested": len(uploads),
         "duplicate": 0,
         "quarantined": 0,
+        "failed": 0,
     }
     assert len(calls) == len(uploads) + 1  # one retry
     again = run_flow("ingest", settings, workdir=str(tmp_path / "w"))
     assert again["duplicate"] == len(uploads) and again["ingested"] == 0
+
+
+def test_ingest_flow_fails_after_its_retries_but_ingests_the_rest(
+    prefect_harness, fleet, tmp_path, monkeypatch
+):
+    import pipeline.ingest as ingest_module
+    from flows.orchestration import run_flow
+    from pipeline.lake import Lake
+
+    uploads = _uploads(fleet, tmp_path / "w" / "inbox")
+    real = ingest_module.ingest_path
+    broken = uploads[0].name
+
+    def failing(path, *args, **kwargs):
+        if path.name == broken:
+            raise OSError("disk gone")
+        return real(path, *args, **kwargs)
+
+    monkeypatch.setattr(ingest_module, "ingest_path", failing)
+    settings = _settings(tmp_path / "w", monkeypatch, DVSE_ORCHESTRATION__RETRY_DELAY_S="0")
+    with pytest.raises(RuntimeError, match=r"1 of \d+ uploads failed after retries"):
+        run_flow("ingest", settings, workdir=str(tmp_path / "w"))
+    con = Lake(settings.workspace.lake).connect()
+    assert con.sql("SELECT count(*) FROM uploads").fetchall()[0][0] == len(uploads) - 1
 
 
 def test_ingest_flow_on_a_local_dask_cluster(prefect_harness, fleet, tmp_path, monkeypatch):
