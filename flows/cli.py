@@ -786,11 +786,12 @@ def _print_table(cols: list[str], rows: list, limit: int = 50, title: str | None
         click.echo(f"({len(rows) - limit} more rows; use --format csv for all)")
 
 
-def _print_query(name: str, title: str, workdir_settings) -> None:
-    """A named query of sql/ against the workspace's lake, as a table."""
+def _print_query(name: str, title: str, settings, columns: str = "*") -> None:
+    """Some ``columns`` of a named query of sql/ against the workspace's lake, as a table."""
     from pipeline.lake import Lake, named_query
 
-    rel = Lake(workdir_settings.workspace.lake).connect().sql(named_query(name))
+    sql = named_query(name).strip().rstrip(";")
+    rel = Lake(settings.workspace.lake).connect().sql(f"SELECT {columns} FROM ({sql})")
     _print_table(rel.columns, rel.fetchall(), title=title)
 
 
@@ -1006,7 +1007,12 @@ def demo(state: State, drivers: int, hours: float, seed: int, epochs: int, quiet
     if champion(settings) is None:
         promote(settings, version, "the demo's first DVSE")
     click.echo(f"registry: dvse version {version}; champion: version {champion(settings)[0]}")
-    _print_query("leaderboard", "leaderboard (latest run per model, test split)", settings)
+    _print_query(
+        "leaderboard",
+        "leaderboard: latest run per model, test split, against GNSS (m/s, m)",
+        settings,
+        "model, vel_mae_30s, vel_mae_60s, vel_p80_60s, dist_mae_60s, truth_vel_mae_60s",
+    )
     click.echo("demo: done (simulate, ingest, dataset, train DVSE and physics, evaluate, export).")
     click.echo("try: dvse query leaderboard | dvse query by_speed_band | dvse benchmark --quick")
     click.echo(f"     mlflow ui --backend-store-uri {settings.resolved_mlflow_uri}")
