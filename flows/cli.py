@@ -817,13 +817,20 @@ def flow_cmd(state: State, name: str, params: tuple[str, ...]) -> None:
 
     settings = state.settings()
     prefect_environment(settings)
-    from flows.orchestration import run_flow
+    import inspect
 
+    from flows.orchestration import FLOWS, run_flow
+
+    accepted = inspect.signature(FLOWS[name].fn).parameters
     kwargs: dict = {}
     for p in params:
         key, sep, value = p.partition("=")
         if not sep or not key.isidentifier():
             raise click.BadParameter(f"{p!r}: expected KEY=VALUE", param_hint="--param")
+        if key not in accepted:
+            raise click.BadParameter(
+                f"{key!r}: flow {name} takes {', '.join(accepted)}", param_hint="--param"
+            )
         try:
             kwargs[key] = json.loads(value)
         except ValueError:

@@ -152,3 +152,10 @@ def test_serve_serves_ingest_every_15_minutes_and_nightly_at_2(tmp_path, monkeyp
     assert ingest.schedules[0].schedule.interval.total_seconds() == 900
     assert nightly.schedules[0].schedule.cron == "0 2 * * *"
     assert ingest.parameters == {"workdir": str(tmp_path / "w")}
+
+
+def test_flow_command_refuses_unknown_parameters(tmp_path, capsys):
+    from flows.cli import main
+
+    assert main(["--workdir", str(tmp_path / "w"), "flow", "nightly", "--param", "foo=1"]) == 2
+    assert "flow nightly takes split_seed, epochs, overrides, workdir" in capsys.readouterr().err
