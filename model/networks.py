@@ -177,18 +177,24 @@ class TemporalBlock(nn.Module):
         return torch.relu(self.net(x) + self.skip(x))
 
 
+def temporal_blocks(
+    c_in: int, channels: int, kernel: int, blocks: int, layers_per_block: int
+) -> nn.Sequential:
+    """A causal TCN: ``blocks`` temporal blocks of dilation 1, 2, 4, ... over ``(B, C, T)``."""
+    return nn.Sequential(
+        *(
+            TemporalBlock(c_in if i == 0 else channels, channels, kernel, 2**i, layers_per_block)
+            for i in range(blocks)
+        )
+    )
+
+
 class MTN(nn.Module):
     """Motion transformation network: ``[I_t, g_ref]`` (6 per step) to ``R_t`` (Euler)."""
 
     def __init__(self, cfg: MTNConfig) -> None:
         super().__init__()
-        blocks = [
-            TemporalBlock(
-                6 if i == 0 else cfg.channels, cfg.channels, cfg.kernel, 2**i, cfg.layers_per_block
-            )
-            for i in range(cfg.blocks)
-        ]
-        self.tcn = nn.Sequential(*blocks)
+        self.tcn = temporal_blocks(6, cfg.channels, cfg.kernel, cfg.blocks, cfg.layers_per_block)
         self.fc = nn.Sequential(nn.Linear(cfg.channels, cfg.fc), nn.ReLU(), nn.Linear(cfg.fc, 3))
         self.register_buffer("g_ref", torch.tensor(GRAVITY_REF, dtype=torch.float32))
 

@@ -12,7 +12,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from model.networks import TemporalBlock
+from model.networks import temporal_blocks
 
 
 class DeepTrackConfig(BaseModel):
@@ -31,18 +31,7 @@ class DeepTrack(nn.Module):
     def __init__(self, cfg: DeepTrackConfig | None = None) -> None:
         super().__init__()
         self.cfg = cfg = cfg or DeepTrackConfig()
-        self.tcn = nn.Sequential(
-            *(
-                TemporalBlock(
-                    39 if i == 0 else cfg.channels,
-                    cfg.channels,
-                    cfg.kernel,
-                    2**i,
-                    cfg.layers_per_block,
-                )
-                for i in range(cfg.blocks)
-            )
-        )
+        self.tcn = temporal_blocks(39, cfg.channels, cfg.kernel, cfg.blocks, cfg.layers_per_block)
         self.head = nn.Linear(cfg.channels, 1)
 
     def forward(self, features: torch.Tensor, v_r: torch.Tensor, raw=None) -> dict:

@@ -12,7 +12,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from model.networks import TemporalBlock
+from model.networks import temporal_blocks
 
 
 class VeTorchConfig(BaseModel):
@@ -31,18 +31,7 @@ class VeTorch(nn.Module):
     def __init__(self, cfg: VeTorchConfig | None = None) -> None:
         super().__init__()
         self.cfg = cfg = cfg or VeTorchConfig()
-        self.tcn = nn.Sequential(
-            *(
-                TemporalBlock(
-                    6 if i == 0 else cfg.channels,
-                    cfg.channels,
-                    cfg.kernel,
-                    2**i,
-                    cfg.layers_per_block,
-                )
-                for i in range(cfg.blocks)
-            )
-        )
+        self.tcn = temporal_blocks(6, cfg.channels, cfg.kernel, cfg.blocks, cfg.layers_per_block)
         self.head = nn.Linear(cfg.channels, 1)
 
     def forward(self, features: torch.Tensor, v_r: torch.Tensor, raw=None) -> dict:
