@@ -177,6 +177,11 @@ class TemporalBlock(nn.Module):
         return torch.relu(self.net(x) + self.skip(x))
 
 
+def integrate(dv: torch.Tensor, v_r: torch.Tensor) -> torch.Tensor:
+    """``v_t = V_r + sum_{s <= t} dv_s``: per-second speeds ``(B, T)`` of every model."""
+    return v_r.reshape(-1, 1) + dv.cumsum(dim=1)
+
+
 def temporal_blocks(
     c_in: int, channels: int, kernel: int, blocks: int, layers_per_block: int
 ) -> nn.Sequential:
@@ -226,7 +231,7 @@ class DVSE(nn.Module):
             forward = preint[..., 1]
         n = self.noise(features, v_r) if self.noise is not None else torch.zeros_like(forward)
         dv = forward + n
-        return {"dv": dv, "v": v_r.reshape(-1, 1) + dv.cumsum(dim=1), "noise": n}
+        return {"dv": dv, "v": integrate(dv, v_r), "noise": n}
 
 
 def n_parameters(model: nn.Module) -> int:

@@ -12,7 +12,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from model.networks import temporal_blocks
+from model.networks import integrate, temporal_blocks
 
 
 class DeepTrackConfig(BaseModel):
@@ -37,4 +37,4 @@ class DeepTrack(nn.Module):
     def forward(self, features: torch.Tensor, v_r: torch.Tensor, raw=None) -> dict:
         x = self.tcn(features.transpose(1, 2)).transpose(1, 2)
         dv = self.head(x).squeeze(-1)
-        return {"dv": dv, "v": v_r.reshape(-1, 1) + dv.cumsum(dim=1)}
+        return {"dv": dv, "v": integrate(dv, v_r)}

@@ -10,7 +10,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from model.networks import Recurrent
+from model.networks import Recurrent, integrate
 
 
 class DeepVIPConfig(BaseModel):
@@ -31,4 +31,4 @@ class DeepVIP(nn.Module):
 
     def forward(self, features: torch.Tensor, v_r: torch.Tensor, raw=None) -> dict:
         dv = self.head(self.lstm(features)).squeeze(-1)
-        return {"dv": dv, "v": v_r.reshape(-1, 1) + dv.cumsum(dim=1)}
+        return {"dv": dv, "v": integrate(dv, v_r)}

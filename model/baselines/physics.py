@@ -8,6 +8,8 @@ import torch
 from pydantic import BaseModel, ConfigDict
 from torch import nn
 
+from model.networks import integrate
+
 FORWARD = 37  # preint_y among model.features.FEATURES
 
 
@@ -25,4 +27,4 @@ class Physics(nn.Module):
 
     def forward(self, features: torch.Tensor, v_r: torch.Tensor, raw=None) -> dict:
         dv = features[..., FORWARD]
-        return {"dv": dv, "v": v_r.reshape(-1, 1) + dv.cumsum(dim=1)}
+        return {"dv": dv, "v": integrate(dv, v_r)}

@@ -12,7 +12,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from model.networks import temporal_blocks
+from model.networks import integrate, temporal_blocks
 
 
 class VeTorchConfig(BaseModel):
@@ -41,4 +41,4 @@ class VeTorch(nn.Module):
         x = raw.reshape(b, t * rate, 6).transpose(1, 2)  # (B, 6, T * rate)
         y = self.tcn(x).reshape(b, -1, t, rate).mean(dim=-1).transpose(1, 2)  # (B, T, C)
         dv = self.head(y).squeeze(-1)
-        return {"dv": dv, "v": v_r.reshape(-1, 1) + dv.cumsum(dim=1)}
+        return {"dv": dv, "v": integrate(dv, v_r)}
