@@ -725,9 +725,10 @@ def _print_results(run: str, selection: str, results: dict) -> None:
 def query(state: State, sql: str, fmt: str, limit: int, params: tuple[str, ...]) -> None:
     """Run SQL, or a named query of sql/, against the lake's catalog views.
 
-    Views: uploads, trajectories, imu, gnss, quarantine, splits, results
-    (sql/catalog.sql) and the table macro windows(window_s). Named queries are sql/*.sql
-    files without their extension (and without `results_` for the analysts' ones):
+    Views: uploads, trajectories, imu, gnss, quarantine, splits, results, test_evaluations
+    (sql/catalog.sql), the table macros windows(window_s) and latest_breakdown(kind).
+    Named queries are sql/*.sql files without their extension (and without `results_`
+    for the analysts' ones):
     `dvse query stats_split_hours --param digest=ab12`, `dvse query leaderboard`,
     `dvse query by_device_class`, `dvse query by_speed_band`, `dvse query change`.
 

@@ -54,3 +54,35 @@ UNION ALL BY NAME
 SELECT *
 FROM read_parquet('{lake}/results/**/*.parquet', union_by_name = true,
                   hive_partitioning = false);
+
+-- Every evaluation of a run's own test split, one row per (run, model), ranked newest first
+-- per model and split kind (n = 1: the latest). The analysts' queries (sql/results_*.sql)
+-- start here.
+CREATE OR REPLACE VIEW test_evaluations AS
+SELECT *, row_number() OVER (
+    PARTITION BY model, coalesce(split_kind, '')
+    ORDER BY evaluated_at DESC NULLS LAST, run_id DESC
+) AS n
+FROM (
+    SELECT DISTINCT run_id, model, split_kind, dataset_digest, evaluated_at
+    FROM results
+    WHERE selection = 'test' AND coalesce(breakdown, 'all') = 'all'
+);
+
+-- Each model's latest test evaluation per group of one breakdown ('device_class',
+-- 'speed_band'), 60 s against GNSS; `windows` says how many 60 s windows a figure rests on.
+CREATE OR REPLACE MACRO latest_breakdown(kind) AS TABLE
+SELECT
+    l.model,
+    l.split_kind,
+    r.group_value,
+    round(max(r.value) FILTER (WHERE r.metric = 'vel_mae_60s'), 3) AS vel_mae_60s,
+    round(max(r.value) FILTER (WHERE r.metric = 'dist_mae_60s'), 1) AS dist_mae_60s,
+    max(r.value) FILTER (WHERE r.metric = 'windows_60s')::INTEGER AS windows,
+    l.run_id
+FROM test_evaluations AS l
+JOIN results AS r
+    ON r.run_id = l.run_id AND r.model = l.model AND r.selection = 'test'
+   AND r.breakdown = kind AND r.reference = 'gnss'
+WHERE l.n = 1
+GROUP BY l.model, l.split_kind, r.group_value, l.run_id;

@@ -1,21 +1,9 @@
 -- The change of every metric (test split, against GNSS) between each model's latest
 -- evaluation and the one before it on the same split kind: did the last run help?
-WITH evaluations AS (
-    SELECT DISTINCT run_id, model, split_kind, evaluated_at
-    FROM results
-    WHERE selection = 'test' AND coalesce(breakdown, 'all') = 'all'
-),
-ranked AS (
-    SELECT *, row_number() OVER (
-        PARTITION BY model, coalesce(split_kind, '')
-        ORDER BY evaluated_at DESC NULLS LAST, run_id DESC
-    ) AS n
-    FROM evaluations
-),
-pairs AS (
+WITH pairs AS (
     SELECT cur.model, cur.split_kind, cur.run_id AS run_id, prev.run_id AS previous_run_id
-    FROM ranked AS cur
-    JOIN ranked AS prev
+    FROM test_evaluations AS cur
+    JOIN test_evaluations AS prev
         ON prev.model = cur.model AND coalesce(prev.split_kind, '') = coalesce(cur.split_kind, '')
        AND prev.n = 2
     WHERE cur.n = 1

@@ -1,18 +1,6 @@
 -- Leaderboard: every model's latest evaluation on its test split, best first by 60 s
 -- velocity MAE against GNSS (the paper's headline metric). One row per (model, split kind):
 -- a model trained on the traditional split is not ranked against the trajectory split.
-WITH evaluations AS (
-    SELECT DISTINCT run_id, model, split_kind, dataset_digest, evaluated_at
-    FROM results
-    WHERE selection = 'test' AND coalesce(breakdown, 'all') = 'all'
-),
-latest AS (
-    SELECT *, row_number() OVER (
-        PARTITION BY model, coalesce(split_kind, '')
-        ORDER BY evaluated_at DESC NULLS LAST, run_id DESC
-    ) AS n
-    FROM evaluations
-)
 SELECT
     l.model,
     l.split_kind,
@@ -29,7 +17,7 @@ SELECT
     l.run_id,
     left(l.dataset_digest, 16) AS digest,
     l.evaluated_at
-FROM latest AS l
+FROM test_evaluations AS l
 JOIN results AS r
     ON r.run_id = l.run_id AND r.model = l.model AND r.selection = 'test'
    AND coalesce(r.breakdown, 'all') = 'all'
