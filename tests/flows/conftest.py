@@ -4,6 +4,7 @@ small simulated fleet to run the flows on."""
 from __future__ import annotations
 
 import os
+import uuid
 
 import pytest
 
@@ -32,3 +33,27 @@ def fleet(tmp_path_factory):
     inbox = tmp_path_factory.mktemp("fleet")
     simulate_fleet(plan_fleet(3, 0.25, 5, "mixed", SMALL), SMALL, inbox, jobs=1)
     return inbox
+
+
+PG = "postgresql://postgres@127.0.0.1:5432"
+
+
+@pytest.fixture
+def postgres_db():
+    """A fresh database on the machine's PostgreSQL (its URL), dropped afterwards; the
+    test is skipped, saying so, where no PostgreSQL answers."""
+    psycopg = pytest.importorskip("psycopg")
+    name = f"dvse_test_{uuid.uuid4().hex[:10]}"
+    try:
+        admin = psycopg.connect(f"{PG}/postgres", connect_timeout=5, autocommit=True)
+    except psycopg.OperationalError as exc:
+        pytest.skip(f"no PostgreSQL at {PG}: {exc}")
+    with admin.cursor() as cur:
+        cur.execute(f"CREATE DATABASE {name}")
+    yield f"{PG}/{name}"
+    with admin.cursor() as cur:
+        cur.execute(
+            "SELECT pg_terminate_backend(pid) FROM pg_stat_activity WHERE datname = %s", (name,)
+        )
+        cur.execute(f"DROP DATABASE IF EXISTS {name}")
+    admin.close()

@@ -6,40 +6,16 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import uuid
-
-import pytest
-
-from tests.flows.test_tracking_backends import PG
 
 
-@pytest.fixture
-def prefect_db():
-    psycopg = pytest.importorskip("psycopg")
-    name = f"dvse_prefect_{uuid.uuid4().hex[:10]}"
-    try:
-        admin = psycopg.connect(f"{PG}/postgres", connect_timeout=5, autocommit=True)
-    except psycopg.OperationalError as exc:
-        pytest.skip(f"no PostgreSQL at {PG}: {exc}")
-    with admin.cursor() as cur:
-        cur.execute(f"CREATE DATABASE {name}")
-    yield name
-    with admin.cursor() as cur:
-        cur.execute(
-            "SELECT pg_terminate_backend(pid) FROM pg_stat_activity WHERE datname = %s", (name,)
-        )
-        cur.execute(f"DROP DATABASE IF EXISTS {name}")
-    admin.close()
-
-
-def test_a_flow_run_is_recorded_in_postgres(prefect_db, tmp_path):
+def test_a_flow_run_is_recorded_in_postgres(postgres_db, tmp_path):
     import psycopg
 
     env = {
         **{k: v for k, v in os.environ.items() if not k.startswith(("PREFECT_", "DVSE_"))},
         "PREFECT_HOME": str(tmp_path / "prefect"),
-        "PREFECT_API_DATABASE_CONNECTION_URL": (
-            f"postgresql+asyncpg://postgres@127.0.0.1:5432/{prefect_db}"
+        "PREFECT_API_DATABASE_CONNECTION_URL": postgres_db.replace(
+            "postgresql://", "postgresql+asyncpg://"
         ),
         "PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS": "90",
         "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
@@ -56,7 +32,7 @@ def test_a_flow_run_is_recorded_in_postgres(prefect_db, tmp_path):
     )
     assert res.returncode == 0, res.stderr[-2000:]
     assert '"uploads": 0' in res.stdout  # an empty inbox: nothing to do, done
-    with psycopg.connect(f"{PG}/{prefect_db}", autocommit=True) as con:
+    with psycopg.connect(postgres_db, autocommit=True) as con:
         rows = con.execute(
             "SELECT f.name, r.state_type FROM flow_run r JOIN flow f ON f.id = r.flow_id"
         ).fetchall()

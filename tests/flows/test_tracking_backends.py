@@ -3,33 +3,15 @@
 
 from __future__ import annotations
 
-import uuid
-
 import pytest
-
-PG = "postgresql://postgres@127.0.0.1:5432"
 
 
 @pytest.fixture
-def postgres_uri():
-    psycopg = pytest.importorskip("psycopg")
-    name = f"dvse_test_{uuid.uuid4().hex[:10]}"
-    try:
-        admin = psycopg.connect(f"{PG}/postgres", connect_timeout=5, autocommit=True)
-    except psycopg.OperationalError as exc:
-        pytest.skip(f"no PostgreSQL at {PG}: {exc}")
-    with admin.cursor() as cur:
-        cur.execute(f"CREATE DATABASE {name}")
-    yield f"{PG}/{name}"
+def postgres_uri(postgres_db):
+    yield postgres_db
     import sqlalchemy
 
-    sqlalchemy.orm.close_all_sessions()
-    with admin.cursor() as cur:
-        cur.execute(
-            "SELECT pg_terminate_backend(pid) FROM pg_stat_activity WHERE datname = %s", (name,)
-        )
-        cur.execute(f"DROP DATABASE IF EXISTS {name}")
-    admin.close()
+    sqlalchemy.orm.close_all_sessions()  # MLflow's sessions, before the database is dropped
 
 
 @pytest.fixture(params=["sqlite", "postgresql"])
