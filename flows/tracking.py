@@ -17,7 +17,7 @@ import subprocess
 from collections.abc import Callable
 from pathlib import Path
 
-from model.experiment import RunPaths, selection_label
+from model.experiment import RunPaths, foreign_digest, selection_label
 
 TRAINING = "training"
 BENCHMARK = "benchmark"
@@ -224,8 +224,7 @@ def tracked_evaluate(
         digest,
     )
     own = json.loads(RunPaths(run_dir).config.read_text())["dataset_digest"]
-    foreign = digest if digest is not None and digest != own else None
-    selection = selection_label(selection, placement_seed, foreign)
+    selection = selection_label(selection, placement_seed, foreign_digest(digest, own))
     mlflow = connect_mlflow(settings)
     logged = logged_run(mlflow, run_dir)
     if logged is not None:

@@ -74,14 +74,17 @@ class RunPaths:
         return self.root / f"results-{selection_slug(selection)}.json"
 
 
-def selection_label(
-    selection: str, placement_seed: int | None, foreign_digest: str | None = None
-) -> str:
+def foreign_digest(digest: str | None, run_digest: str) -> str | None:
+    """``digest`` when it names another split than the run's own, else ``None``."""
+    return digest if digest is not None and digest != run_digest else None
+
+
+def selection_label(selection: str, placement_seed: int | None, foreign: str | None = None) -> str:
     """How an evaluation's data is named in the lake, MLflow and the run folder: the
-    selection, ``@<digest prefix>`` when it is another split's than the run's own, and the
-    placement perturbation if any."""
-    if foreign_digest is not None:
-        selection = f"{selection}@{foreign_digest[:12]}"
+    selection, ``@<digest prefix>`` on another split's test set (``foreign``, see
+    :func:`foreign_digest`), and the placement perturbation if any."""
+    if foreign is not None:
+        selection = f"{selection}@{foreign[:12]}"
     return selection if placement_seed is None else f"{selection};placement=random:{placement_seed}"
 
 
@@ -241,7 +244,7 @@ def evaluate_run(
             f"{meta['model']}: --placement random rotates the IMU but not the magnetometer, "
             "so a world-aligned model cannot be evaluated that way"
         )
-    foreign = digest if digest is not None and digest != meta["dataset_digest"] else None
+    foreign = foreign_digest(digest, meta["dataset_digest"])
     if foreign is not None:
         meta = {**meta, "dataset_digest": foreign}
     trajectories = selected_trajectories(lake, meta["dataset_digest"], selection)
