@@ -36,6 +36,11 @@ class Entry:
     split: str = "trajectory"
     window_share: float = 1.0  # of the training windows; AI-IMU's filter is ~50x dearer
 
+    @property
+    def training(self) -> tuple[str, str]:
+        """What makes two entries the same training (``dvse`` shows in three tables)."""
+        return json.dumps(self.overrides, sort_keys=True), self.split
+
     def max_train_windows(self, cfg: BenchmarkConfig) -> int | None:
         """This entry's cap on training windows: the benchmark's, times its share."""
         if self.window_share >= 1.0:
@@ -148,7 +153,7 @@ def run(
 
     keyed: dict[tuple, Entry] = {}
     for e in selected(cfg):
-        keyed.setdefault((json.dumps(e.overrides, sort_keys=True), e.split), e)
+        keyed.setdefault(e.training, e)
     done: dict[tuple, Outcome] = {}
     jobs, job_keys = [], []
     for key, e in keyed.items():
@@ -164,7 +169,7 @@ def run(
             done[key] = Outcome(keyed[key], *res)
     out = []
     for e in selected(cfg):
-        o = done[(json.dumps(e.overrides, sort_keys=True), e.split)]
+        o = done[e.training]
         out.append(Outcome(e, o.run_id, o.results, o.deployment, o.skipped))
     return out
 
