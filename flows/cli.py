@@ -274,7 +274,7 @@ def simulate(
 
 
 # ----------------------------------------------------------------------------- ingest
-def _run_ingest(settings, paths: list[Path], quiet: bool):
+def _run_ingest(settings, paths: list[Path], quiet: bool, provenance=None):
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -307,6 +307,7 @@ def _run_ingest(settings, paths: list[Path], quiet: bool):
             cfg,
             on_upload=lambda p: progress.update(task, name=p.name[:40]),
             on_result=lambda _: progress.advance(task),
+            provenance=provenance,
         )
 
 
@@ -361,16 +362,39 @@ def _print_ingest(results, as_json: bool) -> None:
 
 @cli.command(context_settings=CONTEXT)
 @click.argument("paths", nargs=-1, type=click.Path(path_type=Path, exists=True))
+@click.option(
+    "--evaluation-only",
+    is_flag=True,
+    help="Never train or validate on these uploads: no split takes their trajectories; "
+    "evaluate on them with `dvse evaluate --data evaluation`.",
+)
+@click.option(
+    "--published",
+    is_flag=True,
+    help="A published data set (e.g. KITTI, a public phone recording): no privacy zones "
+    "are cut (they would eat short drives); pseudonyms as always.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 @click.pass_obj
-def ingest(state: State, paths: tuple[Path, ...], as_json: bool, quiet: bool) -> None:
+def ingest(
+    state: State,
+    paths: tuple[Path, ...],
+    evaluation_only: bool,
+    published: bool,
+    as_json: bool,
+    quiet: bool,
+) -> None:
     """Ingest uploads into the lake; bad ones go to quarantine with their reason.
 
     PATHS are uploads or folders of uploads (default: the workspace inbox). An upload
-    is identified by its content hash: ingesting it again does nothing. See docs/lake.md.
+    is identified by its content hash: ingesting it again does nothing (its flags
+    included). See docs/lake.md.
     """
-    results = _run_ingest(state.settings(), list(paths), quiet or as_json)
+    from pipeline.ingest import Provenance
+
+    provenance = Provenance(evaluation_only=evaluation_only, published=published)
+    results = _run_ingest(state.settings(), list(paths), quiet or as_json, provenance)
     _print_ingest(results, as_json)
 
 
@@ -399,7 +423,9 @@ def splits(state: State, seed: int, kind: str, window_s: int, as_json: bool) -> 
     """Assign the lake's windows to train/val/test and store the split under its digest.
 
     The digest names the dataset version: the same seed on the same lake gives the same
-    digest. Queries: `dvse query stats_split_hours --param digest=DIGEST`.
+    digest. The split becomes the one `dvse train` uses. Evaluation-only trajectories
+    (`dvse ingest --evaluation-only`) are in no split. Queries: `dvse query
+    stats_split_hours --param digest=DIGEST`.
     """
     from pipeline.lake import Lake
     from pipeline.splits import assign, write
@@ -411,7 +437,7 @@ def splits(state: State, seed: int, kind: str, window_s: int, as_json: bool) -> 
             "no windows: the lake has no labeled trajectory long enough "
             f"(a {window_s} s window needs {window_s + 1} labeled seconds)"
         )
-    digest = write(lake, split)
+    digest = write(lake, split, latest=True)
     counts = split.counts()
     if as_json:
         click.echo(
@@ -541,20 +567,35 @@ def _train_config(config_file: Path | None, overrides: tuple[str, ...], **flags)
 @click.option(
     "--split-seed",
     type=click.IntRange(min=0),
-    default=0,
-    show_default=True,
-    help="Seed of the trajectory split (ignored with --digest).",
+    default=None,
+    help="Make (or reuse) the trajectory split of this seed instead of the latest split.",
 )
-@click.option("--digest", default=None, help="Train on this stored split instead.")
+@click.option(
+    "--digest",
+    default=None,
+    help="Train on this stored split (a digest or a unique prefix of one).",
+)
 @click.option("-q", "--quiet", is_flag=True, help="No per-epoch lines.")
 @click.pass_obj
 def train(
     state: State, model_name, config_file, overrides, epochs, seed, split_seed, digest, quiet
 ) -> None:
-    """Train a model on the lake's trajectory split; the run lands in <workdir>/runs/."""
-    from flows.tracking import tracked_train
+    """Train a model; the run lands in <workdir>/runs/ and is logged to MLflow.
 
+    The data is the split you made last with `dvse splits` (or --digest, or a new
+    trajectory split with --split-seed); which one is printed first. Evaluation-only
+    trajectories (`dvse ingest --evaluation-only`) are in no split.
+    """
+    from flows.tracking import tracked_train
+    from pipeline.lake import Lake
+    from pipeline.splits import resolve
+
+    if digest is not None and split_seed is not None:
+        raise click.UsageError("--digest and --split-seed name two different splits: pick one")
     cfg = _train_config(config_file, overrides, epochs=epochs, seed=seed, arch=model_name)
+    settings = state.settings()
+    digest, how = resolve(Lake(settings.workspace.ensure().lake).init(), digest, split_seed)
+    click.echo(f"data: {how}")
 
     def show(m: dict) -> None:
         if not quiet:
@@ -565,7 +606,7 @@ def train(
                 + f"lr {m['lr']:.2e}"
             )
 
-    run_dir = tracked_train(state.settings(), cfg, split_seed, digest, on_epoch=show)
+    run_dir = tracked_train(settings, cfg, digest, on_epoch=show)
     click.echo(f"run {run_dir.name}: {run_dir} (logged to MLflow)")
 
 
@@ -979,7 +1020,7 @@ def demo(state: State, drivers: int, hours: float, seed: int, epochs: int, quiet
     ).fetchall()[0][0]
     click.echo(f"lake: {hours_in_lake:.2f} h of trajectories in {ws.lake}")
     split = assign(lake, "trajectory", seed)
-    digest = write(lake, split)
+    digest = write(lake, split, latest=True)
     counts = split.counts()
     click.echo(
         f"split: trajectory, seed {seed}, digest {digest[:16]}: "
@@ -994,7 +1035,6 @@ def demo(state: State, drivers: int, hours: float, seed: int, epochs: int, quiet
     run_dir = tracked_train(
         settings,
         cfg,
-        seed,
         digest,
         on_epoch=None
         if quiet
@@ -1008,7 +1048,7 @@ def demo(state: State, drivers: int, hours: float, seed: int, epochs: int, quiet
         f"onnx: {r['path']} ({r['parameters']} parameters, max |onnx - torch| "
         f"{r['max_abs_diff_random']:.1e})"
     )
-    physics = tracked_train(settings, TrainConfig(arch="physics", seed=seed), seed, digest)
+    physics = tracked_train(settings, TrainConfig(arch="physics", seed=seed), digest)
     tracked_evaluate(settings, physics, "test")
     click.echo(f"run {physics.name}: the physics baseline (PCA alignment, no learning)")
     version = register(settings, run_dir)

@@ -163,20 +163,26 @@ def train_flow(
     arch: str = "dvse",
     overrides: dict | None = None,
     epochs: int | None = None,
-    split_seed: int = 0,
+    split_seed: int | None = None,
     digest: str | None = None,
     workdir: str | None = None,
 ) -> str:
-    """Train one model config (``overrides``: TrainConfig fields, nested dicts)."""
+    """Train one model config (``overrides``: TrainConfig fields, nested dicts) on the
+    split ``digest``, else the trajectory split of ``split_seed``, else the latest split
+    (pipeline.splits.resolve)."""
     from flows.tracking import tracked_train
     from model.benchmark import _merge
     from model.train import TrainConfig
+    from pipeline.lake import Lake
+    from pipeline.splits import resolve
 
     settings = _settings(workdir)
     data = _merge({"arch": arch}, overrides or {})
     if epochs is not None:
         data["epochs"] = epochs
-    run_dir = tracked_train(settings, TrainConfig(**data), split_seed, digest)
+    digest, how = resolve(Lake(settings.workspace.ensure().lake).init(), digest, split_seed)
+    get_run_logger().info("train: %s", how)
+    run_dir = tracked_train(settings, TrainConfig(**data), digest)
     return run_dir.name
 
 

@@ -74,8 +74,7 @@ def git_commit() -> str:
 def tracked_train(
     settings,
     cfg,
-    split_seed: int,
-    digest: str | None,
+    digest: str,
     on_epoch: Callable[[dict], None] | None = None,
     experiment: str = TRAINING,
     max_train_windows: int | None = None,
@@ -112,7 +111,6 @@ def tracked_train(
             ws.datasets / f"rate{RATE}",
             ws.runs,
             cfg,
-            split_seed,
             digest,
             on_epoch=log,
             run_id=run_id,
@@ -322,7 +320,6 @@ def tracked_benchmark(
         run_dir = tracked_train(
             settings,
             train_cfg,
-            cfg.split_seed,
             digest,
             experiment=BENCHMARK,
             max_train_windows=entry.max_train_windows(cfg),

@@ -27,7 +27,6 @@ from model.zoo import build_model, model_name
 from pipeline import atomic
 from pipeline.errors import DvseError
 from pipeline.lake import Lake
-from pipeline.splits import assign, write
 
 RATE = 50
 WINDOW_S = 10
@@ -110,16 +109,13 @@ def train_run(
     shards_root: Path,
     runs_dir: Path,
     cfg: TrainConfig,
-    split_seed: int = 0,
-    digest: str | None = None,
+    digest: str,
     on_epoch: Callable[[dict], None] | None = None,
     run_id: str | None = None,
     max_train_windows: int | None = None,
 ) -> Path:
-    """Split (if no digest is given), build features, train; returns the run folder.
+    """Build features, train on the stored split ``digest``; returns the run folder.
     ``max_train_windows`` trains on a subsample (seeded by the training seed)."""
-    if digest is None:
-        digest = write(lake, assign(lake, "trajectory", split_seed, WINDOW_S))
     build(lake, shards_root, RATE)
     alignment = build_model(cfg).alignment
     try:

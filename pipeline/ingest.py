@@ -35,6 +35,14 @@ from pipeline.segment import SegmentConfig, bins, labels, segment
 from pipeline.validate import Limits, validate
 
 
+@dataclass(frozen=True)
+class Provenance:
+    """What the person ingesting a batch says about its uploads (``dvse ingest`` flags)."""
+
+    evaluation_only: bool = False  # no split ever puts these trajectories in train or val
+    published: bool = False  # a published data set: no privacy zones (they eat short drives)
+
+
 @dataclass
 class IngestResult:
     path: Path
@@ -117,7 +125,9 @@ def _coded(codes: np.ndarray, values: list[str]) -> pa.DictionaryArray:
     )
 
 
-def _tables(rec: Recording, h: str, day: str, secret: bytes, cfg: SegmentConfig):
+def _tables(
+    rec: Recording, h: str, day: str, secret: bytes, cfg: SegmentConfig, provenance: Provenance
+):
     pieces = segment(rec, cfg)
     rate = rec.acc.rate_hz()
     driver = pseudonym(secret, "driver", rec.driver_id)
@@ -141,6 +151,7 @@ def _tables(rec: Recording, h: str, day: str, secret: bytes, cfg: SegmentConfig)
             "has_truth",
             "cut_before",
             "cut_after",
+            "evaluation_only",
         )
     }
     imu_parts, gnss_parts, tids = [], [], []
@@ -164,6 +175,7 @@ def _tables(rec: Recording, h: str, day: str, secret: bytes, cfg: SegmentConfig)
             ("has_truth", bool(np.isfinite(lab["truth_speed_mps"]).any())),
             ("cut_before", piece.cut_before),
             ("cut_after", piece.cut_after),
+            ("evaluation_only", provenance.evaluation_only),
         ):
             traj[key].append(value)
         for sensor, stream in rec.streams().items():
@@ -315,8 +327,10 @@ def ingest_path(
     secret: bytes,
     cfg: SegmentConfig | None = None,
     limits: Limits | None = None,
+    provenance: Provenance | None = None,
 ) -> IngestResult:
     cfg = cfg or SegmentConfig()
+    provenance = provenance or Provenance()
     h = upload_hash(path)
     if lake.status(h):
         return IngestResult(path, h, "duplicate")
@@ -337,8 +351,10 @@ def ingest_path(
                 if truth is not None:
                     rec.truth_speed, rec.truth_pose = truth
             rec = validate(rec, limits)
+            if provenance.published:  # after validation: only the privacy zones change
+                rec.public_benchmark = True
             day = _day(rec)
-            tables, pieces = _tables(rec, h, day, secret, cfg)
+            tables, pieces = _tables(rec, h, day, secret, cfg, provenance)
         except Rejected as exc:
             _quarantine(path, h, quarantine_dir, lake, exc.code, str(exc), fmt)
             return IngestResult(path, h, "quarantined", fmt, reason_code=exc.code, reason=str(exc))
@@ -368,6 +384,7 @@ def ingest_uploads(
     cfg: SegmentConfig | None = None,
     on_upload: Callable[[Path], None] | None = None,
     on_result: Callable[[IngestResult], None] | None = None,
+    provenance: Provenance | None = None,
 ) -> list[IngestResult]:
     """Ingest each of ``uploads`` (as :func:`discover` lists them), in order."""
     lake.init()
@@ -376,7 +393,7 @@ def ingest_uploads(
     for path in uploads:
         if on_upload:
             on_upload(path)
-        res = ingest_path(path, lake, quarantine_dir, secret, cfg)
+        res = ingest_path(path, lake, quarantine_dir, secret, cfg, provenance=provenance)
         results.append(res)
         if on_result:
             on_result(res)

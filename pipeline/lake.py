@@ -5,6 +5,8 @@ Layout (``docs/lake.md``)::
     lake/_meta.json                          {"schema_version": 1}
     lake/<table>/_schema.parquet             zero rows: the table's schema
     lake/<table>/day=<YYYY-MM-DD>/<upload_hash>.parquet
+    lake/splits/kind=<kind>/<digest>.parquet  one file per stored split
+    lake/splits/_latest.json                 the split `dvse splits` made last
 
 Commit protocol for one upload: data files first (each by atomic rename), the
 ``uploads`` manifest row last. Readers see only uploads whose manifest exists (the
@@ -70,6 +72,8 @@ SCHEMAS: dict[str, pa.Schema] = {
             ("has_truth", pa.bool_()),
             ("cut_before", s),
             ("cut_after", s),
+            # added after schema 1 (additive: older files read NULL, i.e. false)
+            ("evaluation_only", pa.bool_()),
         ]
     ),
     "imu": pa.schema(
@@ -243,6 +247,15 @@ class Lake:
         if not path.exists():
             self._write_file(path, "splits", columns)
         return path
+
+    def set_latest_split(self, facts: dict) -> None:
+        """Remember the split the user made last (``dvse splits``): training's default."""
+        atomic.write_bytes(self.root / "splits" / "_latest.json", json.dumps(facts).encode())
+
+    def latest_split(self) -> dict | None:
+        """What :meth:`set_latest_split` stored, ``None`` before the first ``dvse splits``."""
+        path = self.root / "splits" / "_latest.json"
+        return json.loads(path.read_text()) if path.exists() else None
 
     def write_results(self, run_id: str, selection: str, columns: dict) -> Path:
         """One evaluation's long-form results (replaces an earlier one of the same run and

@@ -53,7 +53,7 @@ def assign(lake: Lake, kind: str, seed: int, window_s: int = 10) -> Split:
         raise DvseError(f"window_s: {window_s}, expected at least 1 second")
     file, extra = KINDS[kind]
     con = lake.connect()
-    con.execute("CREATE TEMP TABLE candidate_windows AS SELECT * FROM windows($w)", {"w": window_s})
+    con.execute((SQL_DIR / "candidate_windows.sql").read_text(), {"window_s": window_s})
     sql = (SQL_DIR / file).read_text()
     available = {"seed": seed, **extra}
     table = con.sql(sql, params=_params(sql, available)).to_arrow_table()
@@ -79,8 +79,9 @@ def _digest(kind: str, seed: int, window_s: int, table: pa.Table) -> str:
     return hashlib.sha256(f"{kind}:{seed}:{window_s}\n".encode() + buf.getvalue()).hexdigest()
 
 
-def write(lake: Lake, split: Split) -> str:
-    """Store the split in the lake's ``splits`` table; returns its digest."""
+def write(lake: Lake, split: Split, latest: bool = False) -> str:
+    """Store the split in the lake's ``splits`` table; returns its digest. With
+    ``latest`` (``dvse splits``), it also becomes the split ``dvse train`` uses by default."""
     n = split.table.num_rows
     lake.write_split(
         split.kind,
@@ -95,4 +96,41 @@ def write(lake: Lake, split: Split) -> str:
             "split": split.table.column("split"),
         },
     )
+    if latest:
+        lake.set_latest_split(
+            {"digest": split.digest, "kind": split.kind, "seed": split.seed, **split.counts()}
+        )
     return split.digest
+
+
+def resolve(lake: Lake, digest: str | None = None, seed: int | None = None) -> tuple[str, str]:
+    """The split a training uses and how it was chosen: ``digest`` (a stored split, or a
+    unique prefix of one), else a new trajectory split with ``seed``, else the latest
+    split ``dvse splits`` made, else (an empty choice on a lake without one) a new
+    trajectory split with seed 0, which becomes the latest."""
+    if digest is not None:
+        rows = (
+            lake.connect()
+            .sql(
+                "SELECT DISTINCT digest, kind, seed FROM splits WHERE starts_with(digest, $d)",
+                params={"d": digest},
+            )
+            .fetchall()
+        )
+        if len(rows) != 1:
+            raise DvseError(f"split {digest!r}: {len(rows)} stored splits match (expected one)")
+        d, kind, s = rows[0]
+        return d, f"split {kind} seed {s} {d[:16]} (--digest)"
+    if seed is None:
+        found = lake.latest_split()
+        if found is not None:
+            return found["digest"], (
+                f"split {found['kind']} seed {found['seed']} {found['digest'][:16]} "
+                "(the latest `dvse splits`)"
+            )
+    made = assign(lake, "trajectory", 0 if seed is None else seed)
+    if made.table.num_rows == 0:
+        raise DvseError("no windows: the lake has no labeled trajectory long enough to split")
+    d = write(lake, made, latest=seed is None)
+    why = "--split-seed" if seed is not None else "no split made yet: made one, now the latest"
+    return d, f"split trajectory seed {made.seed} {d[:16]} ({why})"

@@ -13,11 +13,17 @@ FROM read_parquet('{lake}/quarantine/**/*.parquet', union_by_name = true,
                   hive_partitioning = false) AS q
 SEMI JOIN uploads AS u ON u.upload_hash = q.upload_hash AND u.status = 'quarantined';
 
+-- `evaluation_only` was added after schema 1: files written before it read false.
 CREATE OR REPLACE VIEW trajectories AS
-SELECT t.*
-FROM read_parquet('{lake}/trajectories/**/*.parquet', union_by_name = true,
-                  hive_partitioning = false) AS t
-SEMI JOIN uploads AS u ON u.upload_hash = t.upload_hash AND u.status = 'ingested';
+SELECT * REPLACE (coalesce(evaluation_only, false) AS evaluation_only)
+FROM (
+    SELECT NULL::BOOLEAN AS evaluation_only WHERE false
+    UNION ALL BY NAME
+    SELECT t.*
+    FROM read_parquet('{lake}/trajectories/**/*.parquet', union_by_name = true,
+                      hive_partitioning = false) AS t
+    SEMI JOIN uploads AS u ON u.upload_hash = t.upload_hash AND u.status = 'ingested'
+);
 
 CREATE OR REPLACE VIEW imu AS
 SELECT i.*

@@ -1,6 +1,7 @@
 -- Training windows as a table macro: every `window_s`-second span of a trajectory, at a
 -- 1 s stride, whose `window_s + 1` epochs are all labeled (n seconds have n speed
--- changes). Use: SELECT * FROM windows(10).
+-- changes). Use: SELECT * FROM windows(10). Evaluation-only trajectories are listed too
+-- (flagged); splits leave them out (sql/candidate_windows.sql).
 CREATE OR REPLACE MACRO windows(window_s) AS TABLE
 WITH per_second AS (
     SELECT
@@ -16,7 +17,8 @@ SELECT
     p.trajectory_id,
     p.sec AS start_sec,
     t.device_pseudonym,
-    t.driver_pseudonym
+    t.driver_pseudonym,
+    t.evaluation_only
 FROM per_second AS p
 JOIN trajectories AS t ON t.trajectory_id = p.trajectory_id
 WHERE p.n_epochs = window_s + 1 AND p.n_labeled = window_s + 1;

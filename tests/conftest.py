@@ -27,3 +27,30 @@ def _isolated_settings(monkeypatch, tmp_path):
         if key.startswith("DVSE_"):
             monkeypatch.delenv(key)
     monkeypatch.chdir(tmp_path)
+
+
+KITTI_TAR = REAL / "kitti_oxts" / "kitti_raw_oxts_sync_2011_09_26_28.tar.gz"
+KITTI_DRIVES = (
+    "2011_09_26_drive_0001_oxts",
+    "2011_09_26_drive_0005_oxts",
+    "2011_09_26_drive_0009_oxts",
+    "2011_09_28_drive_0016_oxts",
+)
+
+
+@pytest.fixture(scope="session")
+def kitti_drives(tmp_path_factory) -> list[Path]:
+    """A few KITTI OXTS drive folders, extracted once per session."""
+    import tarfile
+
+    if not KITTI_TAR.exists():
+        pytest.skip(f"{KITTI_TAR} not found")
+    out = tmp_path_factory.mktemp("kitti")
+    with tarfile.open(KITTI_TAR) as tf:
+        members = [
+            m
+            for m in tf.getmembers()
+            if m.name.split("/")[1:2] and m.name.split("/")[1] in KITTI_DRIVES
+        ]
+        tf.extractall(out, members=members, filter="data")
+    return sorted(p for p in out.iterdir() if p.is_dir())

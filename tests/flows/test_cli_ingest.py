@@ -122,3 +122,33 @@ def test_train_and_evaluate_log_to_mlflow_and_the_lake(tmp_path, capsys, monkeyp
     assert "onnx_max_abs_diff_random" in mlflow.get_run(run.info.run_id).data.metrics
     assert main(["train", "--set", "lr=-1"]) == 1
     assert "invalid training config: lr" in capsys.readouterr().err
+
+
+def test_evaluation_only_data_stays_out_of_training(tmp_path, capsys, monkeypatch, kitti_drives):
+    """Real recordings ingested for evaluation only are in no split, and `dvse train`
+    trains on the split the user made last, saying so (not on a new one of its own)."""
+    monkeypatch.setenv("DVSE_WORKDIR", str(tmp_path / "ws"))
+    assert main(["simulate", "--drivers", "4", "--hours", "0.06", "-q", "--json"]) == 0
+    assert main(["ingest", "-q", "--json"]) == 0
+    drives = [str(p) for p in kitti_drives]
+    assert main(["ingest", "--evaluation-only", "--published", "-q", "--json", *drives]) == 0
+    capsys.readouterr()
+    assert main(["splits", "--seed", "21", "--json"]) == 0
+    digest = json.loads(capsys.readouterr().out)["digest"]
+    held = "SELECT count(*) FROM trajectories WHERE evaluation_only AND source_format = 'kitti'"
+    in_split = (
+        "SELECT count(*) FROM splits s JOIN trajectories t USING (trajectory_id) "
+        "WHERE t.source_format = 'kitti'"
+    )
+    windows = "SELECT count(*) FROM windows(10) WHERE evaluation_only"
+    sql = f"SELECT ({held}) AS held, ({windows}) AS windows, ({in_split}) AS split"
+    assert main(["query", sql, "--format", "json"]) == 0
+    counts = json.loads(capsys.readouterr().out)[0]
+    assert counts["held"] >= 1 and counts["windows"] > 0 and counts["split"] == 0
+    small = ["--set", "model.noise.gru_hidden=[8]", "--set", "model.mtn.channels=8"]
+    assert main(["train", "--epochs", "1", "-q", *small]) == 0
+    out = capsys.readouterr().out
+    assert f"data: split trajectory seed 21 {digest[:16]} (the latest `dvse splits`)" in out
+    (run,) = (tmp_path / "ws" / "runs").iterdir()
+    assert json.loads((run / "config.json").read_text())["dataset_digest"] == digest
+    assert main(["train", "--digest", digest[:10], "--split-seed", "3"]) == 2

@@ -35,13 +35,16 @@ def test_a_training_run_logs_and_registers(tracking_uri, fleet, tmp_path, monkey
     from pipeline.ingest import ingest
     from pipeline.lake import Lake
     from pipeline.settings import load_settings
+    from pipeline.splits import resolve
 
     monkeypatch.setenv("DVSE_MLFLOW_TRACKING_URI", tracking_uri)
     settings = load_settings(workdir=tmp_path / "w")
     ws = settings.workspace.ensure()
-    ingest([fleet], Lake(ws.lake).init(), ws.quarantine, b"k" * 32)
+    lake = Lake(ws.lake).init()
+    ingest([fleet], lake, ws.quarantine, b"k" * 32)
     small = DVSEConfig(noise=NoiseNetConfig(embed=8, gru_hidden=(8,)), mtn=MTNConfig(channels=8))
-    run_dir = tracked_train(settings, TrainConfig(model=small, epochs=2, batch_size=256), 0, None)
+    digest, _ = resolve(lake)
+    run_dir = tracked_train(settings, TrainConfig(model=small, epochs=2, batch_size=256), digest)
     tracked_evaluate(settings, run_dir, "test")
     tracked_export(settings, run_dir)
     version = registry.register(settings, run_dir)

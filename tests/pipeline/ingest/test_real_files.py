@@ -1,14 +1,11 @@
 """The adapters on real third-party recordings (../shared/data/real)."""
 
-import tarfile
-
 import numpy as np
 import pyarrow.csv as pacsv
 import pytest
 
 from pipeline.formats import detect, gnsslogger
 from pipeline.formats.source import Upload
-from tests.conftest import REAL
 
 
 def test_gnsslogger_v3_pixel7(real_data):
@@ -68,26 +65,6 @@ def test_sensorlogger_car_export_lake_speeds_match_location_csv(real_data, ws):
         "SELECT source_format, device_class, imu_rate_hz FROM trajectories"
     )[0]
     assert fmt == "sensorlogger" and dclass == "phone-50hz" and 55 < rate < 62
-
-
-@pytest.fixture(scope="module")
-def kitti_drives(tmp_path_factory):
-    tar = REAL / "kitti_oxts" / "kitti_raw_oxts_sync_2011_09_26_28.tar.gz"
-    if not tar.exists():
-        pytest.skip(f"{tar} not found")
-    out = tmp_path_factory.mktemp("kitti")
-    wanted = (
-        "2011_09_26_drive_0001_oxts",
-        "2011_09_26_drive_0005_oxts",
-        "2011_09_26_drive_0009_oxts",
-        "2011_09_28_drive_0016_oxts",
-    )
-    with tarfile.open(tar) as tf:
-        members = [
-            m for m in tf.getmembers() if m.name.split("/")[1:2] and m.name.split("/")[1] in wanted
-        ]
-        tf.extractall(out, members=members, filter="data")
-    return sorted(p for p in out.iterdir() if p.is_dir())
 
 
 def test_kitti_drives_import_as_vehicle_frame_benchmark_with_truth(kitti_drives, ws):

@@ -15,6 +15,7 @@ def make_lake(
     n_drivers: int = 6,
     seed: int = 0,
     gap_every: int = 0,
+    evaluation_only: frozenset[int] = frozenset(),
 ) -> Lake:
     rng = np.random.default_rng(seed)
     lake = Lake(root).init()
@@ -41,6 +42,7 @@ def make_lake(
             "has_truth": [False],
             "cut_before": ["privacy_zone"],
             "cut_after": ["privacy_zone"],
+            "evaluation_only": [i in evaluation_only],
         }
         gnss = {
             "trajectory_id": [tid] * n_sec,

@@ -35,16 +35,35 @@ def test_windows_are_every_fully_labeled_span(tmp_path):
         assert starts.get(tid, set()) == expected
 
 
-def test_trajectory_split_never_leaks_and_keeps_its_proportions(synthetic_lake):
-    split = assign(synthetic_lake, "trajectory", seed=3)
-    parts = _by_split(split)
-    test_traj = {t for t, _ in parts["test"]}
-    trainval_traj = {t for t, _ in parts["train"] + parts["val"]}
-    assert test_traj and test_traj.isdisjoint(trainval_traj)
-    assert len(test_traj) == round(0.2 * 60)  # 20 % of the trajectories
-    n_tv = len(parts["train"]) + len(parts["val"])
-    assert len(parts["train"]) == round(0.8 * n_tv)  # the rest 8:2 by window
-    assert sum(len(v) for v in parts.values()) == split.table.num_rows
+@pytest.mark.parametrize("seed", [3, 4, 5])
+def test_trajectory_split_puts_each_trajectory_in_one_split(synthetic_lake, seed):
+    """Train, validation and test share no trajectory: validation cannot see a drive (and
+    its phone pose) that training saw. Fails on the paper's 8:2 split by window."""
+    split = assign(synthetic_lake, "trajectory", seed=seed)
+    parts = {k: {t for t, _ in v} for k, v in _by_split(split).items()}
+    assert parts["test"] and parts["val"] and parts["train"]
+    assert parts["test"].isdisjoint(parts["train"] | parts["val"])
+    assert parts["val"].isdisjoint(parts["train"])
+    assert len(parts["test"]) == round(0.2 * 60)  # 20 % of the trajectories
+    assert len(parts["val"]) == round(0.2 * 48)  # 20 % of the others
+    assert sum(len(v) for v in parts.values()) == 60
+
+
+def test_a_tiny_lake_still_gets_train_val_and_test(tmp_path):
+    split = assign(make_lake(tmp_path / "lake", n_traj=3), "trajectory", seed=0)
+    parts = {k: {t for t, _ in v} for k, v in _by_split(split).items()}
+    assert [len(parts[k]) for k in ("train", "val", "test")] == [1, 1, 1]
+
+
+@pytest.mark.parametrize("kind", ["trajectory", "traditional", "device", "driver"])
+def test_evaluation_only_trajectories_are_in_no_split(tmp_path, kind):
+    held = frozenset(range(0, 30, 3))
+    lake = make_lake(tmp_path / "lake", n_traj=30, evaluation_only=held)
+    split = assign(lake, kind, seed=1)
+    assigned = {r["trajectory_id"] for r in split.table.to_pylist()}
+    assert assigned == {f"t{i:03d}" for i in range(30) if i not in held}
+    windows = lake.connect().sql("SELECT count(*) FROM windows(10) WHERE evaluation_only")
+    assert windows.fetchall()[0][0] > 0  # listed as windows, but never assigned
 
 
 def test_traditional_split_is_7_1_2_by_window(synthetic_lake):
