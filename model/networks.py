@@ -19,6 +19,7 @@ from torch import nn
 
 from model.features import AXES, GRAVITY_REF, STATS
 from model.rotation import euler_xyz_to_matrix
+from model.streaming import Block, stream_sequential
 
 N_STATS = len(STATS) * len(AXES)  # 18 per sensor
 PREINT = slice(36, 39)
@@ -74,9 +75,16 @@ class Recurrent(nn.Module):
         self.layers = nn.ModuleList(cell(i, o, batch_first=True) for i, o in pairwise(sizes))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        for layer in self.layers:
-            x, _ = layer(x)
-        return x
+        return self.stream(x, None)[0]
+
+    def stream(self, x: torch.Tensor, state: list | None):
+        """``(B, T, D)`` from the hidden states of the seconds before (``None``: zeros)."""
+        state = [None] * len(self.layers) if state is None else state
+        new = []
+        for layer, h in zip(self.layers, state, strict=True):
+            x, h = layer(x, h)
+            new.append(h)
+        return x, new
 
 
 class _CausalTCN(nn.Module):
@@ -85,7 +93,11 @@ class _CausalTCN(nn.Module):
         self.block = TemporalBlock(d_in, channels, kernel, 1, layers)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.block(x.transpose(1, 2)).transpose(1, 2)
+        return self.stream(x, None)[0]
+
+    def stream(self, x: torch.Tensor, state):
+        y, state = self.block.stream(x.transpose(1, 2), state)
+        return y.transpose(1, 2), state
 
 
 class _CausalAttention(nn.Module):
@@ -105,17 +117,23 @@ class _CausalAttention(nn.Module):
         self.norm1, self.norm2 = nn.LayerNorm(dim), nn.LayerNorm(dim)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.stream(x, None)[0]
+
+    def stream(self, x: torch.Tensor, past: torch.Tensor | None):
+        """New steps attend to themselves and to ``past``, the embedded steps before
+        (the state: it grows with the stream)."""
         h = self.embed(x)
+        full = h if past is None else torch.cat([past, h], dim=1)
         b, t, d = h.shape
-        q, k, v = (
-            z.reshape(b, t, self.heads, d // self.heads).transpose(1, 2)
-            for z in self.qkv(h).chunk(3, dim=-1)
-        )
+        n = full.shape[1]
+        heads = (b, -1, self.heads, d // self.heads)
+        q = self.qkv(h)[..., :d].reshape(heads).transpose(1, 2)
+        k, v = (z.reshape(heads).transpose(1, 2) for z in self.qkv(full)[..., d:].chunk(2, -1))
         scores = q @ k.transpose(-1, -2) / (d // self.heads) ** 0.5
-        future = torch.ones(t, t, dtype=torch.bool, device=x.device).triu(1)
+        future = torch.ones(t, n, dtype=torch.bool, device=x.device).triu(n - t + 1)
         y = (scores.masked_fill(future, float("-inf")).softmax(-1) @ v).transpose(1, 2)
         h = self.norm1(h + self.proj(y.reshape(b, t, d)))
-        return self.norm2(h + self.ff(h))
+        return self.norm2(h + self.ff(h)), full
 
 
 def sequence_core(cfg: NoiseNetConfig, d_in: int) -> tuple[nn.Module, int]:
@@ -144,10 +162,17 @@ class NoiseNet(nn.Module):
         self.head = nn.Sequential(nn.Linear(width + 1, cfg.head), nn.ReLU(), nn.Linear(cfg.head, 1))
 
     def forward(self, features: torch.Tensor, v_r: torch.Tensor) -> torch.Tensor:
+        x, _ = self.encode(features, None)
+        return self.decode(x, v_r.reshape(-1, 1).expand(-1, x.shape[1]))
+
+    def encode(self, features: torch.Tensor, state):
+        """The sequence core's outputs ``(B, T, width)``, carrying its state."""
         acc, gyro = features[..., :N_STATS], features[..., N_STATS : 2 * N_STATS]
-        x = self.core(torch.cat([self.acc(acc), self.gyro(gyro)], dim=-1))
-        v = v_r.reshape(-1, 1, 1).expand(-1, x.shape[1], 1)
-        return self.head(torch.cat([x, v], dim=-1)).squeeze(-1)
+        return self.core.stream(torch.cat([self.acc(acc), self.gyro(gyro)], dim=-1), state)
+
+    def decode(self, x: torch.Tensor, v_r: torch.Tensor) -> torch.Tensor:
+        """``N`` from core outputs ``(..., width)`` and reference speeds ``(...)``."""
+        return self.head(torch.cat([x, v_r[..., None].to(x.dtype)], dim=-1)).squeeze(-1)
 
 
 class CausalConv(nn.Module):
@@ -157,9 +182,16 @@ class CausalConv(nn.Module):
         self.conv = nn.Conv1d(c_in, c_out, kernel, dilation=dilation)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, C, T)
-        # Left padding repeats the first step (still causal): zeros would tell the MTN
-        # that the window began in free fall, with no gravity at all.
-        return self.conv(nn.functional.pad(x, (self.pad, 0), mode="replicate"))
+        return self.stream(x, None)[0]
+
+    def stream(self, x: torch.Tensor, history: torch.Tensor | None):
+        """``(B, C, T)`` after ``history``, the last ``pad`` input steps before it. At a
+        stream's start the first step is repeated (still causal): zeros would tell the MTN
+        that the window began in free fall, with no gravity at all."""
+        if history is None:
+            history = x[..., :1].expand(-1, -1, self.pad)
+        padded = torch.cat([history, x], dim=-1)
+        return self.conv(padded), padded[..., -self.pad :]
 
 
 class TemporalBlock(nn.Module):
@@ -174,7 +206,11 @@ class TemporalBlock(nn.Module):
         self.skip = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.relu(self.net(x) + self.skip(x))
+        return self.stream(x, None)[0]
+
+    def stream(self, x: torch.Tensor, state: list | None):
+        y, state = stream_sequential(self.net, x, state)
+        return torch.relu(y + self.skip(x)), state
 
 
 def integrate(dv: torch.Tensor, v_r: torch.Tensor) -> torch.Tensor:
@@ -205,10 +241,13 @@ class MTN(nn.Module):
 
     def forward(self, preint: torch.Tensor) -> torch.Tensor:
         """``(B, T, 3)`` pre-integrated acceleration to ``(B, T, 3, 3)`` rotations."""
+        return self.stream(preint, None)[0]
+
+    def stream(self, preint: torch.Tensor, state):
         g = self.g_ref.to(preint.dtype).expand(*preint.shape[:-1], 3)
         x = torch.cat([preint, g], dim=-1).transpose(1, 2)  # (B, 6, T)
-        angles = self.fc(self.tcn(x).transpose(1, 2))
-        return euler_xyz_to_matrix(angles)
+        y, state = stream_sequential(self.tcn, x, state)
+        return euler_xyz_to_matrix(self.fc(y.transpose(1, 2))), state
 
 
 class DVSE(nn.Module):
@@ -223,15 +262,34 @@ class DVSE(nn.Module):
 
     def forward(self, features: torch.Tensor, v_r: torch.Tensor, raw=None) -> dict:
         """``features`` (B, T, 39), ``v_r`` (B, 1) to per-second ``dv``, ``v`` (B, T)."""
-        preint = features[..., PREINT]
-        if self.mtn is not None:
-            R = self.mtn(preint)
-            forward = (R[..., 1, :] * preint).sum(-1)  # ((R I) . [0, 1, 0])
-        else:
-            forward = preint[..., 1]
-        n = self.noise(features, v_r) if self.noise is not None else torch.zeros_like(forward)
+        _, (forward, x) = self.encode(None, Block(features))
+        n = (
+            self.noise.decode(x, v_r.reshape(-1, 1).expand_as(forward))
+            if x is not None
+            else torch.zeros_like(forward)
+        )
         dv = forward + n
         return {"dv": dv, "v": integrate(dv, v_r), "noise": n}
+
+    def encode(self, state: dict | None, block: Block):
+        """The rotated forward term ``(R I) . [0, 1, 0]`` and the noise network's core
+        outputs of every second (model.streaming): neither depends on ``V_r``."""
+        state = dict(state or {})
+        preint = block.features[..., PREINT]
+        if self.mtn is not None:
+            R, state["mtn"] = self.mtn.stream(preint, state.get("mtn"))
+            forward = (R[..., 1, :] * preint).sum(-1)
+        else:
+            forward = preint[..., 1]
+        x = None
+        if self.noise is not None:
+            x, state["noise"] = self.noise.encode(block.features, state.get("noise"))
+        return state, (forward, x)
+
+    def decode(self, enc, j: int, v: torch.Tensor) -> torch.Tensor:
+        """Second ``j``'s ``dv`` with ``V_r = v``, the speed at its start."""
+        forward, x = enc
+        return forward[:, j] if x is None else forward[:, j] + self.noise.decode(x[:, j], v)
 
 
 def n_parameters(model: nn.Module) -> int:

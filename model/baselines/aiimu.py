@@ -14,10 +14,10 @@ Here, on the harness of this platform:
 * propagation: ``R <- R exp((w - bg) dt)``, ``v <- v + (R (f - ba) + g) dt``;
 * update at every step: ``y = S R^T v = 0`` (``S`` picks lateral x and vertical z), noise
   ``diag(cov_lat, cov_up) * 10^(beta tanh(cnn))`` (ai-imu-dr's parametrisation);
-* output: the forward body velocity ``(R^T v)_y`` at each second's end; the filter starts
-  each window level, with ``v = (0, V_r, 0)`` and zero biases (no state carries across
-  windows: the protocol's chunked rollout restarts it, so it has no time to converge; the
-  paper notes AI-IMU's convergence time too).
+* output: the forward body velocity ``(R^T v)_y`` at each second's end; a training window
+  starts level, with ``v = (0, V_r, 0)`` and zero biases. In evaluation the filter streams
+  (model.streaming) from the start of the outage's context, where each second's GNSS speed
+  is a measurement of the forward body velocity, so its biases converge before GNSS goes.
 
 The filter runs in float64 (its covariance algebra is fragile in float32) under autocast
 off; the CNN is the only learned part.
@@ -29,8 +29,9 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from model.networks import CausalConv
+from model.networks import CausalConv, integrate
 from model.rotation import skew, so3_exp
+from model.streaming import Block, stream_sequential
 
 G_WORLD = (0.0, 0.0, -9.81)
 
@@ -53,6 +54,9 @@ class AIIMUConfig(BaseModel):
     init_velocity: float = Field(0.5, gt=0, description="m/s, 1 sigma")
     init_gyro_bias: float = Field(0.01, gt=0)
     init_acc_bias: float = Field(0.3, gt=0, description="m/s^2: phone offsets are large")
+    gnss_speed_std: float = Field(
+        0.3, gt=0, description="m/s: the context's GNSS speed as a forward-velocity measurement"
+    )
 
 
 class AIIMU(nn.Module):
@@ -71,39 +75,55 @@ class AIIMU(nn.Module):
         nn.init.zeros_(self.cnn[-1].weight)  # start at the nominal covariances
         nn.init.zeros_(self.cnn[-1].bias)
 
-    def covariances(self, x: torch.Tensor) -> torch.Tensor:
-        """``(B, N, 6)`` filter-rate IMU to ``(B, N, 2)`` measurement variances."""
-        z = self.cnn(x.transpose(1, 2)).transpose(1, 2)
+    def covariances(self, x: torch.Tensor, history=None) -> tuple[torch.Tensor, list]:
+        """``(B, N, 6)`` filter-rate IMU to ``(B, N, 2)`` measurement variances, carrying
+        the CNN's history (``None``: a stream's start)."""
+        z, history = stream_sequential(self.cnn, x.transpose(1, 2), history)
         nominal = x.new_tensor([self.cfg.cov_lat, self.cfg.cov_up])
-        return nominal * 10 ** (self.cfg.beta * torch.tanh(z))
+        return nominal * 10 ** (self.cfg.beta * torch.tanh(z.transpose(1, 2))), history
 
     def forward(self, features: torch.Tensor, v_r: torch.Tensor, raw=None) -> dict:
+        _, dv = self.encode(None, Block(features, raw, None, v_r.reshape(-1)))
+        return {"dv": dv, "v": integrate(dv, v_r)}
+
+    def encode(self, state: dict | None, block: Block):
+        """The filter over a block of seconds, carrying its state (attitude, velocity,
+        biases, covariance, the CNN's history): per-second changes of the forward body
+        velocity. Where ``block.gnss`` is known (the context of an outage) the GNSS speed
+        updates the filter as a measurement of the forward body velocity."""
+        raw = block.raw
         if raw is None:
             raise ValueError("AI-IMU needs the raw samples (batch, seconds, rate, 6)")
         b, t, rate, _ = raw.shape
         hz = self.cfg.filter_hz
         if rate % hz:
             raise ValueError(f"filter rate {hz} Hz does not divide the sample rate {rate} Hz")
+        state = dict(state or {})
         x = raw.reshape(b, t * hz, rate // hz, 6).mean(dim=2).float()
-        cov = self.covariances(x)
+        cov, state["cnn"] = self.covariances(x, state.get("cnn"))
+        gnss = None
+        if block.gnss is not None:  # measured at each second's last filter step
+            gnss = torch.full((b, t * hz), float("nan"), dtype=torch.float64, device=x.device)
+            gnss[:, hz - 1 :: hz] = block.gnss.double()
         with torch.autocast(device_type=raw.device.type, enabled=False):
-            fwd = self.filter(x.double(), cov.double(), v_r.double().reshape(b))
-        v_end = fwd[:, hz - 1 :: hz].to(features.dtype)  # (B, T) at each second's end
-        v = torch.cat([v_r.reshape(b, 1).to(v_end.dtype), v_end], dim=1)
-        return {"dv": v[:, 1:] - v[:, :-1], "v": v_end}
+            if "filter" not in state:
+                state["filter"] = self.initial_state(block.v_start.double(), b, x.device)
+                state["v_last"] = block.v_start.double()
+            fwd, state["filter"] = self.filter(x.double(), cov.double(), state["filter"], gnss)
+        v_end = fwd[:, hz - 1 :: hz]  # (B, T) at each second's end
+        v = torch.cat([state["v_last"][:, None], v_end], dim=1)
+        state["v_last"] = v_end[:, -1]
+        return state, (v[:, 1:] - v[:, :-1]).to(block.features.dtype)
 
-    def filter(self, x: torch.Tensor, cov: torch.Tensor, v0: torch.Tensor) -> torch.Tensor:
-        """The EKF over ``(B, N, 6)`` samples; forward body velocity ``(B, N)``."""
+    def decode(self, enc: torch.Tensor, j: int, v: torch.Tensor) -> torch.Tensor:
+        return enc[:, j]
+
+    def initial_state(self, v0: torch.Tensor, b: int, dev) -> dict:
+        """Level, moving forward at ``v0`` (B,), zero biases, the configured covariance."""
         c = self.cfg
-        b, n, _ = x.shape
-        dt = 1.0 / c.filter_hz
-        dev, dt_ = x.device, x.dtype
-        eye3 = torch.eye(3, dtype=dt_, device=dev)
-        R = eye3.expand(b, 3, 3).clone()
+        dt_ = torch.float64
         v = torch.zeros(b, 3, dtype=dt_, device=dev)
         v[:, 1] = v0
-        bg = torch.zeros(b, 3, dtype=dt_, device=dev)
-        ba = torch.zeros(b, 3, dtype=dt_, device=dev)
         p0 = torch.tensor(
             [c.init_attitude**2] * 3
             + [c.init_velocity**2] * 3
@@ -112,7 +132,26 @@ class AIIMU(nn.Module):
             dtype=dt_,
             device=dev,
         )
-        P = torch.diag(p0).expand(b, 12, 12).clone()
+        return {
+            "R": torch.eye(3, dtype=dt_, device=dev).expand(b, 3, 3).clone(),
+            "v": v,
+            "bg": torch.zeros(b, 3, dtype=dt_, device=dev),
+            "ba": torch.zeros(b, 3, dtype=dt_, device=dev),
+            "P": torch.diag(p0).expand(b, 12, 12).clone(),
+        }
+
+    def filter(
+        self, x: torch.Tensor, cov: torch.Tensor, st: dict, gnss: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, dict]:
+        """The EKF over ``(B, N, 6)`` samples from state ``st`` (:meth:`initial_state`);
+        forward body velocity ``(B, N)`` and the state after the last sample. ``gnss``
+        ``(B, N)``: forward speed measurements (NaN: none at that step)."""
+        c = self.cfg
+        b, n, _ = x.shape
+        dt = 1.0 / c.filter_hz
+        dev, dt_ = x.device, x.dtype
+        eye3 = torch.eye(3, dtype=dt_, device=dev)
+        R, v, bg, ba, P = st["R"], st["v"], st["bg"], st["ba"], st["P"]
         # process noise: R (acc noise) R^T = acc noise for isotropic noise, so Q is diagonal
         Q = torch.diag(
             torch.tensor(
@@ -183,5 +222,28 @@ class AIIMU(nn.Module):
             ba = ba + dx[:, 9:12]
             IKH = eye12 - K @ H
             P = IKH @ P @ IKH.transpose(1, 2) + K @ N @ K.transpose(1, 2)
+            if gnss is not None and bool(torch.isfinite(gnss[:, k]).any()):
+                R, v, bg, ba, P = self._speed_update(R, v, bg, ba, P, gnss[:, k])
             out.append((R.transpose(1, 2) @ v[..., None])[:, 1, 0])
-        return torch.stack(out, dim=1)
+        return torch.stack(out, dim=1), {"R": R, "v": v, "bg": bg, "ba": ba, "P": P}
+
+    def _speed_update(self, R, v, bg, ba, P, speed):
+        """A GNSS speed as a measurement of the forward body velocity ``(R^T v)_y``;
+        where ``speed`` is NaN the state is left as it is."""
+        b = v.shape[0]
+        known = torch.isfinite(speed)
+        Rt = R.transpose(1, 2)
+        vb = (Rt @ v[..., None])[..., 0]
+        fwd = torch.zeros(b, 1, 3, dtype=v.dtype, device=v.device)
+        fwd[:, 0, 1] = 1.0
+        H = torch.cat(
+            [fwd @ skew(vb), fwd @ Rt, torch.zeros(b, 1, 6, dtype=v.dtype, device=v.device)],
+            dim=2,
+        )
+        r = self.cfg.gnss_speed_std**2
+        PHt = P @ H.transpose(1, 2)  # (B, 12, 1)
+        K = PHt / (H @ PHt + r) * known[:, None, None]
+        dx = (K * (torch.nan_to_num(speed) - vb[:, 1])[:, None, None])[..., 0]
+        IKH = torch.eye(12, dtype=v.dtype, device=v.device) - K @ H
+        P = IKH @ P @ IKH.transpose(1, 2) + r * K @ K.transpose(1, 2)
+        return R @ so3_exp(dx[:, 0:3]), v + dx[:, 3:6], bg + dx[:, 6:9], ba + dx[:, 9:12], P

@@ -8,11 +8,11 @@ trajectory's first 100 s with GNSS.
 
 from __future__ import annotations
 
-import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from model.networks import integrate, temporal_blocks
+from model.networks import temporal_blocks
+from model.streaming import Block, Integrated, stream_sequential
 
 
 class DeepTrackConfig(BaseModel):
@@ -24,7 +24,7 @@ class DeepTrackConfig(BaseModel):
     layers_per_block: int = Field(2, ge=1)
 
 
-class DeepTrack(nn.Module):
+class DeepTrack(Integrated, nn.Module):
     alignment = "pca"
     uses_raw = False
 
@@ -34,7 +34,6 @@ class DeepTrack(nn.Module):
         self.tcn = temporal_blocks(39, cfg.channels, cfg.kernel, cfg.blocks, cfg.layers_per_block)
         self.head = nn.Linear(cfg.channels, 1)
 
-    def forward(self, features: torch.Tensor, v_r: torch.Tensor, raw=None) -> dict:
-        x = self.tcn(features.transpose(1, 2)).transpose(1, 2)
-        dv = self.head(x).squeeze(-1)
-        return {"dv": dv, "v": integrate(dv, v_r)}
+    def encode(self, state, block: Block):
+        x, state = stream_sequential(self.tcn, block.features.transpose(1, 2), state)
+        return state, self.head(x.transpose(1, 2)).squeeze(-1)

@@ -6,11 +6,11 @@ the engine, the body's iron and passing traffic, which is the method's weak poin
 
 from __future__ import annotations
 
-import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from model.networks import Recurrent, integrate
+from model.networks import Recurrent
+from model.streaming import Block, Integrated
 
 
 class DeepVIPConfig(BaseModel):
@@ -19,7 +19,7 @@ class DeepVIPConfig(BaseModel):
     hidden: tuple[int, ...] = Field((64, 64), description="LSTM layers and their sizes")
 
 
-class DeepVIP(nn.Module):
+class DeepVIP(Integrated, nn.Module):
     alignment = "world"
     uses_raw = False
 
@@ -29,6 +29,6 @@ class DeepVIP(nn.Module):
         self.lstm = Recurrent(nn.LSTM, [39, *cfg.hidden])
         self.head = nn.Linear(cfg.hidden[-1], 1)
 
-    def forward(self, features: torch.Tensor, v_r: torch.Tensor, raw=None) -> dict:
-        dv = self.head(self.lstm(features)).squeeze(-1)
-        return {"dv": dv, "v": integrate(dv, v_r)}
+    def encode(self, state, block: Block):
+        y, state = self.lstm.stream(block.features, state)
+        return state, self.head(y).squeeze(-1)

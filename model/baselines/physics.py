@@ -8,7 +8,7 @@ import torch
 from pydantic import BaseModel, ConfigDict
 from torch import nn
 
-from model.networks import integrate
+from model.streaming import Block, Integrated
 
 FORWARD = 37  # preint_y among model.features.FEATURES
 
@@ -17,7 +17,7 @@ class PhysicsConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
-class Physics(nn.Module):
+class Physics(Integrated, nn.Module):
     alignment = "pca"  # inputs in the PCA vehicle frame
     uses_raw = False
 
@@ -25,6 +25,5 @@ class Physics(nn.Module):
         super().__init__()
         self.cfg = cfg or PhysicsConfig()
 
-    def forward(self, features: torch.Tensor, v_r: torch.Tensor, raw=None) -> dict:
-        dv = features[..., FORWARD]
-        return {"dv": dv, "v": integrate(dv, v_r)}
+    def encode(self, state, block: Block) -> tuple[None, torch.Tensor]:
+        return None, block.features[..., FORWARD]

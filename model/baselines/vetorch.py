@@ -8,11 +8,11 @@ a linear head gives that second's speed change.
 
 from __future__ import annotations
 
-import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from model.networks import integrate, temporal_blocks
+from model.networks import temporal_blocks
+from model.streaming import Block, Integrated, stream_sequential
 
 
 class VeTorchConfig(BaseModel):
@@ -24,7 +24,7 @@ class VeTorchConfig(BaseModel):
     layers_per_block: int = Field(2, ge=1)
 
 
-class VeTorch(nn.Module):
+class VeTorch(Integrated, nn.Module):
     alignment = "pca"
     uses_raw = True
 
@@ -34,11 +34,12 @@ class VeTorch(nn.Module):
         self.tcn = temporal_blocks(6, cfg.channels, cfg.kernel, cfg.blocks, cfg.layers_per_block)
         self.head = nn.Linear(cfg.channels, 1)
 
-    def forward(self, features: torch.Tensor, v_r: torch.Tensor, raw=None) -> dict:
+    def encode(self, state, block: Block):
+        raw = block.raw
         if raw is None:
             raise ValueError("VeTorch needs the raw samples (batch, seconds, rate, 6)")
         b, t, rate, _ = raw.shape
         x = raw.reshape(b, t * rate, 6).transpose(1, 2)  # (B, 6, T * rate)
-        y = self.tcn(x).reshape(b, -1, t, rate).mean(dim=-1).transpose(1, 2)  # (B, T, C)
-        dv = self.head(y).squeeze(-1)
-        return {"dv": dv, "v": integrate(dv, v_r)}
+        y, state = stream_sequential(self.tcn, x, state)
+        y = y.reshape(b, -1, t, rate).mean(dim=-1).transpose(1, 2)  # (B, T, C)
+        return state, self.head(y).squeeze(-1)
