@@ -107,8 +107,6 @@ def test_aiimu_uses_the_context_gnss_to_learn_its_accelerometer_bias():
     features = torch.zeros(1, context + outage, 39)
     model = AIIMU().eval()
     warm = stream(model, features, torch.full((1, context + 1), 12.0), context, raw=raw)
-    cold = stream(
-        model, features[:, context:], torch.full((1, 1), 12.0), 0, raw=raw[:, context:]
-    )
+    cold = stream(model, features[:, context:], torch.full((1, 1), 12.0), 0, raw=raw[:, context:])
     warm_err, cold_err = (warm - 12).abs().max(), (cold - 12).abs().max()
     assert cold_err > 5.0 and warm_err < 0.3 * cold_err
