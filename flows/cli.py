@@ -623,7 +623,9 @@ def train(
     "selection",
     default="test",
     show_default=True,
-    help="'test' (the run's test split) or 'format=NAME', e.g. format=kitti.",
+    help="Comma-separated filters: 'test' (the run's test split), 'evaluation' "
+    "(evaluation-only data), 'format=NAME', 'frame=phone|vehicle'; e.g. "
+    "evaluation,format=kitti.",
 )
 @click.option(
     "--placement",
@@ -640,28 +642,66 @@ def train(
     show_default=True,
     help="Seed of --placement random.",
 )
+@click.option(
+    "--min-context",
+    type=click.IntRange(min=0),
+    default=30,
+    show_default=True,
+    help="Seconds of IMU + GNSS a window needs before GNSS goes.",
+)
+@click.option(
+    "--max-context",
+    type=click.IntRange(min=0),
+    default=120,
+    show_default=True,
+    help="Seconds of context a model gets, at most.",
+)
+@click.option(
+    "--grid-offset",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Shift the grid of outage windows by this many seconds.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print the results as JSON.")
 @click.pass_obj
 def evaluate(
-    state: State, run: str, selection: str, placement: str, seed: int, as_json: bool
+    state: State,
+    run: str,
+    selection: str,
+    placement: str,
+    seed: int,
+    min_context: int,
+    max_context: int,
+    grid_offset: int,
+    as_json: bool,
 ) -> None:
-    """Outage protocol (docs/metrics.md): 30 s and 60 s without GNSS, against GNSS and truth.
+    """Outage protocol (docs/metrics.md): GNSS withheld for 30 s and 60 s after a context
+    of IMU + GNSS; the model streamed second by second, beside constant_speed (the GNSS
+    speed of the outage start, held) and the true-pose integration, on the same windows.
 
-    Results go to the lake's results table: `dvse query "SELECT * FROM results"`.
+    Results go to the lake's results table: `dvse query leaderboard`.
     """
+    from pydantic import ValidationError
+
     from flows.registry import run_folder
     from flows.tracking import tracked_evaluate
-    from model.experiment import selection_label
+    from model.outage import OutageProtocol
 
+    try:
+        protocol = OutageProtocol(
+            min_context_s=min_context, max_context_s=max_context, grid_offset_s=grid_offset
+        )
+    except ValidationError as exc:
+        raise click.BadParameter(exc.errors()[0]["msg"], param_hint="--max-context") from None
     settings = state.settings()
     run_dir = run_folder(settings, run)
     placement_seed = seed if placement == "random" else None
-    results = tracked_evaluate(settings, run_dir, selection, placement_seed)
-    selection = selection_label(selection, placement_seed)
+    results = tracked_evaluate(settings, run_dir, selection, placement_seed, protocol=protocol)
     if as_json:
-        click.echo(json.dumps({"run": run_dir.name, "data": selection, **results}, indent=2))
+        click.echo(json.dumps({"run": run_dir.name, "data": results["selection"], **results}))
         return
-    _print_results(run_dir.name, selection, results)
+    _print_results(run_dir.name, results)
 
 
 @cli.command(context_settings=CONTEXT)
@@ -711,30 +751,60 @@ def export_cmd(state: State, run: str) -> None:
     )
 
 
-def _print_results(run: str, selection: str, results: dict) -> None:
+def _print_results(run: str, results: dict) -> None:
+    """One table per reference speed: the model, constant_speed and the true pose side by
+    side, 95 % intervals over trajectories in brackets."""
     from rich.console import Console
     from rich.table import Table
 
     from model.evaluate import result_columns
 
+    console = Console()
     cols = result_columns(results)
-    table = Table(title=f"run {run}, data {selection}", title_justify="left")
-    table.add_column("metric")
-    for label, _, _ in cols:
-        table.add_column(label, justify="right")
-    for h in (30, 60):
-        for m, unit in (
-            ("vel_mae", "m/s"),
-            ("vel_p80", "m/s"),
-            ("dist_mae", "m"),
-            ("dist_p80", "m"),
-            ("windows", ""),
-        ):
-            key = f"{m}_{h}s"
-            table.add_row(
-                f"{key} {unit}".strip(), *(f"{ms.get(key, float('nan')):.2f}" for _, _, ms in cols)
-            )
-    Console().print(table)
+    for ref in ("gnss", "truth"):
+        mine = [(label, ms) for label, prefix, ms in cols if prefix.endswith(ref)]
+        if not mine:
+            continue
+        table = Table(title=f"run {run}, data {results['selection']}, against {ref}")
+        table.title_justify = "left"
+        table.add_column("metric")
+        for label, _ in mine:
+            table.add_column(label, justify="right")
+        for h in results["protocol"]["horizons"]:
+            for m, unit, ci in (
+                ("vel_mae", "m/s", True),
+                ("vel_p80", "m/s", False),
+                ("dist_mae", "m", True),
+                ("dist_p80", "m", False),
+                ("skill", "", True),
+                ("windows", "", False),
+                ("trajectories", "", False),
+            ):
+                key = f"{m}_{h}s"
+                table.add_row(f"{key} {unit}".strip(), *(_cell(ms, key, ci) for _, ms in mine))
+        console.print(table)
+    p = results["protocol"]
+    skipped = ", ".join(
+        f"{h} s: {p[f'no_fix_{h}s']} windows without a fix at the start, "
+        f"{p[f'short_trajectories_{h}s']} trajectories too short"
+        for h in p["horizons"]
+    )
+    console.print(
+        f"context {p['min_context_s']}-{p['max_context_s']} s before each outage; "
+        f"skipped: {skipped}"
+    )
+
+
+def _cell(ms: dict, key: str, ci: bool) -> str:
+    import numpy as np
+
+    if key not in ms:
+        return "n/a"
+    digits = 0 if key.startswith(("windows", "trajectories", "dist")) else 2
+    text = f"{ms[key]:.{digits}f}"
+    if ci and np.isfinite(ms.get(f"{key}_lo95", np.nan)):
+        text += f" [{ms[f'{key}_lo95']:.{digits}f}, {ms[f'{key}_hi95']:.{digits}f}]"
+    return text
 
 
 # ------------------------------------------------------------------------------ query
@@ -932,17 +1002,30 @@ def serve(state: State, ingest_every: int, nightly_cron: str) -> None:
     default=None,
     help="Seeded subsample of each training split.",
 )
-@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option(
+    "--seed", type=click.IntRange(min=0), default=0, show_default=True, help="First seed."
+)
+@click.option(
+    "--seeds",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Training seeds per entry (seed, seed + 1, ...)  [default: 3; --quick: 1].",
+)
 @click.option("--split-seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.pass_obj
-def benchmark(state: State, quick, suites, epochs, max_train_windows, seed, split_seed) -> None:
+def benchmark(
+    state: State, quick, suites, epochs, max_train_windows, seed, seeds, split_seed
+) -> None:
     """The paper's tables from one command: baselines, network variants, ablations,
-    generalization (model.benchmark).
+    generalization (model.benchmark), each beside constant_speed.
 
-    Every entry is trained and evaluated by the same harness on the same split (the
-    outage protocol of docs/metrics.md), logged as a nested MLflow run under one parent
-    in the 'benchmark' experiment; its results land in the lake's results table. The
-    tables (Markdown, Parquet), findings and bar charts go to <workdir>/benchmarks/ID/.
+    Every entry is trained with each seed and evaluated by the same harness (the outage
+    protocol of docs/metrics.md) on the test split and on the evaluation-only data the
+    lake holds (KITTI in a random phone pose, real phone recordings: `dvse ingest
+    --evaluation-only`); nested MLflow runs under one parent in the 'benchmark'
+    experiment; results in the lake's results table. Tables (mean ± std over seeds;
+    Markdown, Parquet), findings (only where 95 % intervals say so) and bar charts go to
+    <workdir>/benchmarks/ID/.
     """
     from flows.tracking import tracked_benchmark
     from model.benchmark import SUITES, BenchmarkConfig
@@ -953,6 +1036,7 @@ def benchmark(state: State, quick, suites, epochs, max_train_windows, seed, spli
             "epochs": epochs,
             "max_train_windows": max_train_windows,
             "seed": seed,
+            "seeds": seeds,
             "split_seed": split_seed,
             "suites": tuple(suites) or SUITES,
         }.items()
@@ -1042,7 +1126,7 @@ def demo(state: State, drivers: int, hours: float, seed: int, epochs: int, quiet
     )
     click.echo(f"run {run_dir.name} ({epochs} epochs: a demo, not a trained model)")
     dvse_results = tracked_evaluate(settings, run_dir, "test")
-    _print_results(run_dir.name, "test", dvse_results)
+    _print_results(run_dir.name, dvse_results)
     r = tracked_export(settings, run_dir)
     click.echo(
         f"onnx: {r['path']} ({r['parameters']} parameters, max |onnx - torch| "
@@ -1059,7 +1143,7 @@ def demo(state: State, drivers: int, hours: float, seed: int, epochs: int, quiet
         "leaderboard",
         "leaderboard: latest run per model, test split, against GNSS (m/s, m)",
         settings,
-        "model, vel_mae_30s, vel_mae_60s, vel_p80_60s, dist_mae_60s, truth_vel_mae_60s",
+        "model, vel_mae_30s, vel_mae_60s, constant_speed_vel_mae_60s, skill_60s, dist_mae_60s",
     )
     click.echo("demo: done (simulate, ingest, dataset, train DVSE and physics, evaluate, export).")
     click.echo("try: dvse query leaderboard | dvse query by_speed_band | dvse benchmark --quick")

@@ -211,15 +211,18 @@ def benchmark_flow(
     quick: bool = True,
     suites: list[str] | None = None,
     epochs: int | None = None,
+    seeds: int | None = None,
     workdir: str | None = None,
 ) -> str:
-    """model.benchmark's entries as parallel tasks (one per distinct training)."""
+    """model.benchmark's entries as parallel tasks (one per distinct training and seed)."""
     from flows.tracking import tracked_benchmark
     from model.benchmark import SUITES, BenchmarkConfig
     from pipeline.errors import DvseError
 
     settings = _settings(workdir)
     kw = {"suites": tuple(suites or SUITES), **({"epochs": epochs} if epochs else {})}
+    if seeds:
+        kw["seeds"] = seeds
     cfg = BenchmarkConfig.quick(**kw) if quick else BenchmarkConfig(**kw)
 
     def parallel(runner, jobs):
@@ -249,6 +252,7 @@ def nightly_flow(
     the same (new) test split, promote the challenger only if it is better."""
     from flows import registry
     from flows.tracking import tracked_evaluate, tracked_export
+    from model.evaluate import model_scores
 
     settings = _settings(workdir)
     log = get_run_logger()
@@ -256,13 +260,13 @@ def nightly_flow(
     digest = build_dataset_flow(split_seed=split_seed, workdir=workdir)
     run_id = train_flow(overrides=overrides, epochs=epochs, digest=digest, workdir=workdir)
     runs = settings.workspace.runs
-    challenger = tracked_evaluate(settings, runs / run_id, "test").get("gnss", {}).get(metric)
+    challenger = model_scores(tracked_evaluate(settings, runs / run_id, "test")).get(metric)
     current = registry.champion(settings)
     champion_score = None
     if current is not None:
         version, champ_run = current
         champion_results = tracked_evaluate(settings, runs / champ_run, "test", digest=digest)
-        champion_score = champion_results.get("gnss", {}).get(metric)
+        champion_score = model_scores(champion_results).get(metric)
     decision = registry.decide(challenger, champion_score, metric)
     tracked_export(settings, runs / run_id)
     version = registry.register(settings, runs / run_id)

@@ -17,7 +17,7 @@ import subprocess
 from collections.abc import Callable
 from pathlib import Path
 
-from model.experiment import RunPaths, foreign_digest, selection_label
+from model.experiment import RunPaths
 
 TRAINING = "training"
 BENCHMARK = "benchmark"
@@ -207,7 +207,14 @@ def tracked_evaluate(
     selection: str,
     placement_seed: int | None = None,
     digest: str | None = None,
+    protocol=None,
 ) -> dict:
+    """model.experiment.evaluate_run, logged to the run's MLflow run: every estimator's
+    metrics (``gnss_vel_mae_60s`` for the model, ``constant_speed_gnss_...``,
+    ``true_pose_gnss_...``; prefixed by the selection unless it is ``test``), the window
+    counts of the protocol, a Markdown table, the plots and the per-window errors."""
+    import math
+
     from model.evaluate import result_columns
     from model.experiment import RATE, evaluate_run, selection_slug
     from pipeline.lake import Lake
@@ -220,26 +227,32 @@ def tracked_evaluate(
         selection,
         placement_seed,
         digest,
+        protocol,
     )
-    own = json.loads(RunPaths(run_dir).config.read_text())["dataset_digest"]
-    selection = selection_label(selection, placement_seed, foreign_digest(digest, own))
+    selection = results["selection"]
     mlflow = connect_mlflow(settings)
     logged = logged_run(mlflow, run_dir)
     if logged is not None:
         with logged:
             tag = "" if selection == "test" else selection_slug(selection) + "_"
-            mlflow.log_metrics(
-                {
-                    f"{tag}{prefix}_{k}": v
-                    for _, prefix, ms in result_columns(results)
-                    for k, v in ms.items()
-                }
-            )
+            values = {
+                f"{tag}{prefix}_{k}": v
+                for _, prefix, ms in result_columns(results)
+                for k, v in ms.items()
+            }
+            values |= {
+                f"{tag}protocol_{k}": float(v)
+                for k, v in results["protocol"].items()
+                if k.startswith(("windows_", "no_fix_", "short_trajectories_"))
+            }
+            mlflow.log_metrics({k: v for k, v in values.items() if math.isfinite(v)})
             name = selection_slug(selection)
             mlflow.log_text(
                 results_markdown(run_dir.name, selection, results), f"results/{name}.md"
             )
-            plots = RunPaths(run_dir).plots(selection)
+            paths = RunPaths(run_dir)
+            mlflow.log_artifact(str(paths.window_errors(selection)), f"results/{name}")
+            plots = paths.plots(selection)
             if plots.is_dir():
                 mlflow.log_artifacts(str(plots), f"plots/{name}")
     return results
@@ -286,18 +299,20 @@ def tracked_export(settings, run_dir: Path) -> dict:
 def tracked_benchmark(
     settings, cfg, on_entry: Callable[[str], None] | None = None, execute=None
 ) -> dict:
-    """Every selected entry of model.benchmark trained, evaluated (and, for the network
-    table, exported) as nested MLflow runs under one parent in the ``benchmark``
-    experiment; tables as Markdown and Parquet, findings and bar charts in
-    ``<workdir>/benchmarks/<id>/`` and logged to the parent."""
+    """Every selected entry of model.benchmark trained with each seed and evaluated on
+    every data block the lake has (model.benchmark.BLOCKS; for the network table also
+    exported), as nested MLflow runs under one parent in the ``benchmark`` experiment;
+    tables as Markdown and Parquet, findings and bar charts in
+    ``<workdir>/benchmarks/<id>/`` (model.report) and logged to the parent."""
     import datetime as dt
 
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from model import benchmark, plots
-    from model.experiment import RunPaths, new_run_id
+    from model import benchmark, plots, report
+    from model.experiment import RunPaths, new_run_id, selected_trajectories
     from model.export import peak_memory_mb
+    from pipeline.errors import DvseError
     from pipeline.lake import Lake
     from pipeline.splits import assign, write
 
@@ -308,15 +323,29 @@ def tracked_benchmark(
     out_dir = ws.benchmarks / bench_id
     out_dir.mkdir(parents=True, exist_ok=True)
     digests: dict[str, str] = {}
+    # evaluation-only blocks take part where the lake holds such data
+    blocks = [
+        b
+        for b in benchmark.BLOCKS
+        if b.selection == "test" or selected_trajectories(lake, "", b.selection)
+    ]
 
     def digest_for(kind: str) -> str:
         if kind not in digests:
             digests[kind] = write(lake, assign(lake, kind, cfg.split_seed))
         return digests[kind]
 
+    def evaluate_block(run_dir, block) -> benchmark.Scored | str:
+        try:
+            results = tracked_evaluate(settings, run_dir, block.selection, block.placement_seed)
+        except DvseError as exc:
+            return str(exc)
+        windows = pq.read_table(RunPaths(run_dir).window_errors(results["selection"]))
+        return benchmark.Scored(results, windows.to_pydict())
+
     def runner(entry, train_cfg, digest):
         if on_entry:
-            on_entry(f"{entry.suite}/{entry.name} ({entry.split} split)")
+            on_entry(f"{entry.suite}/{entry.name} seed {train_cfg.seed} ({entry.split} split)")
         run_dir = tracked_train(
             settings,
             train_cfg,
@@ -325,9 +354,9 @@ def tracked_benchmark(
             max_train_windows=entry.max_train_windows(cfg),
             parent_run_id=parent_id,
         )
-        results = tracked_evaluate(settings, run_dir, "test")
+        scored = {b.name: evaluate_block(run_dir, b) for b in blocks}
         deployment = None
-        if entry.suite == "networks":
+        if entry.suite == "networks" and train_cfg.seed == cfg.seed:
             deployment = tracked_export(settings, run_dir)
             deployment["peak_memory_mb"] = peak_memory_mb(RunPaths(run_dir).onnx)
             lake.write_results(
@@ -352,7 +381,7 @@ def tracked_benchmark(
                     "evaluated_at": [dt.datetime.now(dt.UTC)] * 4,
                 },
             )
-        return run_dir.name, results, deployment
+        return benchmark.SeedRun(train_cfg.seed, run_dir.name, scored, deployment)
 
     with mlflow.start_run(
         experiment_id=experiment_id(mlflow, settings, BENCHMARK), run_name=f"benchmark-{bench_id}"
@@ -361,10 +390,13 @@ def tracked_benchmark(
         mlflow.log_params(_flatten(cfg.model_dump(mode="json")))
         mlflow.set_tags({"git_commit": git_commit(), "benchmark": bench_id})
         outcomes = benchmark.run(cfg, digest_for, runner, execute or benchmark.sequential)
-        tables = {ref: benchmark.markdown(outcomes, ref) for ref in ("gnss", "truth")}
-        found = benchmark.findings(outcomes)
+        tables = {ref: report.markdown(outcomes, ref) for ref in ("gnss", "truth")}
+        found = report.findings(outcomes)
         text = (
             f"# Benchmark {bench_id}\n\n"
+            f"{cfg.seeds} training seeds per entry (from {cfg.seed}), {cfg.epochs} epochs, "
+            f"split seed {cfg.split_seed}; outage protocol of docs/metrics.md.\n\n"
+            "## Findings (60 s velocity MAE against GNSS, 95 % paired bootstrap intervals)\n\n"
             + "\n".join(f"- {line}" for line in found)
             + "\n\n## Against GNSS\n\n"
             + tables["gnss"]
@@ -372,36 +404,21 @@ def tracked_benchmark(
             + tables["truth"]
         )
         (out_dir / "tables.md").write_text(text)
-        rows = [
-            (o.entry.suite, o.entry.name, o.entry.split, o.run_id, ref, m, v)
-            for o in outcomes
-            for ref in ("gnss", "truth")
-            for m, v in sorted(o.results.get(ref, {}).items())
-        ]
-        names = ("suite", "entry", "split_kind", "run_id", "reference", "metric", "value")
-        pq.write_table(
-            pa.table({n: [r[i] for r in rows] for i, n in enumerate(names)}),
-            out_dir / "tables.parquet",
-        )
+        pq.write_table(pa.table(report.long_rows(outcomes)), out_dir / "tables.parquet")
         for suite in benchmark.SUITES:
-            values = {
-                o.entry.name: {
-                    m: o.results.get("gnss", {}).get(m)
-                    for m in ("vel_mae_60s", "dist_mae_60s")
-                    if o.results.get("gnss", {}).get(m) is not None
-                }
-                for o in outcomes
-                if o.entry.suite == suite
-            }
-            if values:
-                plots.metric_bars(values, f"{suite}: 60 s against GNSS", out_dir / f"{suite}.png")
+            plots.metric_bars(
+                report.bars(outcomes, suite),
+                f"{suite}: 60 s velocity MAE against GNSS (mean ± std over seeds)",
+                out_dir / f"{suite}.png",
+            )
         mlflow.log_artifacts(str(out_dir))
-        mlflow.log_metrics(
-            {
-                f"{o.entry.suite}.{o.entry.name}.{m}".replace("@", "_at_"): v
-                for o in outcomes
-                for m, v in o.results.get("gnss", {}).items()
-                if m in ("vel_mae_60s", "dist_mae_60s")
-            }
-        )
+        means = {}
+        for o in outcomes:
+            for b in blocks:
+                for m in ("vel_mae_60s", "dist_mae_60s", "skill_60s"):
+                    v = report.seed_values(o.scored(b.name), None, "gnss", m)
+                    if v:
+                        key = f"{o.entry.suite}.{o.entry.name}.{b.name}.{m}"
+                        means[key.replace("@", "_at_")] = sum(v) / len(v)
+        mlflow.log_metrics(means)
     return {"id": bench_id, "dir": out_dir, "outcomes": outcomes, "findings": found, "text": text}

@@ -13,6 +13,11 @@ Tables (``SUITES``):
 * ``generalization``: DVSE and DeepTrack on the traditional split against the trajectory
   split, and DVSE on the device-grouped split.
 
+Each entry trains with ``seeds`` training seeds and every run is evaluated on each data
+block (``BLOCKS``) the lake has: the test split of its split kind, the evaluation-only KITTI
+drives in a seeded random phone pose, the evaluation-only real phone recordings. Every
+evaluation scores ``constant_speed`` and the true-pose integration on the same windows
+(model.evaluate); model.report turns the outcomes into tables and findings.
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ class Entry:
     overrides: dict = field(default_factory=dict)
     split: str = "trajectory"
     window_share: float = 1.0  # of the training windows; AI-IMU's filter is ~50x dearer
+    seeded: bool = True  # False: nothing is learned, one run says it all (physics)
 
     @property
     def training(self) -> tuple[str, str]:
@@ -50,7 +56,7 @@ class Entry:
 
 
 ENTRIES: tuple[Entry, ...] = (
-    Entry("physics", "accuracy", {"arch": "physics"}),
+    Entry("physics", "accuracy", {"arch": "physics"}, seeded=False),
     Entry("vetorch", "accuracy", {"arch": "vetorch"}),
     Entry("deeptrack", "accuracy", {"arch": "deeptrack"}),
     Entry("deepvip", "accuracy", {"arch": "deepvip"}),
@@ -73,6 +79,24 @@ ENTRIES: tuple[Entry, ...] = (
 )
 
 
+@dataclass(frozen=True)
+class DataBlock:
+    """Data a run is evaluated on: a selection (model.experiment.selected_trajectories)
+    and, for vehicle-frame sources, a seeded random phone placement."""
+
+    name: str
+    selection: str
+    placement_seed: int | None = None
+    label: str = ""
+
+
+BLOCKS: tuple[DataBlock, ...] = (
+    DataBlock("test_split", "test", None, "test split"),
+    DataBlock("kitti", "evaluation,format=kitti", 1, "KITTI, random phone pose (seed 1)"),
+    DataBlock("phone", "evaluation,frame=phone", None, "real phone recordings"),
+)
+
+
 class BenchmarkConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -81,13 +105,14 @@ class BenchmarkConfig(BaseModel):
     max_train_windows: int | None = Field(
         None, ge=1, description="seeded subsample of each split's training windows"
     )
-    seed: int = Field(0, ge=0, description="training seed of every entry")
+    seed: int = Field(0, ge=0, description="first training seed of every entry")
+    seeds: int = Field(3, ge=1, description="training seeds per entry: seed, seed + 1, ...")
     split_seed: int = Field(0, ge=0)
 
     @classmethod
     def quick(cls, **kw) -> BenchmarkConfig:
-        """Every table, small: a few epochs on a few thousand windows (2 cores, minutes)."""
-        return cls(**{"epochs": 3, "max_train_windows": 3000, **kw})
+        """Every table, small: a few epochs on a few thousand windows, one seed."""
+        return cls(**{"epochs": 3, "max_train_windows": 3000, "seeds": 1, **kw})
 
 
 def selected(cfg: BenchmarkConfig) -> list[Entry]:
@@ -104,23 +129,46 @@ def _merge(base: dict, extra: dict) -> dict:
     return out
 
 
-def train_config(entry: Entry, cfg: BenchmarkConfig):
+def train_config(entry: Entry, cfg: BenchmarkConfig, seed: int | None = None):
     from model.train import TrainConfig
 
-    return TrainConfig(**_merge({"epochs": cfg.epochs, "seed": cfg.seed}, entry.overrides))
+    seed = cfg.seed if seed is None else seed
+    return TrainConfig(**_merge({"epochs": cfg.epochs, "seed": seed}, entry.overrides))
+
+
+def seeds(entry: Entry, cfg: BenchmarkConfig) -> list[int]:
+    return list(range(cfg.seed, cfg.seed + (cfg.seeds if entry.seeded else 1)))
+
+
+@dataclass
+class Scored:
+    """One run evaluated on one data block: the results (model.evaluate) and the
+    per-window errors (``model.evaluate.WINDOW_COLUMNS``), for paired comparisons."""
+
+    results: dict
+    windows: dict[str, list]
+
+
+@dataclass
+class SeedRun:
+    seed: int
+    run_id: str
+    blocks: dict[str, Scored | str]  # a str says why the block has no numbers
+    deployment: dict | None = None
 
 
 @dataclass
 class Outcome:
     entry: Entry
-    run_id: str
-    results: dict
-    deployment: dict | None = None
+    runs: list[SeedRun] = field(default_factory=list)
     skipped: str | None = None  # why the entry has no numbers (e.g. an empty split)
 
+    def scored(self, block: str) -> list[Scored]:
+        return [r.blocks[block] for r in self.runs if isinstance(r.blocks.get(block), Scored)]
 
-# (entry, TrainConfig, digest) -> (run id, results, deployment or None)
-Runner = Callable[[Entry, object, str], tuple[str, dict, dict | None]]
+
+# (entry, TrainConfig, digest) -> SeedRun
+Runner = Callable[[Entry, object, str], SeedRun]
 # (runner, jobs) -> one result per job, or the DvseError that stopped it; sequential by
 # default, a Prefect flow fans the jobs out as parallel tasks
 Executor = Callable[[Runner, list[tuple]], list]
@@ -144,9 +192,9 @@ def run(
     runner: Runner,
     execute: Executor = sequential,
 ) -> list[Outcome]:
-    """Train and evaluate every selected entry once (``dvse`` appears in three tables and
-    trains once); ``digest_for(kind)`` gives the stored split of each kind, ``runner``
-    trains, evaluates (and for the network table exports). An entry the data cannot
+    """Train and evaluate every selected entry with each of its seeds (``dvse`` appears
+    in three tables and trains once per seed); ``digest_for(kind)`` gives the stored split
+    of each kind, ``runner`` trains and evaluates one seed. An entry the data cannot
     support (a split with no validation windows) is reported as skipped, with the reason,
     and the others go on."""
     from pipeline.errors import DvseError
@@ -154,80 +202,25 @@ def run(
     keyed: dict[tuple, Entry] = {}
     for e in selected(cfg):
         keyed.setdefault(e.training, e)
-    done: dict[tuple, Outcome] = {}
+    done: dict[tuple, Outcome] = {key: Outcome(e) for key, e in keyed.items()}
     jobs, job_keys = [], []
     for key, e in keyed.items():
         try:
-            jobs.append((e, train_config(e, cfg), digest_for(e.split)))
-            job_keys.append(key)
+            digest = digest_for(e.split)
         except DvseError as exc:
-            done[key] = Outcome(e, "", {}, None, skipped=str(exc))
+            done[key].skipped = str(exc)
+            continue
+        for seed in seeds(e, cfg):
+            jobs.append((e, train_config(e, cfg, seed), digest))
+            job_keys.append(key)
     for key, res in zip(job_keys, execute(runner, jobs), strict=True):
         if isinstance(res, Exception):
-            done[key] = Outcome(keyed[key], "", {}, None, skipped=str(res))
+            done[key].skipped = done[key].skipped or str(res)
         else:
-            done[key] = Outcome(keyed[key], *res)
+            done[key].runs.append(res)
     out = []
     for e in selected(cfg):
         o = done[e.training]
-        out.append(Outcome(e, o.run_id, o.results, o.deployment, o.skipped))
+        skipped = o.skipped if not o.runs else None
+        out.append(Outcome(e, o.runs, skipped))
     return out
-
-
-METRICS = ("vel_mae", "vel_p80", "dist_mae", "dist_p80")
-
-
-def markdown(outcomes: list[Outcome], reference: str = "gnss") -> str:
-    """One Markdown table per suite, metrics against ``reference``."""
-    parts = []
-    for suite in SUITES:
-        rows = [o for o in outcomes if o.entry.suite == suite]
-        if not rows:
-            continue
-        cols = [f"{m}_{h}s" for h in (30, 60) for m in METRICS]
-        extra = (
-            ["parameters", "onnx_kb", "peak_mem_mb", "latency_ms"] if suite == "networks" else []
-        )
-        parts += [
-            f"### {suite} (against {reference}, test split of each entry's split kind)",
-            "",
-            "| model | split | " + " | ".join(cols + extra) + " |",
-            "|---|---|" + "---|" * (len(cols) + len(extra)),
-        ]
-        for o in rows:
-            if o.skipped:
-                parts.append(f"| {o.entry.name} | {o.entry.split} | skipped: {o.skipped} |")
-                continue
-            ms = o.results.get(reference, {})
-            cells = [f"{ms[c]:.2f}" if c in ms else "n/a" for c in cols]
-            if extra:
-                d = o.deployment or {}
-                cells += [
-                    f"{d.get('parameters', float('nan')):.0f}",
-                    f"{d.get('file_bytes', float('nan')) / 1024:.1f}",
-                    f"{d.get('peak_memory_mb', float('nan')):.1f}",
-                    f"{d.get('latency_ms_per_window', float('nan')):.3f}",
-                ]
-            parts.append(f"| {o.entry.name} | {o.entry.split} | " + " | ".join(cells) + " |")
-        parts.append("")
-    return "\n".join(parts)
-
-
-def findings(outcomes: list[Outcome], metric: str = "vel_mae_60s") -> list[str]:
-    """The paper's orderings, measured: does DVSE beat each baseline, is each ablation
-    worse than full DVSE (on ``metric`` against GNSS)."""
-    by = {(o.entry.suite, o.entry.name): o.results.get("gnss", {}).get(metric) for o in outcomes}
-    lines = []
-    dvse = by.get(("accuracy", "dvse")) or by.get(("ablations", "dvse"))
-    if dvse is None:
-        return lines
-    for (suite, name), v in by.items():
-        if v is None or name == "dvse":
-            continue
-        if suite == "accuracy":
-            verdict = "beats" if dvse < v else "does NOT beat"
-            lines.append(f"DVSE ({dvse:.2f}) {verdict} {name} ({v:.2f}) on {metric}")
-        if suite == "ablations":
-            verdict = "worse" if v > dvse else "NOT worse"
-            lines.append(f"{name} ({v:.2f}) is {verdict} than full DVSE ({dvse:.2f})")
-    return lines

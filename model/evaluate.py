@@ -1,138 +1,76 @@
-"""The outage evaluation protocol (docs/metrics.md).
+"""Scoring the outage protocol (model.outage, docs/metrics.md).
 
-Every test trajectory is tiled into consecutive windows of ``horizon`` seconds (30 and 60;
-a partial window at the end is skipped). In each, GNSS is taken away: the estimate starts
-from the GNSS speed at the window start and the model rolls out recursively in chunks of
-its training length, each chunk's reference velocity ``V_r`` being the model's own
-estimate at the chunk start (paper, section 4.3), every second clamped to ``[0, 70]`` m/s.
+Every evaluation scores three estimators on exactly the same windows and seconds:
 
-Metrics per horizon, against a reference speed (``gnss`` as the paper does, and ``truth``
-where the source has ground truth):
+* the model, streamed over context and outage (model.outage.rollout);
+* ``constant_speed``: the GNSS speed of the outage start, held (the zero-information floor
+  a model must beat);
+* ``true_pose_integration``: plain integration of the forward specific force after the
+  *true* phone pose (where the source knows it: simulator, KITTI as recorded).
+
+Metrics per horizon ``h`` (30, 60) and reference speed (``gnss``, and ``truth`` where the
+source has ground truth), over the windows whose reference is known in every second:
 
 * ``vel_mae_<h>s``, ``vel_p80_<h>s``: mean and 80th percentile of ``|v_hat - v|`` over all
-  seconds of all windows;
-* ``dist_mae_<h>s``, ``dist_p80_<h>s``: the same for ``|sum v_hat - sum v|`` (metres, 1 s
-  steps) at each window's end.
+  seconds of all windows; ``dist_mae_<h>s``, ``dist_p80_<h>s``: the same for
+  ``|sum v_hat - sum v|`` at each window's end (metres, 1 s steps);
+* ``skill_<h>s``: ``1 - vel_mae / vel_mae(constant_speed)`` on the same windows (positive:
+  better than holding the speed);
+* ``*_lo95`` / ``*_hi95`` of ``vel_mae``, ``dist_mae`` and ``skill``: 95 % bootstrap
+  intervals over trajectories (model.confidence), paired across estimators;
+* ``windows_<h>s``, ``trajectories_<h>s``: what a figure rests on.
 """
 
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable
+from collections import defaultdict
 from dataclasses import dataclass
 from itertools import pairwise
 
 import numpy as np
 import torch
 
+from model.confidence import TrajectoryBootstrap, interval
 from model.dataset import Shards
+from model.outage import OutageProtocol, WindowSet, outage_windows, rollout
+from model.streaming import MAX_SPEED
 
-HORIZONS = (30, 60)
-MAX_SPEED = 70.0
-
-# A rollout model: (features (B, T, 39), v_r (B, 1), raw (B, T, rate, 6) or None) -> dv (B, T)
-Predictor = Callable[[torch.Tensor, torch.Tensor, torch.Tensor | None], torch.Tensor]
+CONSTANT = "constant_speed"
+TRUE_POSE = "true_pose_integration"
+REFERENCES = ("gnss", "truth")
+SPEED_BANDS = (0.0, 5.0, 15.0, 25.0)  # m/s: lower edges, as sql/stats_split_hours.sql
+WINDOW_COLUMNS = (
+    "estimator",
+    "reference",
+    "horizon_s",
+    "trajectory_id",
+    "start_sec",
+    "context_s",
+    "abs_err_sum",
+    "dist_err",
+)
 
 
 @dataclass(frozen=True)
-class Windows:
-    """Outage windows of one horizon: inputs, start speed and references per second."""
+class Evaluation:
+    """``results``: the JSON of a run's evaluation (``model``, ``protocol`` with window
+    counts, ``scores[estimator][reference][metric]``, ``breakdown[group][estimator]...``);
+    ``windows``: per-window errors in long form (:data:`WINDOW_COLUMNS`), for paired
+    comparisons across runs (model.benchmark)."""
 
-    features: np.ndarray  # (N, H, 39)
-    v0: np.ndarray  # (N,) GNSS speed at the window start
-    gnss: np.ndarray  # (N, H) GNSS speed at the end of each second (NaN: unlabeled)
-    truth: np.ndarray  # (N, H) ground truth at the end of each second (NaN: unknown)
-    pose: np.ndarray  # (N, H, 3) true phone pose per second, quaternion (x, y, z), w >= 0
-    raw: np.ndarray | None = None  # (N, H, rate, 6) resampled samples, for raw models
-    trajectory: np.ndarray | None = None  # (N,) trajectory id of each window
+    results: dict
+    windows: dict[str, list]
 
 
-def outage_windows(
-    shards: Shards,
-    trajectories: list[str],
-    horizon: int,
-    perturb=None,
-    alignment: str | None = None,
-    with_raw: bool = False,
-) -> Windows:
-    """Windows of ``horizon`` seconds; ``perturb(tid, raw, rate)`` (model.perturb) makes
-    the raw samples a phone's, ``alignment`` then rotates them into the frame a baseline
-    expects (model.baselines.alignment: ``pca`` from the trajectory's first 100 s, ``world``
-    per second), before the per-second inputs are recomputed; ``with_raw`` keeps the
-    samples too."""
-    from model.baselines.alignment import align_raw
-    from model.features import per_second
-
-    feats, v0, gnss, truth, pose, raws, tids = [], [], [], [], [], [], []
-    for tid in trajectories:
-        s = shards.get(tid)
-        labels = np.asarray(s["labels"])
-        features, raw = s["features"], s["raw"]
-        if perturb is not None or alignment is not None:
-            raw = np.asarray(raw, dtype=np.float64)
-            if perturb is not None:
-                raw = perturb(tid, raw, raw.shape[1])
-            if alignment is not None:
-                raw = align_raw(raw, labels[:, 0], np.asarray(s["mag"]), alignment)
-            features = per_second(raw)
-        n = labels.shape[0] - 1  # seconds with a speed at their end
-        moved = perturb is not None or alignment is not None  # the stored pose is not this frame's
-        for start in range(0, n - horizon + 1, horizon):
-            if not np.isfinite(labels[start, 0]):
-                continue  # no GNSS at the start: nothing to start from
-            feats.append(np.asarray(features[start : start + horizon]))
-            v0.append(labels[start, 0])
-            gnss.append(labels[start + 1 : start + horizon + 1, 0])
-            truth.append(labels[start + 1 : start + horizon + 1, 2])
-            q = labels[start : start + horizon, 3:6]
-            pose.append(np.full_like(q, np.nan) if moved else q)
-            if with_raw:
-                raws.append(np.asarray(raw[start : start + horizon], dtype=np.float32))
-            tids.append(tid)
-    if not feats:
-        empty = np.zeros((0, horizon))
-        return Windows(
-            np.zeros((0, horizon, 39), np.float32),
-            np.zeros(0),
-            empty,
-            empty,
-            np.zeros((0, horizon, 3)),
-            np.zeros((0, horizon, 1, 6), np.float32) if with_raw else None,
-        )
-    return Windows(
-        np.stack(feats),
-        np.asarray(v0),
-        np.stack(gnss),
-        np.stack(truth),
-        np.stack(pose),
-        np.stack(raws) if with_raw else None,
-        np.asarray(tids),
-    )
-
-
-def rollout(predict: Predictor, w: Windows, chunk: int, clamp: bool = True) -> np.ndarray:
-    """Estimated speed ``(N, H)`` at the end of every second, GNSS withheld."""
-    n, h = w.v0.shape[0], w.features.shape[1]
-    v = torch.as_tensor(w.v0, dtype=torch.float32).reshape(n, 1)
-    feats = torch.as_tensor(w.features, dtype=torch.float32)
-    raw = None if w.raw is None else torch.as_tensor(w.raw, dtype=torch.float32)
-    out = torch.empty(n, h)
-    with torch.no_grad():
-        for c0 in range(0, h, chunk):
-            sl = slice(c0, c0 + chunk)
-            dv = predict(feats[:, sl], v, None if raw is None else raw[:, sl])
-            for k in range(dv.shape[1]):  # per second, so that the clamp acts at once
-                v = v + dv[:, k : k + 1]
-                if clamp:
-                    v = v.clamp(0.0, MAX_SPEED)
-                out[:, c0 + k] = v[:, 0]
-    return out.numpy()
+def model_scores(results: dict, reference: str = "gnss") -> dict[str, float]:
+    """The evaluated model's metrics against ``reference``."""
+    return results["scores"].get(results["model"], {}).get(reference, {})
 
 
 def metrics(v_hat: np.ndarray, ref: np.ndarray, horizon: int) -> dict[str, float]:
-    """Velocity and distance errors; windows with any unknown reference second are left
-    out (their distance cannot be compared)."""
-    ok = np.isfinite(ref).all(axis=1)
+    """Point metrics over the windows whose reference is known in every second."""
+    ok = np.isfinite(ref).all(axis=1) & np.isfinite(v_hat).all(axis=1)
     if not ok.any():
         return {}
     err = np.abs(v_hat[ok] - ref[ok])
@@ -146,61 +84,146 @@ def metrics(v_hat: np.ndarray, ref: np.ndarray, horizon: int) -> dict[str, float
     }
 
 
-def evaluate(
-    predict: Predictor,
-    shards: Shards,
-    trajectories: list[str],
-    chunk: int,
-    clamp: bool = True,
-    plots_dir=None,
-    perturb=None,
-    reference: bool = False,
-    alignment: str | None = None,
-    with_raw: bool = False,
-    device_class: dict[str, str] | None = None,
-) -> dict[str, dict[str, float]]:
-    """``{"gnss": {...}, "truth": {...}}`` over both horizons; with ``plots_dir``, also
-    speed traces (worst and median window) and error CDFs as PNG files there; with
-    ``reference``, also the true-pose integration under :data:`REFERENCE_KEY`, scored on
-    the same windows; under :data:`BREAKDOWN_KEY` the same metrics per speed band (mean
-    GNSS speed of the window) and, given ``device_class`` (trajectory to class), per
-    device class: ``{"speed_band=10-20": {"gnss": {...}, ...}, ...}``."""
-    from model import plots
+def constant_speed(w: WindowSet) -> np.ndarray:
+    """The speed of the outage start, held for the whole outage ``(N, h)``."""
+    return np.repeat(w.v0[:, None], w.horizon, axis=1)
 
-    out: dict = {"gnss": {}, "truth": {}}
-    if reference:
-        out[REFERENCE_KEY] = {"gnss": {}, "truth": {}}
-    errors: dict[str, dict[int, np.ndarray]] = {"gnss": {}, "truth": {}}
-    groups: dict[str, dict] = {}
-    out[BREAKDOWN_KEY] = groups
-    for h in HORIZONS:
-        w = outage_windows(shards, trajectories, h, perturb, alignment, with_raw)
-        if not len(w.v0):
-            continue
-        v_hat = rollout(predict, w, chunk, clamp)
-        if reference:
-            _score_reference(w, h, clamp, out[REFERENCE_KEY])
-        for name, mask in _groups(w, device_class).items():
-            g = groups.setdefault(name, {"gnss": {}, "truth": {}})
-            for ref, values in (("gnss", w.gnss), ("truth", w.truth)):
-                g[ref].update(metrics(v_hat[mask], values[mask], h))
-        for ref, values in (("gnss", w.gnss), ("truth", w.truth)):
-            out[ref].update(metrics(v_hat, values, h))
-            ok = np.isfinite(values).all(axis=1)
-            if plots_dir is not None and ok.any():
-                errors[ref][h] = np.abs(v_hat[ok] - values[ok]).ravel()
-                plots.speed_traces(v_hat, values, h, ref, plots_dir / f"traces_{ref}_{h}s.png")
-    if plots_dir is not None:
-        for ref, errs in errors.items():
-            plots.error_cdfs(errs, ref, plots_dir / f"error_cdf_{ref}.png")
+
+def true_pose_integration(w: WindowSet, clamp: bool = True) -> np.ndarray:
+    """``v0 + cumsum((R_v_p I) . [0, 1, 0])`` with the true pose, no noise model (gravity
+    leaking through grade and body pitch, offsets and noise left in); NaN rows where the
+    pose is unknown."""
+    v = w.v0.copy()
+    out = np.empty((len(w), w.horizon))
+    for k in range(w.horizon):
+        v = v + w.true_pose_dv[:, k]
+        if clamp:
+            v = np.clip(v, 0.0, MAX_SPEED)  # NaN stays NaN
+        out[:, k] = v
     return out
 
 
-SPEED_BANDS = (0.0, 5.0, 15.0, 25.0)  # m/s: lower edges, as sql/stats_split_hours.sql
-BREAKDOWN_KEY = "breakdown"
+def evaluate(
+    model: torch.nn.Module,
+    shards: Shards,
+    trajectories: list[str],
+    protocol: OutageProtocol | None = None,
+    name: str = "model",
+    plots_dir=None,
+    perturb=None,
+    alignment: str | None = None,
+    with_raw: bool = False,
+    device_class: dict[str, str] | None = None,
+) -> Evaluation:
+    """Score ``model`` (named ``name``) beside the two references on ``trajectories``;
+    with ``plots_dir``, speed traces and error CDFs as PNG files there; breakdowns per
+    speed band (the window's mean GNSS speed) and, given ``device_class``, per device
+    class."""
+    from model import plots
+
+    protocol = protocol or OutageProtocol()
+    names = (name, CONSTANT, TRUE_POSE)
+    scores: dict = {e: {r: {} for r in REFERENCES} for e in names}
+    groups: dict = {}
+    counts: dict[str, int] = {}
+    rows: dict[str, list] = defaultdict(list)
+    errors: dict[str, dict] = {r: {} for r in REFERENCES}
+    for h in protocol.horizons:
+        w = outage_windows(shards, trajectories, h, protocol, perturb, alignment, with_raw)
+        counts.update(
+            {
+                f"windows_{h}s": len(w),
+                f"no_fix_{h}s": w.no_fix,
+                f"short_trajectories_{h}s": w.short_trajectories,
+            }
+        )
+        if not len(w):
+            continue
+        v_model = rollout(model, w, protocol)
+        if not np.isfinite(v_model).all():
+            raise FloatingPointError(f"{name}: non-finite speed estimates in a {h} s outage")
+        est = {name: v_model, CONSTANT: constant_speed(w), TRUE_POSE: true_pose_integration(w)}
+        for ref in REFERENCES:
+            values = getattr(w, ref)
+            ok = np.isfinite(values).all(axis=1)
+            if not ok.any():
+                continue
+            _score(est, values, ok, w, TrajectoryBootstrap(w.trajectory), scores, ref, rows)
+            for group, mask in _groups(w, device_class).items():
+                g = groups.setdefault(group, {e: {r: {} for r in REFERENCES} for e in names})
+                for e, v in est.items():
+                    g[e][ref].update(metrics(v[ok & mask], values[ok & mask], h))
+                _add_skill(g, name, ref, h)
+            if plots_dir is not None:
+                errors[ref][h] = {e: np.abs(v[ok] - values[ok]).ravel() for e, v in est.items()}
+                plots.speed_traces(
+                    w, est, values, ok, name, ref, plots_dir / f"traces_{ref}_{h}s.png"
+                )
+    if plots_dir is not None:
+        for ref, errs in errors.items():
+            plots.error_cdfs(errs, ref, plots_dir / f"error_cdf_{ref}.png")
+    results = {
+        "model": name,
+        "protocol": {**protocol.model_dump(mode="json"), **counts},
+        "scores": _drop_empty(scores),
+        "breakdown": {k: _drop_empty(v) for k, v in sorted(groups.items())},
+    }
+    return Evaluation(results, dict(rows))
 
 
-def _groups(w: Windows, device_class: dict[str, str] | None) -> dict[str, np.ndarray]:
+def _score(est, values, ok, w: WindowSet, boot, scores, ref, rows) -> None:
+    """Point metrics, bootstrap intervals and skill of every estimator against ``values``,
+    on the windows known for the reference (and, for the true pose, for the pose)."""
+    h = w.horizon
+    seconds = np.full(len(w), float(h))
+    sums = {e: np.nan_to_num(np.abs(v - values)).sum(axis=1) for e, v in est.items()}
+    for e, v in est.items():
+        mask = ok & np.isfinite(v).all(axis=1)
+        if not mask.any():
+            continue
+        abs_sum = sums[e]
+        dist = np.abs(np.nan_to_num(v).sum(axis=1) - np.nan_to_num(values).sum(axis=1))
+        m = metrics(np.where(mask[:, None], v, np.nan), values, h)
+        vel, vel_reps = boot.ratio(abs_sum, seconds, mask)
+        _, dist_reps = boot.ratio(dist, np.ones(len(w)), mask)
+        # the floor on the same windows as this estimator, for its skill
+        c_vel, c_reps = boot.ratio(sums[CONSTANT], seconds, mask)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            skill_reps = 1.0 - vel_reps / c_reps
+        m[f"trajectories_{h}s"] = float(len(set(w.trajectory[mask])))
+        m[f"skill_{h}s"] = 1.0 - vel / c_vel if c_vel > 0 else float("nan")
+        for key, reps in (("vel_mae", vel_reps), ("dist_mae", dist_reps), ("skill", skill_reps)):
+            m[f"{key}_{h}s_lo95"], m[f"{key}_{h}s_hi95"] = interval(reps)
+        scores[e][ref].update(m)
+        n = int(mask.sum())
+        idx = np.flatnonzero(mask)
+        rows["estimator"] += [e] * n
+        rows["reference"] += [ref] * n
+        rows["horizon_s"] += [h] * n
+        rows["trajectory_id"] += [str(t) for t in w.trajectory[idx]]
+        rows["start_sec"] += [int(s) for s in w.start[idx]]
+        rows["context_s"] += [int(c) for c in w.context[idx]]
+        rows["abs_err_sum"] += [float(x) for x in abs_sum[idx]]
+        rows["dist_err"] += [float(x) for x in dist[idx]]
+
+
+def _add_skill(group: dict, name: str, ref: str, h: int) -> None:
+    floor = group[CONSTANT][ref].get(f"vel_mae_{h}s")
+    for e in (name, CONSTANT):
+        vel = group[e][ref].get(f"vel_mae_{h}s")
+        if vel is not None and floor:
+            group[e][ref][f"skill_{h}s"] = 1.0 - vel / floor
+
+
+def _drop_empty(by_estimator: dict) -> dict:
+    return {
+        e: {r: ms for r, ms in by_ref.items() if ms}
+        for e, by_ref in by_estimator.items()
+        if any(by_ref.values())
+    }
+
+
+def _groups(w: WindowSet, device_class: dict[str, str] | None) -> dict[str, np.ndarray]:
     """Window masks per ``speed_band=LO-HI`` and ``device_class=NAME``."""
     out = {}
     with np.errstate(invalid="ignore"), warnings.catch_warnings():
@@ -211,74 +234,26 @@ def _groups(w: Windows, device_class: dict[str, str] | None) -> dict[str, np.nda
         mask = (mean >= lo) & (mean < hi)
         if mask.any():
             out[f"speed_band={label}"] = mask
-    if device_class and w.trajectory is not None:
+    if device_class:
         classes = np.asarray([device_class.get(t, "unknown") for t in w.trajectory])
         for c in sorted(set(classes)):
             out[f"device_class={c}"] = classes == c
     return out
 
 
-def true_pose_integration(w: Windows, clamp: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    """The reference of plain integration after the *true* phone-to-vehicle rotation:
-    ``dv_k = (R_v_p I_k) . [0, 1, 0]``, no noise model, gravity leaks (grade, body pitch)
-    left in. Returns the speeds ``(M, H)`` and which windows had a known pose ``(N,)``."""
-    from pipeline.rotations import quat_to_matrix
-
-    known = (
-        np.isfinite(w.pose).all(axis=(1, 2))
-        if w.pose.shape[-1] == 3
-        else np.zeros(len(w.v0), dtype=bool)
-    )
-    q_vec = w.pose[known]
-    q_w = np.sqrt(np.clip(1.0 - (q_vec**2).sum(-1, keepdims=True), 0.0, 1.0))
-    R = quat_to_matrix(np.concatenate([q_w, q_vec], axis=-1))  # (M, H, 3, 3)
-    dv = np.einsum("mhj,mhj->mh", R[..., 1, :], w.features[known][..., 36:39])
-    v = w.v0[known].astype(np.float64).copy()
-    out = np.empty(dv.shape)
-    for k in range(dv.shape[1]):
-        v = v + dv[:, k]
-        if clamp:
-            v = np.clip(v, 0.0, MAX_SPEED)
-        out[:, k] = v
-    return out, known
-
-
-def evaluate_reference(
-    shards: Shards, trajectories: list[str], clamp: bool = True
-) -> dict[str, dict[str, float]]:
-    """:func:`true_pose_integration` scored like a model, where the pose is known."""
-    out: dict[str, dict[str, float]] = {"gnss": {}, "truth": {}}
-    for h in HORIZONS:
-        w = outage_windows(shards, trajectories, h)
-        if len(w.v0):
-            _score_reference(w, h, clamp, out)
-    return out
-
-
-def _score_reference(w: Windows, horizon: int, clamp: bool, out: dict) -> None:
-    v_hat, known = true_pose_integration(w, clamp)
-    if known.any():
-        out["gnss"].update(metrics(v_hat, w.gnss[known], horizon))
-        out["truth"].update(metrics(v_hat, w.truth[known], horizon))
-
-
-def model_predictor(model: torch.nn.Module) -> Predictor:
-    model.eval()
-    return lambda features, v_r, raw=None: model(features, v_r, raw)["dv"]
-
-
-REFERENCE_KEY = "reference_true_pose"
-
-
 def result_columns(results: dict) -> list[tuple[str, str, dict[str, float]]]:
-    """``(column label, metric prefix, metrics)`` for the model and, when present, the
-    true-pose integration reference, each against GNSS and truth (non-empty only)."""
-    cols = [
-        (f"model vs {ref}", ref, ms)
-        for ref, ms in results.items()
-        if ref not in (REFERENCE_KEY, BREAKDOWN_KEY) and ms
-    ]
-    for ref, ms in results.get(REFERENCE_KEY, {}).items():
-        if ms:
-            cols.append((f"true pose vs {ref}", f"true_pose_{ref}", ms))
+    """``(column label, metric prefix, metrics)`` of the model, ``constant_speed`` and the
+    true-pose reference against each reference speed (non-empty only)."""
+    prefixes = {results["model"]: "", CONSTANT: "constant_speed_", TRUE_POSE: "true_pose_"}
+    labels = {
+        results["model"]: results["model"],
+        CONSTANT: "constant speed",
+        TRUE_POSE: "true pose",
+    }
+    cols = []
+    for ref in REFERENCES:
+        for e, prefix in prefixes.items():
+            ms = results["scores"].get(e, {}).get(ref)
+            if ms:
+                cols.append((f"{labels[e]} vs {ref}", f"{prefix}{ref}", ms))
     return cols

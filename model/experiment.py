@@ -3,7 +3,9 @@
     <workdir>/runs/<run_id>/config.json     the full TrainConfig, split digest, data
                            /checkpoints/    last.pt (resumable), best.pt (EMA weights)
                            /history.json    per-epoch metrics
-                           /results.json    the evaluation of the test selection
+                           /results-<selection>.json     an evaluation (model.evaluate)
+                           /windows-<selection>.parquet  its per-window errors
+                           /plots/<selection>/           speed traces, error CDFs
 
 The lake's ``results`` table receives every evaluation in long form, for analysts.
 """
@@ -17,16 +19,19 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import pyarrow as pa
+import pyarrow.parquet as pq
 import torch
 
 from model.dataset import Shards, build
-from model.evaluate import BREAKDOWN_KEY, REFERENCE_KEY, evaluate, model_predictor
+from model.evaluate import WINDOW_COLUMNS, evaluate
+from model.outage import OutageProtocol
 from model.train import TrainConfig, train
 from model.windows import WindowDataset
 from model.zoo import build_model, model_name
 from pipeline import atomic
 from pipeline.errors import DvseError
-from pipeline.lake import Lake
+from pipeline.lake import SQL_DIR, Lake
 
 RATE = 50
 WINDOW_S = 10
@@ -72,19 +77,32 @@ class RunPaths:
     def results(self, selection: str) -> Path:
         return self.root / f"results-{selection_slug(selection)}.json"
 
+    def window_errors(self, selection: str) -> Path:
+        """Per-window errors of every estimator (model.evaluate.WINDOW_COLUMNS)."""
+        return self.root / f"windows-{selection_slug(selection)}.parquet"
+
 
 def foreign_digest(digest: str | None, run_digest: str) -> str | None:
     """``digest`` when it names another split than the run's own, else ``None``."""
     return digest if digest is not None and digest != run_digest else None
 
 
-def selection_label(selection: str, placement_seed: int | None, foreign: str | None = None) -> str:
+def selection_label(
+    selection: str,
+    placement_seed: int | None = None,
+    foreign: str | None = None,
+    protocol: OutageProtocol | None = None,
+) -> str:
     """How an evaluation's data is named in the lake, MLflow and the run folder: the
     selection, ``@<digest prefix>`` on another split's test set (``foreign``, see
-    :func:`foreign_digest`), and the placement perturbation if any."""
+    :func:`foreign_digest`), the placement perturbation if any, and the outage protocol
+    where it is not the default (``;context=10-120``)."""
     if foreign is not None:
         selection = f"{selection}@{foreign[:12]}"
-    return selection if placement_seed is None else f"{selection};placement=random:{placement_seed}"
+    if placement_seed is not None:
+        selection = f"{selection};placement=random:{placement_seed}"
+    tag = protocol.label() if protocol is not None else ""
+    return f"{selection};{tag}" if tag else selection
 
 
 def new_run_id() -> str:
@@ -122,7 +140,10 @@ def train_run(
         train_ds = WindowDataset.from_lake(lake, shards_root, digest, "train", alignment)
         val_ds = WindowDataset.from_lake(lake, shards_root, digest, "val", alignment)
     except LookupError as exc:
-        raise DvseError(f"split {digest[:16]}: {exc} (simulate or ingest more data)") from None
+        raise DvseError(
+            f"split {digest[:16]}: {exc} (a trajectory split needs at least 3 trajectories "
+            "with windows: one each for train, validation and test; simulate or ingest more)"
+        ) from None
     if max_train_windows is not None and len(train_ds) > max_train_windows:
         import random
 
@@ -162,36 +183,39 @@ def load_model(run_dir: Path) -> tuple[torch.nn.Module, dict]:
 
 
 def selected_trajectories(lake: Lake, digest: str, selection: str) -> list[str]:
-    """``test``: the split's test trajectories; ``format=NAME``: every trajectory of a
-    source format (e.g. ``format=kitti``)."""
-    con = lake.connect()
-    if selection == "test":
-        sql = "SELECT DISTINCT trajectory_id FROM splits WHERE digest = $d AND split = 'test'"
-        rows = con.sql(sql, params={"d": digest}).fetchall()
-    elif selection.startswith("format="):
-        rows = con.sql(
-            "SELECT trajectory_id FROM trajectories WHERE source_format = $f",
-            params={"f": selection.split("=", 1)[1]},
-        ).fetchall()
-    else:
-        raise DvseError(f"data selection {selection!r}: expected 'test' or 'format=NAME'")
-    return sorted(r[0] for r in rows)
+    """The trajectories of a data selection: comma-separated filters that all hold,
+    ``test`` (the test split of ``digest``), ``evaluation`` (evaluation-only data),
+    ``format=NAME``, ``frame=phone|vehicle``; e.g. ``evaluation,format=kitti``."""
+    params: dict = {"test": False, "digest": digest, "evaluation": False}
+    params |= {"format": None, "frame": None}
+    for part in selection.split(","):
+        key, sep, value = part.strip().partition("=")
+        if not sep and key in ("test", "evaluation"):
+            params[key] = True
+        elif sep and key in ("format", "frame") and value:
+            params[key] = value
+        else:
+            raise DvseError(
+                f"data selection {selection!r}: {part!r} is not one of test, evaluation, "
+                "format=NAME, frame=phone|vehicle (comma-separated filters)"
+            )
+    rows = lake.connect().sql((SQL_DIR / "selection.sql").read_text(), params=params).fetchall()
+    return [r[0] for r in rows]
 
 
 def result_rows(lake: Lake, meta: dict, run_id: str, selection: str, results: dict) -> dict:
-    """The long-form rows of one evaluation for the lake's ``results`` table: the model,
-    the true-pose reference, and the model per breakdown group."""
+    """The long-form rows of one evaluation for the lake's ``results`` table: every
+    estimator (the model, ``constant_speed``, ``true_pose_integration``) overall and per
+    breakdown group."""
     rows = []  # (model, reference, metric, value, breakdown, group)
-    for key, ms in results.items():
-        if key in (REFERENCE_KEY, BREAKDOWN_KEY):
-            continue
-        rows += [(meta["model"], key, m, v, "all", "") for m, v in sorted(ms.items())]
-    for ref, ms in results.get(REFERENCE_KEY, {}).items():
-        rows += [("true_pose_integration", ref, m, v, "all", "") for m, v in sorted(ms.items())]
-    for group, by_ref in results.get(BREAKDOWN_KEY, {}).items():
-        breakdown, _, value = group.partition("=")
+    for e, by_ref in results["scores"].items():
         for ref, ms in by_ref.items():
-            rows += [(meta["model"], ref, m, v, breakdown, value) for m, v in sorted(ms.items())]
+            rows += [(e, ref, m, v, "all", "") for m, v in sorted(ms.items())]
+    for group, by_estimator in results["breakdown"].items():
+        breakdown, _, value = group.partition("=")
+        for e, by_ref in by_estimator.items():
+            for ref, ms in by_ref.items():
+                rows += [(e, ref, m, v, breakdown, value) for m, v in sorted(ms.items())]
     kinds = (
         lake.connect()
         .sql(
@@ -217,7 +241,8 @@ def result_rows(lake: Lake, meta: dict, run_id: str, selection: str, results: di
 
 
 def selection_slug(selection: str) -> str:
-    return selection.replace("=", "-").replace(";", "_").replace(":", "-")
+    """A selection label as a file name and MLflow key (letters, digits, ``-_.@``)."""
+    return selection.translate(str.maketrans({"=": "-", ";": "_", ":": "-", ",": "_"}))
 
 
 def evaluate_run(
@@ -227,11 +252,14 @@ def evaluate_run(
     selection: str = "test",
     placement_seed: int | None = None,
     digest: str | None = None,
-) -> dict[str, dict[str, float]]:
-    """Evaluate on ``selection``; with ``placement_seed`` every trajectory first gets a
-    seeded random phone pose and phone-grade noise (model.perturb); with ``digest``, the
-    test split is that split's instead of the run's own (champion against challenger on
-    the challenger's split); it is then named ``test@<digest prefix>``."""
+    protocol: OutageProtocol | None = None,
+) -> dict:
+    """Evaluate on ``selection`` (:func:`selected_trajectories`) under the outage
+    ``protocol``; with ``placement_seed`` every trajectory first gets a seeded random phone
+    pose and phone-grade noise (model.perturb); with ``digest``, the test split is that
+    split's instead of the run's own (champion against challenger on the challenger's
+    split). Writes the results (JSON, per-window errors as Parquet, plots) to the run
+    folder and the lake's ``results`` table, under :func:`selection_label`."""
     from model.perturb import random_placement
 
     model, meta = load_model(run_dir)
@@ -240,35 +268,37 @@ def evaluate_run(
             f"{meta['model']}: --placement random rotates the IMU but not the magnetometer, "
             "so a world-aligned model cannot be evaluated that way"
         )
+    protocol = protocol or OutageProtocol()
     foreign = foreign_digest(digest, meta["dataset_digest"])
     if foreign is not None:
         meta = {**meta, "dataset_digest": foreign}
     trajectories = selected_trajectories(lake, meta["dataset_digest"], selection)
-    selection = selection_label(selection, placement_seed, foreign)
+    selection = selection_label(selection, placement_seed, foreign, protocol)
     if not trajectories:
         raise DvseError(f"data selection {selection!r}: no trajectory")
     build(lake, shards_root, meta["rate"])
-    plots_dir = RunPaths(run_dir).plots(selection)
+    paths = RunPaths(run_dir)
+    plots_dir = paths.plots(selection)
     plots_dir.mkdir(parents=True, exist_ok=True)
-    results = evaluate(
-        model_predictor(model),
+    evaluation = evaluate(
+        model,
         Shards(shards_root),
         trajectories,
-        chunk=meta["window_s"],
+        protocol,
+        name=meta["model"],
         plots_dir=plots_dir,
         perturb=None if placement_seed is None else random_placement(placement_seed),
-        reference=placement_seed is None,  # the reference needs the true pose
         alignment=model.alignment,
         with_raw=model.uses_raw,
         device_class=dict(
             lake.connect().sql("SELECT trajectory_id, device_class FROM trajectories").fetchall()
         ),
     )
+    results = {"selection": selection, **evaluation.results}
     lake.write_results(
         run_dir.name, selection, result_rows(lake, meta, run_dir.name, selection, results)
     )
-    atomic.write_bytes(
-        RunPaths(run_dir).results(selection),
-        json.dumps(results, indent=2).encode(),
-    )
+    with atomic.file(paths.window_errors(selection)) as tmp:
+        pq.write_table(pa.table(evaluation.windows or {c: [] for c in WINDOW_COLUMNS}), tmp)
+    atomic.write_bytes(paths.results(selection), json.dumps(results, indent=2).encode())
     return results

@@ -17,64 +17,103 @@ def _plt():
 
 
 def speed_traces(
-    v_hat: np.ndarray, ref: np.ndarray, horizon: int, label: str, path: Path
+    w,
+    est: dict[str, np.ndarray],
+    ref: np.ndarray,
+    ok: np.ndarray,
+    name: str,
+    label: str,
+    path: Path,
 ) -> Path | None:
-    """The worst and the median window by distance error at the window end."""
-    ok = np.isfinite(ref).all(axis=1)
+    """The median and the worst window of the model (by distance error at the window end):
+    the context (GNSS known: ``label`` speed before 0) and the outage, the model's
+    estimate, ``constant_speed`` and, where known, the true-pose integration."""
+    from model.evaluate import CONSTANT, TRUE_POSE
+
     if not ok.any():
         return None
-    v_hat, ref = v_hat[ok], ref[ok]
-    dist = np.abs(v_hat.sum(axis=1) - ref.sum(axis=1))
-    order = np.argsort(dist)
+    v_hat = est[name]
+    dist = np.abs(v_hat.sum(axis=1) - np.nan_to_num(ref).sum(axis=1))
+    idx = np.flatnonzero(ok)
+    order = idx[np.argsort(dist[idx])]
     picks = {"median": order[len(order) // 2], "worst": order[-1]}
     plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), sharey=True)
-    t = np.arange(1, horizon + 1)
-    for ax, (name, i) in zip(axes, picks.items(), strict=True):
-        ax.plot(t, ref[i], label=label, color="tab:green")
-        ax.plot(t, v_hat[i], label="estimate (no GNSS)", color="tab:blue")
-        ax.set_title(f"{name} window: distance error {dist[i]:.0f} m")
-        ax.set_xlabel("seconds since GNSS lost")
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4), sharey=True)
+    h = w.horizon
+    t = np.arange(1, h + 1)
+    for ax, (which, i) in zip(axes, picks.items(), strict=True):
+        c = int(w.context[i])
+        ax.axvspan(0, h, color="0.92", lw=0)
+        ax.plot(np.arange(-c, 1), w.speeds[i], color="tab:green", lw=1.2)
+        ax.plot(t, ref[i], label=f"{label} (scored)", color="tab:green", ls="--")
+        ax.plot(t, est[CONSTANT][i], label="constant speed", color="tab:gray")
+        if np.isfinite(est[TRUE_POSE][i]).all():
+            ax.plot(t, est[TRUE_POSE][i], label="true pose", color="tab:orange", lw=0.9)
+        ax.plot(np.r_[0, t], np.r_[w.v0[i], v_hat[i]], label=name, color="tab:blue", lw=1.6)
+        ax.set_title(f"{which} window: distance error {dist[i]:.0f} m", fontsize=10)
+        ax.set_xlabel("seconds since GNSS lost (shaded: the outage; before 0: context)")
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("speed (m/s)")
-    axes[0].legend()
+    axes[0].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
 
 
-def error_cdfs(errors: dict[int, np.ndarray], label: str, path: Path) -> Path | None:
-    """CDF of |v_hat - v| over all seconds, one curve per horizon."""
+def error_cdfs(errors: dict[int, dict[str, np.ndarray]], label: str, path: Path) -> Path | None:
+    """CDF of |v_hat - v| over all seconds: one colour per horizon, solid for the model,
+    dashed for ``constant_speed``."""
+    from model.evaluate import CONSTANT, TRUE_POSE
+
     if not errors:
         return None
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for h, e in sorted(errors.items()):
-        e = np.sort(e[np.isfinite(e)])
-        if e.size:
-            ax.plot(e, np.arange(1, e.size + 1) / e.size, label=f"{h} s outage")
-    ax.axhline(0.8, color="grey", lw=0.8, ls="--")
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    colours = ("tab:blue", "tab:red", "tab:purple")
+    for colour, (h, by_estimator) in zip(colours, sorted(errors.items()), strict=False):
+        for e, err in by_estimator.items():
+            if e == TRUE_POSE:
+                continue
+            err = np.sort(err[np.isfinite(err)])
+            if err.size:
+                style = "--" if e == CONSTANT else "-"
+                ax.plot(
+                    err,
+                    np.arange(1, err.size + 1) / err.size,
+                    style,
+                    color=colour,
+                    label=f"{e}, {h} s outage",
+                )
+    ax.axhline(0.8, color="grey", lw=0.8, ls=":")
     ax.set_xlabel(f"|speed error| vs {label} (m/s)")
     ax.set_ylabel("fraction of seconds")
     ax.grid(alpha=0.3)
-    ax.legend()
+    ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
 
 
-def metric_bars(values: dict[str, dict[str, float]], title: str, path: Path) -> Path:
-    """Grouped bars: one group per metric, one bar per model (``{model: {metric: v}}``)."""
+def metric_bars(data: dict, title: str, path: Path) -> Path | None:
+    """One panel per data block: each entry's mean (bar) and standard deviation over
+    training seeds (whisker), ``constant_speed`` on the same windows as a dashed line
+    (model.report.bars gives ``{block: {"entries": {name: (mean, std)}, "floor": v}}``)."""
+    if not data:
+        return None
     plt = _plt()
-    metrics = sorted({m for ms in values.values() for m in ms})
-    fig, axes = plt.subplots(1, len(metrics), figsize=(4 * len(metrics), 3.5), squeeze=False)
-    for ax, m in zip(axes[0], metrics, strict=True):
-        names = [n for n in values if m in values[n]]
-        ax.bar(range(len(names)), [values[n][m] for n in names], color="tab:blue")
+    fig, axes = plt.subplots(1, len(data), figsize=(4.5 * len(data), 3.8), squeeze=False)
+    for ax, (block, d) in zip(axes[0], data.items(), strict=True):
+        names = list(d["entries"])
+        means = [d["entries"][n][0] for n in names]
+        stds = [d["entries"][n][1] for n in names]
+        ax.bar(range(len(names)), means, yerr=stds, capsize=3, color="tab:blue")
+        if d["floor"] is not None:
+            ax.axhline(d["floor"], color="tab:gray", ls="--", lw=1.2, label="constant speed")
+            ax.legend(fontsize=8)
         ax.set_xticks(range(len(names)), names, rotation=35, ha="right", fontsize=8)
-        ax.set_title(m, fontsize=9)
+        ax.set_title(block, fontsize=9)
         ax.grid(axis="y", alpha=0.3)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()

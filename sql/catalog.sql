@@ -76,13 +76,16 @@ FROM (
 );
 
 -- Each model's latest test evaluation per group of one breakdown ('device_class',
--- 'speed_band'), 60 s against GNSS; `windows` says how many 60 s windows a figure rests on.
+-- 'speed_band'), 60 s against GNSS, beside constant_speed on the same windows of the same
+-- evaluation and the skill; `windows` says how many 60 s windows a figure rests on.
 CREATE OR REPLACE MACRO latest_breakdown(kind) AS TABLE
 SELECT
     l.model,
     l.split_kind,
     r.group_value,
     round(max(r.value) FILTER (WHERE r.metric = 'vel_mae_60s'), 3) AS vel_mae_60s,
+    round(max(c.value), 3) AS constant_speed_vel_mae_60s,
+    round(max(r.value) FILTER (WHERE r.metric = 'skill_60s'), 3) AS skill_60s,
     round(max(r.value) FILTER (WHERE r.metric = 'dist_mae_60s'), 1) AS dist_mae_60s,
     max(r.value) FILTER (WHERE r.metric = 'windows_60s')::INTEGER AS windows,
     l.run_id
@@ -90,5 +93,9 @@ FROM test_evaluations AS l
 JOIN results AS r
     ON r.run_id = l.run_id AND r.model = l.model AND r.selection = 'test'
    AND r.breakdown = kind AND r.reference = 'gnss'
+LEFT JOIN results AS c
+    ON c.run_id = l.run_id AND c.model = 'constant_speed' AND c.selection = 'test'
+   AND c.breakdown = kind AND c.group_value = r.group_value AND c.reference = 'gnss'
+   AND c.metric = 'vel_mae_60s'
 WHERE l.n = 1
 GROUP BY l.model, l.split_kind, r.group_value, l.run_id;

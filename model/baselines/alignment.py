@@ -6,8 +6,11 @@ PCA alignment:
 
 VeTorch, DeepTrack and the physics baseline assume the IMU is already in the vehicle
 frame; the paper initialises them "using the first 100 seconds of the test trajectory"
-with GNSS to find stationary and forward segments. Per trajectory, from the per-second
-pre-integrated acceleration ``I_k`` of its first ``init_s`` seconds:
+with GNSS to find stationary and forward segments. That would let them see the GNSS of the
+very windows they are scored on, so the evaluation aligns each outage window from its
+context only (model.outage); training windows, whose GNSS is the label anyway, use the
+trajectory's first ``INIT_S`` seconds. From the per-second pre-integrated acceleration
+``I_k`` of the first ``init_s`` seconds given:
 
 1. gravity (up, +9.81 at rest, as :data:`model.features.GRAVITY_REF`): the mean of ``I_k``
    over the seconds GNSS says are stationary (speed < 0.5 m/s), else over all of them;
@@ -84,19 +87,29 @@ def world_rotations(preint: np.ndarray, mag: np.ndarray, gravity_s: int = GRAVIT
     return np.stack([east, north, up], axis=1)
 
 
-def rotations(kind: str, preint: np.ndarray, speed: np.ndarray, mag: np.ndarray) -> np.ndarray:
-    """Per-second rotations ``(n, 3, 3)`` of one trajectory for alignment ``kind``."""
+def rotations(
+    kind: str, preint: np.ndarray, speed: np.ndarray, mag: np.ndarray, init_s: int = INIT_S
+) -> np.ndarray:
+    """Per-second rotations ``(n, 3, 3)`` for alignment ``kind``; ``pca`` from the first
+    ``init_s`` seconds (and the speeds ``speed`` gives: NaN or absent ones are unknown)."""
     if kind == "pca":
-        return np.broadcast_to(pca_alignment(preint, speed), (len(preint), 3, 3)).copy()
+        R = pca_alignment(preint, speed, init_s)
+        return np.broadcast_to(R, (len(preint), 3, 3)).copy()
     if kind == "world":
         return world_rotations(preint, mag)
     raise ValueError(f"alignment {kind!r}: expected one of {', '.join(KINDS)}")
 
 
 def align_raw(
-    raw: np.ndarray, speed: np.ndarray, mag: np.ndarray | None = None, kind: str = "pca"
+    raw: np.ndarray,
+    speed: np.ndarray,
+    mag: np.ndarray | None = None,
+    kind: str = "pca",
+    init_s: int = INIT_S,
 ) -> np.ndarray:
-    """Raw samples ``(n, rate, 6)`` of one trajectory in the frame of alignment ``kind``."""
+    """Raw samples ``(n, rate, 6)`` in the frame of alignment ``kind`` (``pca`` from the
+    first ``init_s`` seconds: the evaluation passes a window's context, and only its
+    speeds)."""
     import torch
 
     from model.augment import rotate_raw
@@ -105,6 +118,6 @@ def align_raw(
     t = torch.from_numpy(np.asarray(raw, dtype=np.float64))
     n = t.shape[0]
     mag = np.full((n, 3), np.nan) if mag is None else mag
-    R = rotations(kind, preintegrate(t[..., :3]).numpy(), speed, mag)
+    R = rotations(kind, preintegrate(t[..., :3]).numpy(), speed, mag, init_s)
     # each second as its own batch element: one rotation per second
     return rotate_raw(t[:, None], torch.from_numpy(R))[:, 0].numpy()

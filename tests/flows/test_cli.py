@@ -96,7 +96,7 @@ def test_console_script_runs_demo(tmp_path):
             str(tmp_path / "ws"),
             "demo",
             "--drivers",
-            "2",
+            "3",  # a leak-free trajectory split needs one drive each for train, val, test
             "--hours",
             "0.06",
             "--epochs",

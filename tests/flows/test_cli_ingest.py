@@ -98,7 +98,12 @@ def test_train_and_evaluate_log_to_mlflow_and_the_lake(tmp_path, capsys, monkeyp
     assert "epoch   2" in out and "logged to MLflow" in out
     assert main(["evaluate", "--run", "latest", "--json"]) == 0
     res = json.loads(capsys.readouterr().out)
-    assert res["gnss"]["windows_30s"] >= 1 and res["gnss"]["vel_mae_30s"] >= 0
+    mine, floor = res["scores"]["dvse"]["gnss"], res["scores"]["constant_speed"]["gnss"]
+    assert mine["windows_30s"] >= 1 and mine["windows_30s"] == floor["windows_30s"]
+    if mine["trajectories_30s"] >= 2:
+        assert mine["vel_mae_30s_lo95"] <= mine["vel_mae_30s"] <= mine["vel_mae_30s_hi95"]
+    else:  # one drive says nothing of the spread: no interval rather than a fake one
+        assert mine["vel_mae_30s_lo95"] != mine["vel_mae_30s_lo95"]  # NaN
     assert (
         main(["query", "SELECT count(DISTINCT reference) AS n FROM results", "--format", "csv"])
         == 0
@@ -116,7 +121,10 @@ def test_train_and_evaluate_log_to_mlflow_and_the_lake(tmp_path, capsys, monkeyp
     assert [m.step for m in history] == [1, 2]
     assert main(["evaluate", "--placement", "random", "--seed", "3", "--json"]) == 0
     moved = json.loads(capsys.readouterr().out)
-    assert moved["data"] == "test;placement=random:3" and moved["gnss"] != res["gnss"]
+    assert moved["data"] == "test;placement=random:3"
+    assert (
+        moved["scores"]["dvse"]["gnss"] != mine and "true_pose_integration" not in moved["scores"]
+    )
     assert main(["export", "--run", "latest"]) == 0
     assert "max |onnx - torch|" in capsys.readouterr().out
     assert "onnx_max_abs_diff_random" in mlflow.get_run(run.info.run_id).data.metrics

@@ -77,12 +77,17 @@ def test_benchmark_nests_its_entries_under_one_parent_run(fleet, tmp_path, monke
     settings = load_settings(workdir=tmp_path / "w")
     ws = settings.workspace.ensure()
     ingest([fleet], Lake(ws.lake).init(), ws.quarantine, b"k" * 32)
-    cfg = BenchmarkConfig(suites=("accuracy", "networks"), epochs=1, max_train_windows=64)
+    cfg = BenchmarkConfig(suites=("accuracy", "networks"), epochs=1, max_train_windows=64, seeds=1)
     out = tracked_benchmark(settings, cfg)
     names = [o.entry.name for o in out["outcomes"]]
     assert names[:6] == ["physics", "vetorch", "deeptrack", "deepvip", "aiimu", "dvse"]
     assert names[6:] == ["gru", "lstm", "tcn", "attention"]
-    assert all(o.results["gnss"]["vel_mae_60s"] >= 0 for o in out["outcomes"] if not o.skipped)
+    for o in out["outcomes"]:
+        (scored,) = o.scored("test_split")
+        mine = scored.results["scores"][scored.results["model"]]["gnss"]
+        floor = scored.results["scores"]["constant_speed"]["gnss"]
+        assert mine["windows_60s"] == floor["windows_60s"] > 0
+    assert "| constant_speed | trajectory |" in (out["dir"] / "tables.md").read_text()
     assert (out["dir"] / "tables.md").read_text().count("| dvse |") == 2  # gnss and truth
     assert (out["dir"] / "accuracy.png").stat().st_size > 5000
     assert pq.read_table(out["dir"] / "tables.parquet").num_rows > 6 * 8

@@ -1,64 +1,123 @@
-"""The benchmark's bookkeeping: which entries run, shared trainings, skips, tables."""
+"""The benchmark's bookkeeping (entries, seeds, shared trainings, skips) and its report
+(tables beside constant_speed, findings only where the intervals say so)."""
 
+import numpy as np
 import pytest
 
-from model import benchmark
-from model.benchmark import BenchmarkConfig, Entry
+from model import benchmark, report
+from model.benchmark import BenchmarkConfig, Entry, Scored, SeedRun
 from pipeline.errors import DvseError
+
+TRAJ = [f"t{i}" for i in range(8)]
+
+
+def _scored(name: str, level: float | None, seed: int, noise: float = 0.3) -> Scored:
+    """A run whose 60 s windows (4 per trajectory) have mean speed errors near ``level``
+    (``None``: constant_speed's own errors, ±0.2 in turn); constant_speed's are near 5
+    and the same in every run, as on real windows."""
+    floor = 5.0 + np.random.default_rng(99).normal(0, noise, len(TRAJ) * 4)
+    rng = np.random.default_rng([seed, int((level or 0) * 100)])
+    if level is None:
+        mine = floor + np.tile([0.2, -0.2], len(TRAJ) * 2)
+    else:
+        mine = np.maximum(0.0, level + rng.normal(0, noise, len(TRAJ) * 4))
+    w = {k: [] for k in ("estimator", "reference", "horizon_s", "trajectory_id", "start_sec")}
+    w |= {"context_s": [], "abs_err_sum": [], "dist_err": []}
+    errs = {name: [], "constant_speed": []}
+    for e, values in ((name, mine), ("constant_speed", floor)):
+        for i, (t, start) in enumerate((t, s) for t in TRAJ for s in (30, 90, 150, 210)):
+            err = float(values[i])
+            errs[e].append(err)
+            for k, v in (
+                ("estimator", e),
+                ("reference", "gnss"),
+                ("horizon_s", 60),
+                ("trajectory_id", t),
+                ("start_sec", start),
+                ("context_s", min(start, 120)),
+                ("abs_err_sum", err * 60),
+                ("dist_err", err * 30),
+            ):
+                w[k].append(v)
+    scores = {
+        e: {"gnss": {"vel_mae_60s": float(np.mean(v)), "windows_60s": 32.0}}
+        for e, v in errs.items()
+    }
+    scores[name]["gnss"]["skill_60s"] = 1 - scores[name]["gnss"]["vel_mae_60s"] / float(
+        np.mean(errs["constant_speed"])
+    )
+    return Scored({"model": name, "scores": scores}, w)
+
+
+LEVELS = {"physics": 6.0, "deeptrack": 3.0, "vetorch": 4.5, "no_noise": 4.0, "no_matching": 1.5}
 
 
 def _fake_runner(calls, fail_split=None):
     def runner(entry, cfg, digest):
-        calls.append((entry.name, cfg.arch, digest))
+        calls.append((entry.name, cfg.arch, cfg.seed, digest))
         if entry.split == fail_split:
             raise DvseError(f"split {digest}: no 'val' windows")
-        score = {"physics": 9.0, "deeptrack": 6.0, "vetorch": 7.0}.get(cfg.arch, 5.0)
-        if not cfg.model.use_noise:
-            score = 8.0
-        if not cfg.loss.matching:
-            score = 4.0  # an ablation that happens to be better: reported, not hidden
-        return f"run-{len(calls)}", {"gnss": {"vel_mae_60s": score}}, None
+        level = LEVELS.get(entry.name, 2.6 if cfg.arch == "dvse" else None)
+        name = entry.name if entry.name in LEVELS else cfg.arch
+        blocks = {"test_split": _scored(name, level, cfg.seed)}
+        return SeedRun(cfg.seed, f"run-{len(calls)}", blocks)
 
     return runner
 
 
-def test_dvse_trains_once_for_the_three_tables_that_show_it():
+def test_each_entry_trains_once_per_seed_and_dvse_once_for_three_tables():
     calls = []
-    outcomes = benchmark.run(BenchmarkConfig(epochs=1), lambda kind: kind, _fake_runner(calls))
-    names = [c[0] for c in calls]
-    assert names.count("dvse") == 1
+    outcomes = benchmark.run(BenchmarkConfig(epochs=1, seeds=3), lambda k: k, _fake_runner(calls))
+    assert sorted(c[2] for c in calls if c[0] == "dvse") == [0, 1, 2]
+    assert [c[2] for c in calls if c[0] == "physics"] == [0]  # nothing to learn: one run
     assert len(outcomes) == len(benchmark.ENTRIES)
-    dvse_runs = {o.run_id for o in outcomes if o.entry.name == "dvse"}
-    assert len(dvse_runs) == 1
+    dvse = [o for o in outcomes if o.entry.name == "dvse"]
+    assert len(dvse) == 3 and all(len(o.runs) == 3 for o in dvse)
+    assert len({r.run_id for o in dvse for r in o.runs}) == 3
 
 
 def test_an_unsupported_split_is_skipped_with_its_reason():
-    calls = []
     outcomes = benchmark.run(
-        BenchmarkConfig(epochs=1, suites=("generalization",)),
+        BenchmarkConfig(epochs=1, suites=("generalization",), seeds=1),
         lambda kind: kind,
-        _fake_runner(calls, fail_split="device"),
+        _fake_runner([], fail_split="device"),
     )
     skipped = [o for o in outcomes if o.skipped]
     assert [o.entry.name for o in skipped] == ["dvse@device"]
-    assert "no 'val' windows" in benchmark.markdown(outcomes)
+    assert "no 'val' windows" in report.markdown(outcomes)
 
 
-def test_findings_report_the_orderings_as_measured():
-    outcomes = benchmark.run(BenchmarkConfig(epochs=1), lambda k: k, _fake_runner([]))
-    text = "\n".join(benchmark.findings(outcomes))
-    assert "DVSE (5.00) beats physics (9.00)" in text
-    assert "no_noise (8.00) is worse than full DVSE" in text
-    assert "no_matching (4.00) is NOT worse than full DVSE" in text
+def test_findings_state_an_ordering_only_where_the_interval_excludes_zero():
+    outcomes = benchmark.run(BenchmarkConfig(epochs=1, seeds=3), lambda k: k, _fake_runner([]))
+    text = "\n".join(report.findings(outcomes))
+    assert "test_split: dvse beats constant_speed" in text
+    assert "test_split: dvse beats physics" in text
+    assert "test_split: physics is worse than constant_speed" in text
+    # aiimu's errors are constant_speed's, up and down in turn: no difference
+    assert "test_split: aiimu is not distinguishable from constant_speed" in text
+    assert "test_split: no_noise is worse than full dvse" in text
+    assert "test_split: no_matching beats full dvse" in text  # reported, not hidden
+    line = next(x for x in text.splitlines() if "dvse beats physics" in x)
+    assert "3/1 seeds, 32 windows, 8 trajectories" in line
 
 
-def test_entry_overrides_reach_the_training_config():
+def test_paired_comparison_of_identical_runs_finds_no_difference():
+    s = [_scored("dvse", 3.0, seed) for seed in range(3)]
+    c = report.compare(s, s)
+    assert c["diff"] == pytest.approx(0.0) and c["lo"] < 0 < c["hi"]
+    one = report.compare(s[:1], s[:1])  # one seed each: only the trajectories vary, paired
+    assert one["lo"] == pytest.approx(0.0, abs=1e-12) and one["hi"] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_entry_overrides_and_seeds_reach_the_training_config():
     cfg = benchmark.train_config(
         Entry("x", "networks", {"model": {"noise": {"kind": "lstm", "gru_hidden": [128]}}}),
         BenchmarkConfig(epochs=7, seed=3),
+        seed=5,
     )
     assert cfg.model.noise.kind == "lstm" and cfg.model.noise.gru_hidden == (128,)
-    assert cfg.epochs == 7 and cfg.seed == 3 and cfg.model.use_mtn  # the rest stays default
+    assert cfg.epochs == 7 and cfg.seed == 5 and cfg.model.use_mtn  # the rest stays default
+    assert benchmark.seeds(Entry("y", "accuracy"), BenchmarkConfig(seed=3, seeds=2)) == [3, 4]
 
 
 def test_unknown_suites_are_refused():
@@ -66,9 +125,14 @@ def test_unknown_suites_are_refused():
         benchmark.selected(BenchmarkConfig(suites=("speed",)))
 
 
-def test_markdown_has_a_table_per_suite_with_deployment_columns_for_networks():
-    outcomes = benchmark.run(BenchmarkConfig(epochs=1), lambda k: k, _fake_runner([]))
-    md = benchmark.markdown(outcomes)
+def test_markdown_shows_constant_speed_seeds_and_deployment_columns():
+    outcomes = benchmark.run(BenchmarkConfig(epochs=1, seeds=3), lambda k: k, _fake_runner([]))
+    md = report.markdown(outcomes)
     for suite in benchmark.SUITES:
         assert f"### {suite}" in md
+    accuracy = md.split("### accuracy")[1].split("###")[0]
+    assert "| constant_speed | trajectory |" in accuracy
+    assert "32 × 60 s windows" in accuracy
+    row = next(x for x in accuracy.splitlines() if x.startswith("| dvse |"))
+    assert "| 3 |" in row and " ± " in row
     assert "latency_ms" in md.split("### networks")[1].split("###")[0]

@@ -7,27 +7,31 @@ import pytest
 from pipeline.lake import Lake, named_query
 
 
-def _write(lake, run, model, when, values, split_kind="trajectory", groups=None):
-    rows = [("gnss", m, v, "all", "") for m, v in values.items()]
-    rows += [("truth", "vel_mae_60s", values["vel_mae_60s"] + 0.1, "all", "")]
+def _write(lake, run, model, when, values, split_kind="trajectory", groups=None, floor=5.0):
+    """A model's evaluation and, in the same run, constant_speed's on the same windows."""
+    rows = [(model, "gnss", m, v, "all", "") for m, v in values.items()]
+    rows += [(model, "gnss", "skill_60s", 1 - values["vel_mae_60s"] / floor, "all", "")]
+    rows += [(model, "truth", "vel_mae_60s", values["vel_mae_60s"] + 0.1, "all", "")]
+    rows += [("constant_speed", "gnss", "vel_mae_60s", floor, "all", "")]
     for (breakdown, group), v in (groups or {}).items():
-        rows += [("gnss", "vel_mae_60s", v, breakdown, group)]
-        rows += [("gnss", "windows_60s", 7.0, breakdown, group)]
+        rows += [(model, "gnss", "vel_mae_60s", v, breakdown, group)]
+        rows += [(model, "gnss", "windows_60s", 7.0, breakdown, group)]
+        rows += [("constant_speed", "gnss", "vel_mae_60s", floor + 1, breakdown, group)]
     n = len(rows)
     lake.write_results(
         run,
         "test",
         {
             "run_id": [run] * n,
-            "model": [model] * n,
+            "model": [r[0] for r in rows],
             "selection": ["test"] * n,
             "dataset_digest": ["d" * 64] * n,
-            "reference": [r[0] for r in rows],
-            "metric": [r[1] for r in rows],
-            "value": [r[2] for r in rows],
+            "reference": [r[1] for r in rows],
+            "metric": [r[2] for r in rows],
+            "value": [r[3] for r in rows],
             "split_kind": [split_kind] * n,
-            "breakdown": [r[3] for r in rows],
-            "group_value": [r[4] for r in rows],
+            "breakdown": [r[4] for r in rows],
+            "group_value": [r[5] for r in rows],
             "evaluated_at": [when] * n,
         },
     )
@@ -47,7 +51,7 @@ def lake(tmp_path):
         {"vel_mae_60s": 2.5, "dist_mae_60s": 120.0},
         groups={("device_class", "phone_low"): 3.5, ("device_class", "phone_high"): 2.0},
     )
-    _write(lake, "r3", "physics", t0, {"vel_mae_60s": 2.8, "dist_mae_60s": 140.0})
+    _write(lake, "r3", "physics", t0, {"vel_mae_60s": 2.8, "dist_mae_60s": 140.0}, floor=4.0)
     _write(lake, "r4", "dvse", t0, {"vel_mae_60s": 1.2, "dist_mae_60s": 60.0}, "traditional")
     return lake
 
@@ -63,23 +67,30 @@ def test_leaderboard_ranks_each_models_latest_run_per_split_kind(lake):
         ("dvse", "traditional", "r4"),
         ("dvse", "trajectory", "r2"),  # the latest dvse run, not its better-or-worse past
         ("physics", "trajectory", "r3"),
+        ("constant_speed", "traditional", "r4"),
+        ("constant_speed", "trajectory", "r2"),
     ]
     assert rows[1]["vel_mae_60s"] == 2.5 and rows[1]["truth_vel_mae_60s"] == 2.6
+    # each beside the floor of its own evaluation, and its skill
+    assert rows[1]["constant_speed_vel_mae_60s"] == 5.0 and rows[1]["skill_60s"] == 0.5
+    assert rows[2]["constant_speed_vel_mae_60s"] == 4.0 and rows[2]["skill_60s"] == 0.3
 
 
 def test_change_compares_the_latest_run_with_the_one_before(lake):
-    rows = {r["metric"]: r for r in _rows(lake, "change")}
+    rows = {r["metric"]: r for r in _rows(lake, "change") if r["model"] == "dvse"}
     assert rows["vel_mae_60s"]["previous"] == 3.0 and rows["vel_mae_60s"]["latest"] == 2.5
     assert rows["vel_mae_60s"]["change"] == -0.5 and rows["dist_mae_60s"]["change_pct"] == -20.0
-    assert {r["run_id"] for r in rows.values()} == {"r2"}  # physics has no previous run
+    assert {r["run_id"] for r in rows.values()} == {"r2"}
+    assert not [r for r in _rows(lake, "change") if r["model"] == "physics"]  # no run before
 
 
 def test_breakdown_by_device_class(lake):
-    rows = _rows(lake, "by_device_class")
+    rows = [r for r in _rows(lake, "by_device_class") if r["model"] == "dvse"]
     assert [(r["device_class"], r["vel_mae_60s"], r["windows"]) for r in rows] == [
         ("phone_high", 2.0, 7),
         ("phone_low", 3.5, 7),
     ]
+    assert {r["constant_speed_vel_mae_60s"] for r in rows} == {6.0}
 
 
 def test_breakdown_by_speed_band_is_empty_without_such_rows(lake):

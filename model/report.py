@@ -1,0 +1,275 @@
+"""The benchmark's report, from its outcomes (model.benchmark): pure functions, no I/O.
+
+* :func:`markdown`: per suite, one table whose column blocks are the data blocks (test
+  split, KITTI, real phone recordings), each metric the mean ± standard deviation over the
+  entry's training seeds, with ``constant_speed`` (and the true-pose integration) scored
+  on the same windows as rows of their own, and the window counts in the header;
+* :func:`findings`: "A beats B" only where the 95 % interval of the difference says so: a
+  bootstrap over trajectories, paired (the same windows for both), with the training seeds
+  resampled too (model.confidence);
+* :func:`long_rows`: every number in long form (one row per seed), for Parquet.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from model.benchmark import BLOCKS, SUITES, Outcome, Scored
+from model.confidence import TrajectoryBootstrap, interval, seed_mean_replicates
+from model.evaluate import CONSTANT, TRUE_POSE
+
+TABLE_METRICS = ("vel_mae_30s", "vel_mae_60s", "dist_mae_60s", "skill_60s")
+DEPLOYMENT = ("parameters", "onnx_kb", "peak_mem_mb", "latency_ms")
+
+
+def seed_values(
+    scored: list[Scored], estimator: str | None, reference: str, metric: str
+) -> list[float]:
+    """``metric`` of ``estimator`` (``None``: the run's model) in each run that has it."""
+    out = []
+    for s in scored:
+        e = s.results["model"] if estimator is None else estimator
+        v = s.results["scores"].get(e, {}).get(reference, {}).get(metric)
+        if v is not None:
+            out.append(v)
+    return out
+
+
+def _cell(values: list[float], metric: str) -> str:
+    if not values:
+        return "n/a"
+    digits = 0 if metric.startswith("dist") else 2
+    mean = float(np.mean(values))
+    if len(values) == 1:
+        return f"{mean:.{digits}f}"
+    return f"{mean:.{digits}f} ± {float(np.std(values, ddof=1)):.{digits}f}"
+
+
+def _blocks_present(outcomes: list[Outcome]) -> list:
+    return [b for b in BLOCKS if any(o.scored(b.name) for o in outcomes)]
+
+
+def _window_counts(outcomes: list[Outcome], block: str, reference: str) -> str:
+    for o in outcomes:
+        for s in o.scored(block):
+            floor = s.results["scores"].get(CONSTANT, {}).get(reference, {})
+            if floor:
+                return (
+                    f"{floor.get('windows_30s', 0):.0f} × 30 s / "
+                    f"{floor.get('windows_60s', 0):.0f} × 60 s windows, "
+                    f"{floor.get('trajectories_30s', 0):.0f} trajectories"
+                )
+    return "no windows"
+
+
+def markdown(outcomes: list[Outcome], reference: str = "gnss") -> str:
+    """One Markdown table per suite, metrics against ``reference``."""
+    parts = []
+    blocks = _blocks_present(outcomes)
+    for suite in SUITES:
+        rows = [o for o in outcomes if o.entry.suite == suite]
+        if not rows:
+            continue
+        cols = [f"{b.name} {m}" for b in blocks for m in TABLE_METRICS]
+        extra = list(DEPLOYMENT) if suite == "networks" else []
+        parts += [f"### {suite} (against {reference}; mean ± std over training seeds)", ""]
+        parts += [
+            f"- {b.name}: {b.label}, {_window_counts(rows, b.name, reference)}" for b in blocks
+        ]
+        parts += [
+            "",
+            "| model | split | seeds | " + " | ".join(cols + extra) + " |",
+            "|---|---|---|" + "---|" * (len(cols) + len(extra)),
+        ]
+        for split in dict.fromkeys(o.entry.split for o in rows if not o.skipped):
+            first = next(o for o in rows if o.entry.split == split and not o.skipped)
+            for estimator in (CONSTANT, TRUE_POSE):
+                cells = [
+                    _cell(seed_values(first.scored(b.name)[:1], estimator, reference, m), m)
+                    for b in blocks
+                    for m in TABLE_METRICS
+                ]
+                if any(c != "n/a" for c in cells):
+                    parts.append(f"| {estimator} | {split} | | " + " | ".join(cells) + " |")
+        for o in rows:
+            if o.skipped:
+                parts.append(f"| {o.entry.name} | {o.entry.split} | 0 | skipped: {o.skipped} |")
+                continue
+            cells = [
+                _cell(seed_values(o.scored(b.name), None, reference, m), m)
+                for b in blocks
+                for m in TABLE_METRICS
+            ]
+            if extra:
+                d = o.runs[0].deployment or {}
+                cells += [
+                    f"{d.get('parameters', float('nan')):.0f}",
+                    f"{d.get('file_bytes', float('nan')) / 1024:.1f}",
+                    f"{d.get('peak_memory_mb') or float('nan'):.1f}",
+                    f"{d.get('latency_ms_per_window', float('nan')):.3f}",
+                ]
+            parts.append(
+                f"| {o.entry.name} | {o.entry.split} | {len(o.runs)} | " + " | ".join(cells) + " |"
+            )
+        parts.append("")
+    return "\n".join(parts)
+
+
+def _window_values(s: Scored, estimator: str, reference: str, metric: str) -> dict:
+    """``{(trajectory, start): value}`` of one run's windows: the window's mean speed
+    error (``vel_mae``) or its distance error (``dist_mae``)."""
+    kind, h = metric.rsplit("_", 1)
+    horizon = int(h.rstrip("s"))
+    w = s.windows
+    out = {}
+    for i in range(len(w.get("estimator", []))):
+        if (w["estimator"][i], w["reference"][i], w["horizon_s"][i]) != (
+            estimator,
+            reference,
+            horizon,
+        ):
+            continue
+        value = w["abs_err_sum"][i] / horizon if kind == "vel_mae" else w["dist_err"][i]
+        out[(w["trajectory_id"][i], w["start_sec"][i])] = value
+    return out
+
+
+def compare(
+    a: list[Scored],
+    b: list[Scored],
+    metric: str = "vel_mae_60s",
+    reference: str = "gnss",
+    b_estimator: str | None = None,
+) -> dict | None:
+    """Mean over seeds of ``metric`` for A and B on their common windows, and the 95 %
+    interval of A − B (paired bootstrap over trajectories, seeds resampled); B is
+    ``b_estimator`` of B's runs (e.g. ``constant_speed``) or their model."""
+    per_a = [_window_values(s, s.results["model"], reference, metric) for s in a]
+    per_b = [_window_values(s, b_estimator or s.results["model"], reference, metric) for s in b]
+    if not per_a or not per_b:
+        return None
+    keys = sorted(set.intersection(*(set(d) for d in per_a + per_b)))
+    if not keys:
+        return None
+    boot = TrajectoryBootstrap(np.asarray([k[0] for k in keys]))
+    ones, mask = np.ones(len(keys)), np.ones(len(keys), dtype=bool)
+
+    def side(per: list[dict], seed: int) -> tuple[float, np.ndarray]:
+        points, reps = [], []
+        for d in per:
+            point, r = boot.ratio(np.asarray([d[k] for k in keys]), ones, mask)
+            points.append(point)
+            reps.append(r)
+        return float(np.mean(points)), seed_mean_replicates(reps, seed)
+
+    va, ra = side(per_a, 1)
+    vb, rb = side(per_b, 2)
+    lo, hi = interval(ra - rb)
+    return {
+        "a": va,
+        "b": vb,
+        "diff": va - vb,
+        "lo": lo,
+        "hi": hi,
+        "windows": len(keys),
+        "trajectories": len(boot.ids),
+        "seeds": (len(per_a), len(per_b)),
+    }
+
+
+def _verdict(c: dict) -> str:
+    if c["hi"] < 0:
+        return "beats"
+    if c["lo"] > 0:
+        return "is worse than"
+    return "is not distinguishable from"
+
+
+def _line(block: str, a: str, b: str, metric: str, c: dict) -> str:
+    return (
+        f"{block}: {a} {_verdict(c)} {b} on {metric}: {c['a']:.2f} vs {c['b']:.2f}, "
+        f"difference {c['diff']:+.2f} [{c['lo']:+.2f}, {c['hi']:+.2f}] "
+        f"(95 %; {c['seeds'][0]}/{c['seeds'][1]} seeds, {c['windows']} windows, "
+        f"{c['trajectories']} trajectories)"
+    )
+
+
+def findings(
+    outcomes: list[Outcome], metric: str = "vel_mae_60s", reference: str = "gnss"
+) -> list[str]:
+    """Per data block: every accuracy entry against ``constant_speed``, DVSE against each
+    baseline, each ablation against full DVSE; the verdict from the interval of the
+    difference ("beats" only where all of it is below zero)."""
+    lines = []
+    by = {(o.entry.suite, o.entry.name): o for o in outcomes if not o.skipped}
+    dvse = by.get(("accuracy", "dvse")) or by.get(("ablations", "dvse"))
+    for block in _blocks_present(outcomes):
+        name = block.name
+        for (suite, entry), o in by.items():
+            if suite == "accuracy" and (
+                c := compare(o.scored(name), o.scored(name), metric, reference, CONSTANT)
+            ):
+                lines.append(_line(name, entry, CONSTANT, metric, c))
+        if dvse is None:
+            continue
+        for (suite, entry), o in by.items():
+            if entry == "dvse" or suite not in ("accuracy", "ablations"):
+                continue
+            a, b = (dvse, o) if suite == "accuracy" else (o, dvse)
+            c = compare(a.scored(name), b.scored(name), metric, reference)
+            if c:
+                la, lb = ("dvse", entry) if suite == "accuracy" else (entry, "full dvse")
+                lines.append(_line(name, la, lb, metric, c))
+    return lines
+
+
+def long_rows(outcomes: list[Outcome]) -> dict[str, list]:
+    """Every metric of every run, estimator and block, one row each."""
+    names = ("suite", "entry", "split_kind", "block", "seed", "run_id", "estimator")
+    cols: dict[str, list] = {k: [] for k in (*names, "reference", "metric", "value")}
+    for o in outcomes:
+        for r in o.runs:
+            for block, s in r.blocks.items():
+                if not isinstance(s, Scored):
+                    continue
+                for e, by_ref in s.results["scores"].items():
+                    for ref, ms in by_ref.items():
+                        for m, v in sorted(ms.items()):
+                            for k, x in zip(
+                                names,
+                                (
+                                    o.entry.suite,
+                                    o.entry.name,
+                                    o.entry.split,
+                                    block,
+                                    r.seed,
+                                    r.run_id,
+                                    e,
+                                ),
+                                strict=True,
+                            ):
+                                cols[k].append(x)
+                            cols["reference"].append(ref)
+                            cols["metric"].append(m)
+                            cols["value"].append(float(v))
+    return cols
+
+
+def bars(outcomes: list[Outcome], suite: str, metric: str = "vel_mae_60s") -> dict:
+    """What the suite's bar chart shows: per block, each entry's mean and std over seeds
+    against GNSS, and ``constant_speed`` on the same windows (a dashed line)."""
+    out = {}
+    for b in _blocks_present(outcomes):
+        rows = [o for o in outcomes if o.entry.suite == suite and not o.skipped]
+        entries = {}
+        for o in rows:
+            v = seed_values(o.scored(b.name), None, "gnss", metric)
+            if v:
+                entries[o.entry.name] = (float(np.mean(v)), float(np.std(v)) if len(v) > 1 else 0.0)
+        floor = next(
+            (f for o in rows for f in seed_values(o.scored(b.name)[:1], CONSTANT, "gnss", metric)),
+            None,
+        )
+        if entries:
+            out[b.name] = {"entries": entries, "floor": floor}
+    return out
