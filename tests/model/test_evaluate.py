@@ -174,7 +174,8 @@ def test_no_model_peeks_at_the_gnss_of_a_scored_window_or_later(tmp_path, name):
     """Change every GNSS speed from a scored window's start on: that window's prediction
     stays exactly as it was (alignments included), while later windows, whose context now
     differs, change. The PCA alignment of the old protocol (first 100 s of the test
-    trajectory, this window's GNSS among them) fails this."""
+    trajectory, this window's GNSS among them: here its stationary seconds) fails this:
+    checked, physics' prediction for this window moved by 0.65 m/s."""
     labels = _phone_shard(tmp_path)
     torch.manual_seed(0)
     model = build_model(_cfg(name)).eval()
@@ -184,7 +185,7 @@ def test_no_model_peeks_at_the_gnss_of_a_scored_window_or_later(tmp_path, name):
     k = 1  # the window at 60 s: context 60 s, outage 60..90 s
     assert w.start[k] == 60
     changed = labels.copy()
-    changed[61:, 0] = changed[61:, 0] * 1.7 + 3.0  # inside the window and after
+    changed[61:, 0] = 0.0  # GNSS says: stopped, inside the window and after
     write_shard(tmp_path, "drive", np.load(tmp_path / "seconds/drive/raw.npy"), changed, 20)
     w2 = outage_windows(Shards(tmp_path), ["drive"], 30, **kw)
     after = rollout(model, w2)
