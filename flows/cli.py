@@ -406,8 +406,9 @@ def ingest(
     type=click.Choice(["trajectory", "traditional", "device", "driver"]),
     default="trajectory",
     show_default=True,
-    help="trajectory: 20 % of trajectories test, the rest's windows 8:2; traditional: "
-    "windows 7:1:2 (leaky, for comparison); device/driver: whole groups per split.",
+    help="trajectory: 20 % of trajectories test, 20 % of the rest validation, whole "
+    "trajectories; traditional: windows 7:1:2 (leaky, for comparison); device/driver: "
+    "whole groups per split.",
 )
 @click.option(
     "--window",
@@ -545,8 +546,9 @@ def _train_config(config_file: Path | None, overrides: tuple[str, ...], **flags)
     type=click.Choice(["dvse", "physics", "deeptrack", "vetorch", "aiimu", "deepvip"]),
     default=None,
     help="Model to train: DVSE, or a baseline of model.baselines (physics, deeptrack, "
-    "vetorch and aiimu rotate each trajectory into its PCA frame from its first 100 s; "
-    "deepvip into the world frame per second)  [default: the config's arch, dvse].",
+    "vetorch and aiimu are trained in a PCA frame from the trajectory's first 100 s and "
+    "evaluated in one from each outage's context; deepvip in the world frame per second)  "
+    "[default: the config's arch, dvse].",
 )
 @click.option(
     "--config",

@@ -2,8 +2,8 @@
 
 The network sees the 39 per-second inputs of model.features in the PCA vehicle frame
 (as DVSE sees them, unscaled) and regresses each second's speed change directly; there is
-no rotation network and no reference velocity: alignment does that job, once, from the
-trajectory's first 100 s with GNSS.
+no rotation network and no reference velocity: alignment does that job, from GNSS and
+the IMU before the outage (model.outage; in training, the trajectory's first 100 s).
 """
 
 from __future__ import annotations
