@@ -396,7 +396,8 @@ def tracked_benchmark(
             f"# Benchmark {bench_id}\n\n"
             f"{cfg.seeds} training seeds per entry (from {cfg.seed}), {cfg.epochs} epochs, "
             f"split seed {cfg.split_seed}; outage protocol of docs/metrics.md.\n\n"
-            "## Findings (60 s velocity MAE against GNSS, 95 % paired bootstrap intervals)\n\n"
+            "## Findings (velocity MAE against GNSS at 60 s and 30 s; 95 % paired bootstrap "
+            "intervals over trajectories, seeds resampled)\n\n"
             + "\n".join(f"- {line}" for line in found)
             + "\n\n## Against GNSS\n\n"
             + tables["gnss"]

@@ -35,6 +35,7 @@ from model.confidence import TrajectoryBootstrap, interval
 from model.dataset import Shards
 from model.outage import OutageProtocol, WindowSet, outage_windows, rollout
 from model.streaming import MAX_SPEED
+from pipeline.errors import DvseError
 
 CONSTANT = "constant_speed"
 TRUE_POSE = "true_pose_integration"
@@ -141,7 +142,8 @@ def evaluate(
             continue
         v_model = rollout(model, w, protocol)
         if not np.isfinite(v_model).all():
-            raise FloatingPointError(f"{name}: non-finite speed estimates in a {h} s outage")
+            bad = int((~np.isfinite(v_model)).any(axis=1).sum())
+            raise DvseError(f"{name}: non-finite speed estimates in {bad} of the {h} s outages")
         est = {name: v_model, CONSTANT: constant_speed(w), TRUE_POSE: true_pose_integration(w)}
         for ref in REFERENCES:
             values = getattr(w, ref)

@@ -186,40 +186,48 @@ def _verdict(c: dict) -> str:
 
 
 def _line(block: str, a: str, b: str, metric: str, c: dict) -> str:
+    spread = (
+        f"[{c['lo']:+.2f}, {c['hi']:+.2f}]"
+        if np.isfinite(c["lo"])
+        else f"no interval from {c['trajectories']} trajectory"
+    )
     return (
         f"{block}: {a} {_verdict(c)} {b} on {metric}: {c['a']:.2f} vs {c['b']:.2f}, "
-        f"difference {c['diff']:+.2f} [{c['lo']:+.2f}, {c['hi']:+.2f}] "
+        f"difference {c['diff']:+.2f} {spread} "
         f"(95 %; {c['seeds'][0]}/{c['seeds'][1]} seeds, {c['windows']} windows, "
         f"{c['trajectories']} trajectories)"
     )
 
 
 def findings(
-    outcomes: list[Outcome], metric: str = "vel_mae_60s", reference: str = "gnss"
+    outcomes: list[Outcome],
+    metrics: tuple[str, ...] = ("vel_mae_60s", "vel_mae_30s"),
+    reference: str = "gnss",
 ) -> list[str]:
-    """Per data block: every accuracy entry against ``constant_speed``, DVSE against each
-    baseline, each ablation against full DVSE; the verdict from the interval of the
-    difference ("beats" only where all of it is below zero)."""
+    """Per data block and metric: every accuracy entry against ``constant_speed``, DVSE
+    against each baseline, each ablation against full DVSE; the verdict from the interval
+    of the difference ("beats" only where all of it is below zero)."""
     lines = []
     by = {(o.entry.suite, o.entry.name): o for o in outcomes if not o.skipped}
     dvse = by.get(("accuracy", "dvse")) or by.get(("ablations", "dvse"))
     for block in _blocks_present(outcomes):
         name = block.name
-        for (suite, entry), o in by.items():
-            if suite == "accuracy" and (
-                c := compare(o.scored(name), o.scored(name), metric, reference, CONSTANT)
-            ):
-                lines.append(_line(name, entry, CONSTANT, metric, c))
-        if dvse is None:
-            continue
-        for (suite, entry), o in by.items():
-            if entry == "dvse" or suite not in ("accuracy", "ablations"):
+        for metric in metrics:
+            for (suite, entry), o in by.items():
+                if suite == "accuracy" and (
+                    c := compare(o.scored(name), o.scored(name), metric, reference, CONSTANT)
+                ):
+                    lines.append(_line(name, entry, CONSTANT, metric, c))
+            if dvse is None:
                 continue
-            a, b = (dvse, o) if suite == "accuracy" else (o, dvse)
-            c = compare(a.scored(name), b.scored(name), metric, reference)
-            if c:
-                la, lb = ("dvse", entry) if suite == "accuracy" else (entry, "full dvse")
-                lines.append(_line(name, la, lb, metric, c))
+            for (suite, entry), o in by.items():
+                if entry == "dvse" or suite not in ("accuracy", "ablations"):
+                    continue
+                a, b = (dvse, o) if suite == "accuracy" else (o, dvse)
+                c = compare(a.scored(name), b.scored(name), metric, reference)
+                if c:
+                    la, lb = ("dvse", entry) if suite == "accuracy" else (entry, "full dvse")
+                    lines.append(_line(name, la, lb, metric, c))
     return lines
 
 
