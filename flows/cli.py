@@ -406,9 +406,9 @@ def ingest(
     type=click.Choice(["trajectory", "traditional", "device", "driver"]),
     default="trajectory",
     show_default=True,
-    help="trajectory: 20 % of trajectories test, 20 % of the rest validation, whole "
-    "trajectories; traditional: windows 7:1:2 (leaky, for comparison); device/driver: "
-    "whole groups per split.",
+    help="trajectory: 20 % of the drives (uploads) test, 20 % of the rest validation, "
+    "each drive whole; traditional: windows 7:1:2 (leaky, for comparison); "
+    "device/driver: whole groups per split.",
 )
 @click.option(
     "--window",

@@ -1,9 +1,10 @@
-"""95 % bootstrap intervals over trajectories.
+"""95 % bootstrap intervals over drives.
 
-Windows of one trajectory are not independent (one phone, one pose, one road), so the
-unit resampled is the trajectory: a replicate draws as many trajectories as there are,
-with replacement, and recomputes a metric from their windows. Every estimator scored on
-the same windows uses the same draws, so differences and ratios (the skill against
+Windows of one drive are not independent (one phone, one pose, one road; a drive cut into
+several trajectories at an outage or a handling event is still one drive), so the unit
+resampled is the drive (the upload): a replicate draws as many drives as there are, with
+replacement, and recomputes a metric from their windows. Every estimator scored on the
+same windows uses the same draws, so differences and ratios (the skill against
 ``constant_speed``, "A beats B") get paired intervals. Seeded: the same windows give the
 same intervals.
 """
@@ -15,30 +16,31 @@ import numpy as np
 N_REPLICATES = 1000
 SEED = 0
 LEVEL = 95.0
-MIN_TRAJECTORIES = 2  # fewer: no interval (NaN), rather than a point posing as one
+MIN_UNITS = 2  # fewer drives: no interval (NaN), rather than a point posing as one
 
 
-class TrajectoryBootstrap:
-    """Draws over the trajectories of a set of windows (``trajectory`` per window)."""
+class DriveBootstrap:
+    """Draws over the drives of a set of windows (``unit``: the drive of each window)."""
 
-    def __init__(self, trajectory: np.ndarray, n: int = N_REPLICATES, seed: int = SEED) -> None:
-        self.ids, self.inverse = np.unique(np.asarray(trajectory, dtype=str), return_inverse=True)
+    def __init__(self, unit: np.ndarray, n: int = N_REPLICATES, seed: int = SEED) -> None:
+        self.ids, self.inverse = np.unique(np.asarray(unit, dtype=str), return_inverse=True)
         t = len(self.ids)
         rng = np.random.default_rng(seed)
         self.counts = rng.multinomial(t, np.full(t, 1.0 / t), size=n) if t else np.zeros((n, 0))
 
     def sums(self, values: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        """Per-trajectory sums ``(T,)`` of per-window ``values`` over the ``mask``ed windows."""
+        """Per-drive sums ``(D,)`` of per-window ``values`` over the ``mask``ed windows."""
         w = np.where(mask, np.asarray(values, dtype=np.float64), 0.0)
         return np.bincount(self.inverse, weights=w, minlength=len(self.ids))
 
     def ratio(self, num: np.ndarray, den: np.ndarray, mask: np.ndarray) -> tuple[float, np.ndarray]:
         """``sum(num) / sum(den)`` over the masked windows, and its replicates ``(n,)``
-        (NaN where a replicate drew none of them)."""
+        (NaN where a replicate drew none of them; all NaN with fewer than
+        :data:`MIN_UNITS` drives)."""
         s, c = self.sums(num, mask), self.sums(den, mask)
         with np.errstate(invalid="ignore", divide="ignore"):
             point = float(s.sum() / c.sum())
-            if ((c > 0).sum()) < MIN_TRAJECTORIES:  # one drive says nothing of the spread
+            if ((c > 0).sum()) < MIN_UNITS:  # one drive says nothing of the spread
                 return point, np.full(len(self.counts), np.nan)
             return point, (self.counts @ s) / (self.counts @ c)
 

@@ -17,8 +17,8 @@ source has ground truth), over the windows whose reference is known in every sec
 * ``skill_<h>s``: ``1 - vel_mae / vel_mae(constant_speed)`` on the same windows (positive:
   better than holding the speed);
 * ``*_lo95`` / ``*_hi95`` of ``vel_mae``, ``dist_mae`` and ``skill``: 95 % bootstrap
-  intervals over trajectories (model.confidence), paired across estimators;
-* ``windows_<h>s``, ``trajectories_<h>s``: what a figure rests on.
+  intervals over drives (model.confidence), paired across estimators;
+* ``windows_<h>s``, ``trajectories_<h>s``, ``drives_<h>s``: what a figure rests on.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from itertools import pairwise
 import numpy as np
 import torch
 
-from model.confidence import TrajectoryBootstrap, interval
+from model.confidence import DriveBootstrap, interval
 from model.dataset import Shards
 from model.outage import OutageProtocol, WindowSet, outage_windows, rollout
 from model.streaming import MAX_SPEED
@@ -46,6 +46,7 @@ WINDOW_COLUMNS = (
     "reference",
     "horizon_s",
     "trajectory_id",
+    "drive",
     "start_sec",
     "context_s",
     "abs_err_sum",
@@ -115,11 +116,13 @@ def evaluate(
     alignment: str | None = None,
     with_raw: bool = False,
     device_class: dict[str, str] | None = None,
+    drive: dict[str, str] | None = None,
 ) -> Evaluation:
     """Score ``model`` (named ``name``) beside the two references on ``trajectories``;
     with ``plots_dir``, speed traces and error CDFs as PNG files there; breakdowns per
     speed band (the window's mean GNSS speed) and, given ``device_class``, per device
-    class."""
+    class. ``drive`` (trajectory to upload) names the unit the intervals resample; without
+    it every trajectory is its own drive."""
     from model import plots
 
     protocol = protocol or OutageProtocol()
@@ -145,17 +148,17 @@ def evaluate(
             bad = int((~np.isfinite(v_model)).any(axis=1).sum())
             raise DvseError(f"{name}: non-finite speed estimates in {bad} of the {h} s outages")
         est = {name: v_model, CONSTANT: constant_speed(w), TRUE_POSE: true_pose_integration(w)}
+        units = np.asarray([(drive or {}).get(t, t) for t in w.trajectory], dtype=object)
         for ref in REFERENCES:
             values = getattr(w, ref)
             ok = np.isfinite(values).all(axis=1)
             if not ok.any():
                 continue
-            _score(est, values, ok, w, TrajectoryBootstrap(w.trajectory), scores, ref, rows)
+            _score(est, values, ok, w, units, scores, ref, rows)
             for group, mask in _groups(w, device_class).items():
                 g = groups.setdefault(group, {e: {r: {} for r in REFERENCES} for e in names})
-                for e, v in est.items():
-                    g[e][ref].update(metrics(v[ok & mask], values[ok & mask], h))
-                _add_skill(g, name, ref, h)
+                if (ok & mask).any():
+                    _score(est, values, ok & mask, w, units, g, ref)
             if plots_dir is not None:
                 errors[ref][h] = {e: np.abs(v[ok] - values[ok]).ravel() for e, v in est.items()}
                 plots.speed_traces(
@@ -173,48 +176,49 @@ def evaluate(
     return Evaluation(results, dict(rows))
 
 
-def _score(est, values, ok, w: WindowSet, boot, scores, ref, rows) -> None:
-    """Point metrics, bootstrap intervals and skill of every estimator against ``values``,
-    on the windows known for the reference (and, for the true pose, for the pose)."""
+def _score(est, values, ok, w: WindowSet, units, scores, ref, rows=None) -> None:
+    """Point metrics, bootstrap intervals and skill of every estimator against ``values``
+    on the windows ``ok`` (and, for the true pose, where the pose is known); with ``rows``,
+    the per-window errors are appended there. The intervals resample the drives
+    (``units``) of those windows, the same draws for every estimator (paired)."""
     h = w.horizon
-    seconds = np.full(len(w), float(h))
-    sums = {e: np.nan_to_num(np.abs(v - values)).sum(axis=1) for e, v in est.items()}
+    idx = np.flatnonzero(ok)
+    values = values[idx]
+    boot = DriveBootstrap(units[idx])
+    seconds, ones = np.full(len(idx), float(h)), np.ones(len(idx))
+    sums = {e: np.nan_to_num(np.abs(v[idx] - values)).sum(axis=1) for e, v in est.items()}
     for e, v in est.items():
-        mask = ok & np.isfinite(v).all(axis=1)
+        v = v[idx]
+        mask = np.isfinite(v).all(axis=1)
         if not mask.any():
             continue
-        abs_sum = sums[e]
-        dist = np.abs(np.nan_to_num(v).sum(axis=1) - np.nan_to_num(values).sum(axis=1))
-        m = metrics(np.where(mask[:, None], v, np.nan), values, h)
-        vel, vel_reps = boot.ratio(abs_sum, seconds, mask)
-        _, dist_reps = boot.ratio(dist, np.ones(len(w)), mask)
+        dist = np.abs(np.nan_to_num(v).sum(axis=1) - values.sum(axis=1))
+        m = metrics(v[mask], values[mask], h)
+        vel, vel_reps = boot.ratio(sums[e], seconds, mask)
+        _, dist_reps = boot.ratio(dist, ones, mask)
         # the floor on the same windows as this estimator, for its skill
         c_vel, c_reps = boot.ratio(sums[CONSTANT], seconds, mask)
         with np.errstate(invalid="ignore", divide="ignore"):
             skill_reps = 1.0 - vel_reps / c_reps
-        m[f"trajectories_{h}s"] = float(len(set(w.trajectory[mask])))
         m[f"skill_{h}s"] = 1.0 - vel / c_vel if c_vel > 0 else float("nan")
+        m[f"trajectories_{h}s"] = float(len(set(w.trajectory[idx][mask])))
+        m[f"drives_{h}s"] = float(len(set(units[idx][mask])))
         for key, reps in (("vel_mae", vel_reps), ("dist_mae", dist_reps), ("skill", skill_reps)):
             m[f"{key}_{h}s_lo95"], m[f"{key}_{h}s_hi95"] = interval(reps)
         scores[e][ref].update(m)
-        n = int(mask.sum())
-        idx = np.flatnonzero(mask)
+        if rows is None:
+            continue
+        sel = idx[mask]
+        n = len(sel)
         rows["estimator"] += [e] * n
         rows["reference"] += [ref] * n
         rows["horizon_s"] += [h] * n
-        rows["trajectory_id"] += [str(t) for t in w.trajectory[idx]]
-        rows["start_sec"] += [int(s) for s in w.start[idx]]
-        rows["context_s"] += [int(c) for c in w.context[idx]]
-        rows["abs_err_sum"] += [float(x) for x in abs_sum[idx]]
-        rows["dist_err"] += [float(x) for x in dist[idx]]
-
-
-def _add_skill(group: dict, name: str, ref: str, h: int) -> None:
-    floor = group[CONSTANT][ref].get(f"vel_mae_{h}s")
-    for e in (name, CONSTANT):
-        vel = group[e][ref].get(f"vel_mae_{h}s")
-        if vel is not None and floor:
-            group[e][ref][f"skill_{h}s"] = 1.0 - vel / floor
+        rows["trajectory_id"] += [str(t) for t in w.trajectory[sel]]
+        rows["drive"] += [str(u) for u in units[sel]]
+        rows["start_sec"] += [int(s) for s in w.start[sel]]
+        rows["context_s"] += [int(c) for c in w.context[sel]]
+        rows["abs_err_sum"] += [float(x) for x in sums[e][mask]]
+        rows["dist_err"] += [float(x) for x in dist[mask]]
 
 
 def _drop_empty(by_estimator: dict) -> dict:

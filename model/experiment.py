@@ -280,6 +280,8 @@ def evaluate_run(
     paths = RunPaths(run_dir)
     plots_dir = paths.plots(selection)
     plots_dir.mkdir(parents=True, exist_ok=True)
+    facts = lake.connect().sql("SELECT trajectory_id, device_class, upload_hash FROM trajectories")
+    facts = facts.fetchall()
     evaluation = evaluate(
         model,
         Shards(shards_root),
@@ -290,9 +292,8 @@ def evaluate_run(
         perturb=None if placement_seed is None else random_placement(placement_seed),
         alignment=model.alignment,
         with_raw=model.uses_raw,
-        device_class=dict(
-            lake.connect().sql("SELECT trajectory_id, device_class FROM trajectories").fetchall()
-        ),
+        device_class={t: c for t, c, _ in facts},
+        drive={t: u for t, _, u in facts},
     )
     results = {"selection": selection, **evaluation.results}
     lake.write_results(

@@ -25,6 +25,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from model.dataset import Shards
+from pipeline.errors import DvseError
 
 
 class OutageProtocol(BaseModel):
@@ -176,7 +177,13 @@ def _aligned(raw, speeds, mag, kind: str, context: int) -> np.ndarray:
     """A window's samples in the frame of alignment ``kind``, found from its context."""
     from model.baselines.alignment import align_raw
 
-    return align_raw(np.asarray(raw, dtype=np.float64), speeds, mag, kind, init_s=context)
+    try:
+        return align_raw(np.asarray(raw, dtype=np.float64), speeds, mag, kind, init_s=context)
+    except ValueError as exc:
+        raise DvseError(
+            f"{kind} alignment of a window with {context} s of context: {exc} "
+            "(give the protocol more context: --min-context)"
+        ) from None
 
 
 def _true_pose_dv(features: np.ndarray, q_vec: np.ndarray) -> np.ndarray:

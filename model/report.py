@@ -5,7 +5,7 @@
   entry's training seeds, with ``constant_speed`` (and the true-pose integration) scored
   on the same windows as rows of their own, and the window counts in the header;
 * :func:`findings`: "A beats B" only where the 95 % interval of the difference says so: a
-  bootstrap over trajectories, paired (the same windows for both), with the training seeds
+  bootstrap over drives, paired (the same windows for both), with the training seeds
   resampled too (model.confidence);
 * :func:`long_rows`: every number in long form (one row per seed), for Parquet.
 """
@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from model.benchmark import BLOCKS, SUITES, Outcome, Scored
-from model.confidence import TrajectoryBootstrap, interval, seed_mean_replicates
+from model.confidence import DriveBootstrap, interval, seed_mean_replicates
 from model.evaluate import CONSTANT, TRUE_POSE
 
 TABLE_METRICS = ("vel_mae_30s", "vel_mae_60s", "dist_mae_60s", "skill_60s")
@@ -45,6 +45,12 @@ def _cell(values: list[float], metric: str) -> str:
     return f"{mean:.{digits}f} ± {float(np.std(values, ddof=1)):.{digits}f}"
 
 
+def _first(outcomes: list[Outcome], block: str) -> list[Scored]:
+    """One evaluation of ``block`` (the references are the same in every run of a split),
+    as a one-element list; empty if no run has it."""
+    return next(([s] for o in outcomes for s in o.scored(block)), [])
+
+
 def _blocks_present(outcomes: list[Outcome]) -> list:
     return [b for b in BLOCKS if any(o.scored(b.name) for o in outcomes)]
 
@@ -57,7 +63,8 @@ def _window_counts(outcomes: list[Outcome], block: str, reference: str) -> str:
                 return (
                     f"{floor.get('windows_30s', 0):.0f} × 30 s / "
                     f"{floor.get('windows_60s', 0):.0f} × 60 s windows, "
-                    f"{floor.get('trajectories_30s', 0):.0f} trajectories"
+                    f"{floor.get('trajectories_30s', 0):.0f} trajectories, "
+                    f"{floor.get('drives_30s', 0):.0f} drives"
                 )
     return "no windows"
 
@@ -82,10 +89,10 @@ def markdown(outcomes: list[Outcome], reference: str = "gnss") -> str:
             "|---|---|---|" + "---|" * (len(cols) + len(extra)),
         ]
         for split in dict.fromkeys(o.entry.split for o in rows if not o.skipped):
-            first = next(o for o in rows if o.entry.split == split and not o.skipped)
+            same = [o for o in rows if o.entry.split == split]
             for estimator in (CONSTANT, TRUE_POSE):
                 cells = [
-                    _cell(seed_values(first.scored(b.name)[:1], estimator, reference, m), m)
+                    _cell(seed_values(_first(same, b.name), estimator, reference, m), m)
                     for b in blocks
                     for m in TABLE_METRICS
                 ]
@@ -116,11 +123,12 @@ def markdown(outcomes: list[Outcome], reference: str = "gnss") -> str:
 
 
 def _window_values(s: Scored, estimator: str, reference: str, metric: str) -> dict:
-    """``{(trajectory, start): value}`` of one run's windows: the window's mean speed
-    error (``vel_mae``) or its distance error (``dist_mae``)."""
+    """``{(trajectory, start): (value, drive)}`` of one run's windows: the window's mean
+    speed error (``vel_mae``) or its distance error (``dist_mae``)."""
     kind, h = metric.rsplit("_", 1)
     horizon = int(h.rstrip("s"))
     w = s.windows
+    drives = w.get("drive") or w.get("trajectory_id", [])
     out = {}
     for i in range(len(w.get("estimator", []))):
         if (w["estimator"][i], w["reference"][i], w["horizon_s"][i]) != (
@@ -130,7 +138,7 @@ def _window_values(s: Scored, estimator: str, reference: str, metric: str) -> di
         ):
             continue
         value = w["abs_err_sum"][i] / horizon if kind == "vel_mae" else w["dist_err"][i]
-        out[(w["trajectory_id"][i], w["start_sec"][i])] = value
+        out[(w["trajectory_id"][i], w["start_sec"][i])] = (value, drives[i])
     return out
 
 
@@ -142,7 +150,7 @@ def compare(
     b_estimator: str | None = None,
 ) -> dict | None:
     """Mean over seeds of ``metric`` for A and B on their common windows, and the 95 %
-    interval of A − B (paired bootstrap over trajectories, seeds resampled); B is
+    interval of A − B (paired bootstrap over drives, seeds resampled); B is
     ``b_estimator`` of B's runs (e.g. ``constant_speed``) or their model."""
     per_a = [_window_values(s, s.results["model"], reference, metric) for s in a]
     per_b = [_window_values(s, b_estimator or s.results["model"], reference, metric) for s in b]
@@ -151,13 +159,13 @@ def compare(
     keys = sorted(set.intersection(*(set(d) for d in per_a + per_b)))
     if not keys:
         return None
-    boot = TrajectoryBootstrap(np.asarray([k[0] for k in keys]))
+    boot = DriveBootstrap(np.asarray([per_a[0][k][1] for k in keys]))
     ones, mask = np.ones(len(keys)), np.ones(len(keys), dtype=bool)
 
     def side(per: list[dict], seed: int) -> tuple[float, np.ndarray]:
         points, reps = [], []
         for d in per:
-            point, r = boot.ratio(np.asarray([d[k] for k in keys]), ones, mask)
+            point, r = boot.ratio(np.asarray([d[k][0] for k in keys]), ones, mask)
             points.append(point)
             reps.append(r)
         return float(np.mean(points)), seed_mean_replicates(reps, seed)
@@ -172,7 +180,8 @@ def compare(
         "lo": lo,
         "hi": hi,
         "windows": len(keys),
-        "trajectories": len(boot.ids),
+        "trajectories": len({k[0] for k in keys}),
+        "drives": len(boot.ids),
         "seeds": (len(per_a), len(per_b)),
     }
 
@@ -189,13 +198,13 @@ def _line(block: str, a: str, b: str, metric: str, c: dict) -> str:
     spread = (
         f"[{c['lo']:+.2f}, {c['hi']:+.2f}]"
         if np.isfinite(c["lo"])
-        else f"no interval from {c['trajectories']} trajectory"
+        else f"no interval from {c['drives']} drive"
     )
     return (
         f"{block}: {a} {_verdict(c)} {b} on {metric}: {c['a']:.2f} vs {c['b']:.2f}, "
         f"difference {c['diff']:+.2f} {spread} "
         f"(95 %; {c['seeds'][0]}/{c['seeds'][1]} seeds, {c['windows']} windows, "
-        f"{c['trajectories']} trajectories)"
+        f"{c['trajectories']} trajectories, {c['drives']} drives)"
     )
 
 
@@ -274,10 +283,7 @@ def bars(outcomes: list[Outcome], suite: str, metric: str = "vel_mae_60s") -> di
             v = seed_values(o.scored(b.name), None, "gnss", metric)
             if v:
                 entries[o.entry.name] = (float(np.mean(v)), float(np.std(v)) if len(v) > 1 else 0.0)
-        floor = next(
-            (f for o in rows for f in seed_values(o.scored(b.name)[:1], CONSTANT, "gnss", metric)),
-            None,
-        )
+        floor = next(iter(seed_values(_first(rows, b.name), CONSTANT, "gnss", metric)), None)
         if entries:
             out[b.name] = {"entries": entries, "floor": floor}
     return out

@@ -83,14 +83,15 @@ def stream(
     ``features`` (and ``raw``) cover ``T`` seconds: ``n_context`` of context, then the
     outage. ``speeds`` ``(B, n_context + 1)``: GNSS at the start of each context second
     and at the outage start (NaN where unknown; the last must be known): nothing of the
-    outage's GNSS. Blocks are ``block_s`` seconds (the first ``first_block_s``)."""
+    outage's GNSS. Where the first is unknown the stream starts from 0 m/s until a fix.
+    Blocks are ``block_s`` seconds (the first ``first_block_s``)."""
     b, t_all = features.shape[:2]
     if speeds.shape != (b, n_context + 1):
         raise ValueError(f"speeds {tuple(speeds.shape)}: expected ({b}, {n_context + 1})")
     speeds = speeds.to(torch.float32)
     gnss = torch.full((b, t_all), float("nan"))
     gnss[:, :n_context] = speeds[:, 1:]  # GNSS at the end of each context second
-    v = torch.where(torch.isfinite(speeds[:, 0]), speeds[:, 0], speeds[:, -1])
+    v = torch.nan_to_num(speeds[:, 0], nan=0.0)  # unknown at the start: the first fix sets it
     out = []
     state = None
     bounds = _blocks(t_all, block_s, first_block_s)

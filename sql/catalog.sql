@@ -62,8 +62,10 @@ FROM read_parquet('{lake}/results/**/*.parquet', union_by_name = true,
                   hive_partitioning = false);
 
 -- Every evaluation of a run's own test split, one row per (run, model), ranked newest first
--- per model and split kind (n = 1: the latest). The analysts' queries (sql/results_*.sql)
--- start here.
+-- per model and split kind (n = 1: the latest). The references every evaluation scores
+-- beside its model (constant_speed, true_pose_integration) are not models: the queries
+-- show them beside each model, from that model's own evaluation. The analysts' queries
+-- (sql/results_*.sql) start here.
 CREATE OR REPLACE VIEW test_evaluations AS
 SELECT *, row_number() OVER (
     PARTITION BY model, coalesce(split_kind, '')
@@ -73,6 +75,7 @@ FROM (
     SELECT DISTINCT run_id, model, split_kind, dataset_digest, evaluated_at
     FROM results
     WHERE selection = 'test' AND coalesce(breakdown, 'all') = 'all'
+      AND model NOT IN ('constant_speed', 'true_pose_integration')
 );
 
 -- Each model's latest test evaluation per group of one breakdown ('device_class',

@@ -1,6 +1,7 @@
 -- Leaderboard: every model's latest evaluation on its test split, best first by 60 s
 -- velocity MAE against GNSS (the paper's headline metric), beside the floor: the
--- constant_speed of the same evaluation (the same windows), and the skill
+-- constant_speed of the same evaluation (the same windows; and the true-pose
+-- integration where the pose is known), and the skill
 -- 1 - vel_mae / vel_mae(constant_speed) with its 95 % bootstrap interval (positive: better
 -- than holding the speed). One row per (model, split kind): a model trained on the
 -- traditional split is not ranked against the trajectory split.
@@ -20,6 +21,7 @@ SELECT
     round(max(g.value) FILTER (WHERE g.metric = 'vel_p80_60s'), 3) AS vel_p80_60s,
     round(max(g.value) FILTER (WHERE g.metric = 'dist_mae_60s'), 1) AS dist_mae_60s,
     round(max(f.value), 3) AS constant_speed_vel_mae_60s,
+    round(max(p.value), 3) AS true_pose_vel_mae_60s,
     round(max(g.value) FILTER (WHERE g.metric = 'skill_60s'), 3) AS skill_60s,
     round(max(g.value) FILTER (WHERE g.metric = 'skill_60s_lo95'), 3) AS skill_60s_lo95,
     round(max(g.value) FILTER (WHERE g.metric = 'skill_60s_hi95'), 3) AS skill_60s_hi95,
@@ -32,6 +34,8 @@ FROM latest AS l
 JOIN gnss AS g ON g.run_id = l.run_id AND g.model = l.model
 LEFT JOIN gnss AS f
     ON f.run_id = l.run_id AND f.model = 'constant_speed' AND f.metric = 'vel_mae_60s'
+LEFT JOIN gnss AS p
+    ON p.run_id = l.run_id AND p.model = 'true_pose_integration' AND p.metric = 'vel_mae_60s'
 LEFT JOIN results AS t
     ON t.run_id = l.run_id AND t.model = l.model AND t.selection = 'test'
    AND coalesce(t.breakdown, 'all') = 'all' AND t.reference = 'truth' AND t.metric = 'vel_mae_60s'

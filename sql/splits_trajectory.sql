@@ -1,25 +1,26 @@
--- Trajectory split (paper, section 7.2.1, made leak-free for validation too): 20 % of the
--- trajectories are test, 20 % of the others validation (at least one of each where there
--- are enough), the rest train. Every trajectory lends its windows to exactly one split, so
--- neither early stopping nor the test sees a drive (and its phone pose) that training saw.
--- The paper shuffles the non-test *windows* 8:2 into train and validation; that lets
--- validation share drives with training and hides placement overfitting (docs/datasets.md).
--- Assignment is seeded with md5_number, which (unlike hash()) is stable across DuckDB
--- versions. Reads `candidate_windows`. Parameters: $seed (INTEGER).
-WITH trajectory AS (
-    SELECT DISTINCT trajectory_id FROM candidate_windows
+-- Trajectory split (paper, section 7.2.1, made leak-free): whole drives (uploads) are
+-- assigned, 20 % of them to test, 20 % of the others to validation (at least one of each
+-- where there are enough), the rest to train. A drive cut into several trajectories (at a
+-- GNSS outage, a handling event) keeps its pieces in one split: they share a phone, a
+-- pose, a driver and a road. So neither early stopping nor the test sees a drive that
+-- training saw. The paper shuffles the non-test *windows* 8:2 into train and validation;
+-- that lets validation share drives with training and hides placement overfitting
+-- (docs/datasets.md). Assignment is seeded with md5_number, which (unlike hash()) is
+-- stable across DuckDB versions. Reads `candidate_windows`. Parameters: $seed (INTEGER).
+WITH drive AS (
+    SELECT DISTINCT upload_hash FROM candidate_windows
 ),
 ranked AS (
     SELECT
-        trajectory_id,
-        row_number() OVER (ORDER BY md5_number($seed::VARCHAR || ':' || trajectory_id),
-                           trajectory_id) AS r,
+        upload_hash,
+        row_number() OVER (ORDER BY md5_number($seed::VARCHAR || ':' || upload_hash),
+                           upload_hash) AS r,
         count(*) OVER () AS n
-    FROM trajectory
+    FROM drive
 ),
 sized AS (
     SELECT
-        trajectory_id,
+        upload_hash,
         r,
         greatest(round(0.2 * n), CASE WHEN n > 1 THEN 1 ELSE 0 END) AS n_test,
         n
@@ -27,7 +28,7 @@ sized AS (
 ),
 assigned AS (
     SELECT
-        trajectory_id,
+        upload_hash,
         CASE
             WHEN r <= n_test THEN 'test'
             WHEN r <= n_test + greatest(round(0.2 * (n - n_test)),
@@ -38,4 +39,4 @@ assigned AS (
 )
 SELECT w.trajectory_id, w.start_sec, a.split
 FROM candidate_windows AS w
-JOIN assigned AS a USING (trajectory_id);
+JOIN assigned AS a USING (upload_hash);

@@ -16,6 +16,7 @@ WITH per_second AS (
 SELECT
     p.trajectory_id,
     p.sec AS start_sec,
+    t.upload_hash,
     t.device_pseudonym,
     t.driver_pseudonym,
     t.evaluation_only

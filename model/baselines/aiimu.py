@@ -29,9 +29,9 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from model.networks import CausalConv, integrate
+from model.networks import CausalConv
 from model.rotation import skew, so3_exp
-from model.streaming import Block, stream_sequential
+from model.streaming import Block, Integrated, stream_sequential
 
 G_WORLD = (0.0, 0.0, -9.81)
 
@@ -59,7 +59,7 @@ class AIIMUConfig(BaseModel):
     )
 
 
-class AIIMU(nn.Module):
+class AIIMU(Integrated, nn.Module):
     alignment = "pca"
     uses_raw = True
     export_seconds = 10  # the filter loop unrolls into the ONNX graph: one window, fixed
@@ -81,10 +81,6 @@ class AIIMU(nn.Module):
         z, history = stream_sequential(self.cnn, x.transpose(1, 2), history)
         nominal = x.new_tensor([self.cfg.cov_lat, self.cfg.cov_up])
         return nominal * 10 ** (self.cfg.beta * torch.tanh(z.transpose(1, 2))), history
-
-    def forward(self, features: torch.Tensor, v_r: torch.Tensor, raw=None) -> dict:
-        _, dv = self.encode(None, Block(features, raw, None, v_r.reshape(-1)))
-        return {"dv": dv, "v": integrate(dv, v_r)}
 
     def encode(self, state: dict | None, block: Block):
         """The filter over a block of seconds, carrying its state (attitude, velocity,
@@ -114,9 +110,6 @@ class AIIMU(nn.Module):
         v = torch.cat([state["v_last"][:, None], v_end], dim=1)
         state["v_last"] = v_end[:, -1]
         return state, (v[:, 1:] - v[:, :-1]).to(block.features.dtype)
-
-    def decode(self, enc: torch.Tensor, j: int, v: torch.Tensor) -> torch.Tensor:
-        return enc[:, j]
 
     def initial_state(self, v0: torch.Tensor, b: int, dev) -> dict:
         """Level, moving forward at ``v0`` (B,), zero biases, the configured covariance."""

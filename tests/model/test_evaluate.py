@@ -211,3 +211,14 @@ def test_shifting_the_window_grid_changes_metrics_within_noise(tmp_path):
         key = f"vel_mae_{h}s"
         half = (a[f"{key}_hi95"] - a[f"{key}_lo95"]) / 2
         assert abs(a[key] - b[key]) < half
+
+
+def test_intervals_resample_drives_not_the_pieces_of_one(shards):
+    """Two trajectories cut from one drive are one unit of the bootstrap: one drive gives
+    no interval, two drives do."""
+    one = evaluate(Oracle(0.1), shards, ["a", "b"], drive={"a": "d1", "b": "d1"}).results
+    two = evaluate(Oracle(0.1), shards, ["a", "b"], drive={"a": "d1", "b": "d2"}).results
+    m1, m2 = model_scores(one), model_scores(two)
+    assert m1["trajectories_30s"] == 2 and m1["drives_30s"] == 1
+    assert np.isnan(m1["vel_mae_30s_lo95"]) and m1["vel_mae_30s"] == m2["vel_mae_30s"]
+    assert m2["drives_30s"] == 2 and m2["vel_mae_30s_lo95"] <= m2["vel_mae_30s"]

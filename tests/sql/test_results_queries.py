@@ -13,6 +13,7 @@ def _write(lake, run, model, when, values, split_kind="trajectory", groups=None,
     rows += [(model, "gnss", "skill_60s", 1 - values["vel_mae_60s"] / floor, "all", "")]
     rows += [(model, "truth", "vel_mae_60s", values["vel_mae_60s"] + 0.1, "all", "")]
     rows += [("constant_speed", "gnss", "vel_mae_60s", floor, "all", "")]
+    rows += [("true_pose_integration", "gnss", "vel_mae_60s", floor - 0.5, "all", "")]
     for (breakdown, group), v in (groups or {}).items():
         rows += [(model, "gnss", "vel_mae_60s", v, breakdown, group)]
         rows += [(model, "gnss", "windows_60s", 7.0, breakdown, group)]
@@ -67,17 +68,17 @@ def test_leaderboard_ranks_each_models_latest_run_per_split_kind(lake):
         ("dvse", "traditional", "r4"),
         ("dvse", "trajectory", "r2"),  # the latest dvse run, not its better-or-worse past
         ("physics", "trajectory", "r3"),
-        ("constant_speed", "traditional", "r4"),
-        ("constant_speed", "trajectory", "r2"),
-    ]
+    ]  # the references are not ranked as models: they stand beside each model
     assert rows[1]["vel_mae_60s"] == 2.5 and rows[1]["truth_vel_mae_60s"] == 2.6
     # each beside the floor of its own evaluation, and its skill
     assert rows[1]["constant_speed_vel_mae_60s"] == 5.0 and rows[1]["skill_60s"] == 0.5
+    assert rows[1]["true_pose_vel_mae_60s"] == 4.5
     assert rows[2]["constant_speed_vel_mae_60s"] == 4.0 and rows[2]["skill_60s"] == 0.3
 
 
 def test_change_compares_the_latest_run_with_the_one_before(lake):
-    rows = {r["metric"]: r for r in _rows(lake, "change") if r["model"] == "dvse"}
+    assert {r["model"] for r in _rows(lake, "change")} == {"dvse"}
+    rows = {r["metric"]: r for r in _rows(lake, "change")}
     assert rows["vel_mae_60s"]["previous"] == 3.0 and rows["vel_mae_60s"]["latest"] == 2.5
     assert rows["vel_mae_60s"]["change"] == -0.5 and rows["dist_mae_60s"]["change_pct"] == -20.0
     assert {r["run_id"] for r in rows.values()} == {"r2"}
@@ -85,7 +86,7 @@ def test_change_compares_the_latest_run_with_the_one_before(lake):
 
 
 def test_breakdown_by_device_class(lake):
-    rows = [r for r in _rows(lake, "by_device_class") if r["model"] == "dvse"]
+    rows = _rows(lake, "by_device_class")
     assert [(r["device_class"], r["vel_mae_60s"], r["windows"]) for r in rows] == [
         ("phone_high", 2.0, 7),
         ("phone_low", 3.5, 7),

@@ -16,11 +16,15 @@ def make_lake(
     seed: int = 0,
     gap_every: int = 0,
     evaluation_only: frozenset[int] = frozenset(),
+    pieces: int = 1,
 ) -> Lake:
+    """``n_traj`` trajectories ``t000 ...``, ``pieces`` consecutive ones per upload (a drive
+    cut into pieces); trajectory ``i`` on device ``i % n_devices``, driver ``i % n_drivers``."""
     rng = np.random.default_rng(seed)
     lake = Lake(root).init()
+    drives: dict[str, tuple[dict, dict]] = {}
     for i in range(n_traj):
-        h = f"{i:064x}"
+        h = f"{i // pieces:064x}"
         tid = f"t{i:03d}"
         n_sec = int(rng.integers(30, 90))
         labeled = np.ones(n_sec, dtype=bool)
@@ -30,7 +34,7 @@ def make_lake(
             "trajectory_id": [tid],
             "upload_hash": [h],
             "day": ["2026-03-01"],
-            "segment_index": [0],
+            "segment_index": [i % pieces],
             "driver_pseudonym": [f"dri_{i % n_drivers}"],
             "device_pseudonym": [f"dev_{i % n_devices}"],
             "device_class": ["phone-100hz"],
@@ -56,6 +60,13 @@ def make_lake(
             "truth_speed_mps": np.full(n_sec, np.nan, np.float32),
             **{f"truth_q{a}": np.full(n_sec, np.nan, np.float32) for a in "xyz"},
         }
+        if h not in drives:
+            drives[h] = ({k: [] for k in traj}, {k: [] for k in gnss})
+        for table, part in zip(drives[h], (traj, gnss), strict=True):
+            for k, v in part.items():
+                table[k].extend(list(v))
+    for h, (traj, gnss) in drives.items():
+        n_sec = len(gnss["sec"])
         manifest = {
             "upload_hash": h,
             "day": "2026-03-01",
@@ -65,13 +76,19 @@ def make_lake(
             "n_gyro": 0,
             "n_mag": 0,
             "n_fixes": n_sec,
-            "n_trajectories": 1,
+            "n_trajectories": len(traj["trajectory_id"]),
             "n_seconds": n_sec,
             "n_dropped": 0,
             "dropped": "{}",
             "reason_code": None,
             "reason": None,
             "schema_version": 1,
+        }
+        gnss = {
+            k: np.asarray(v, np.int32 if k in ("sec", "fix_offset_ms") else None)
+            if k not in ("trajectory_id", "day")
+            else v
+            for k, v in gnss.items()
         }
         lake.commit(h, "2026-03-01", manifest, {"trajectories": traj, "gnss": gnss})
     return lake

@@ -38,7 +38,8 @@ def test_windows_are_every_fully_labeled_span(tmp_path):
 @pytest.mark.parametrize("seed", [3, 4, 5])
 def test_trajectory_split_puts_each_trajectory_in_one_split(synthetic_lake, seed):
     """Train, validation and test share no trajectory: validation cannot see a drive (and
-    its phone pose) that training saw. Fails on the paper's 8:2 split by window."""
+    its phone pose) that training saw. Fails on the paper's 8:2 split by window (checked
+    on the old SQL: all 48 non-test trajectories had windows in train and val)."""
     split = assign(synthetic_lake, "trajectory", seed=seed)
     parts = {k: {t for t, _ in v} for k, v in _by_split(split).items()}
     assert parts["test"] and parts["val"] and parts["train"]
@@ -47,6 +48,25 @@ def test_trajectory_split_puts_each_trajectory_in_one_split(synthetic_lake, seed
     assert len(parts["test"]) == round(0.2 * 60)  # 20 % of the trajectories
     assert len(parts["val"]) == round(0.2 * 48)  # 20 % of the others
     assert sum(len(v) for v in parts.values()) == 60
+
+
+def test_the_pieces_of_one_drive_stay_in_one_split(tmp_path):
+    """A drive cut into pieces (GNSS outages, handling) shares its phone, pose and road:
+    its trajectories go to one split together."""
+    lake = make_lake(tmp_path / "lake", n_traj=60, pieces=3)
+    split = assign(lake, "trajectory", seed=2)
+    drive_of = dict(
+        lake.connect().sql("SELECT trajectory_id, upload_hash FROM trajectories").fetchall()
+    )
+    seen = {}
+    for r in split.table.to_pylist():
+        seen.setdefault(drive_of[r["trajectory_id"]], set()).add(r["split"])
+    assert len(seen) == 20 and all(len(s) == 1 for s in seen.values())
+    assert sorted(sum(s == {k} for s in seen.values()) for k in ("test", "val", "train")) == [
+        3,  # val: 20 % of the 16 others
+        4,  # test: 20 % of 20 drives
+        13,
+    ]
 
 
 def test_a_tiny_lake_still_gets_train_val_and_test(tmp_path):
