@@ -258,8 +258,8 @@ def _tables(
         gnss_parts.append(lab)
 
     def concat(parts: list[dict], keys: list[str]) -> dict:
-        out = {
-            k: np.concatenate([p[k] for p in parts]) if parts else np.zeros(0, np.int32)
+        out = {  # each column's parts freed as it is joined: one copy of the table
+            k: np.concatenate([p.pop(k) for p in parts]) if parts else np.zeros(0, np.int32)
             for k in keys
         }
         out["trajectory_id"] = _coded(out["trajectory_id"], tids)
@@ -414,6 +414,7 @@ def ingest_path(
         try:
             up = Upload.open(path)
             try:
+                up.refuse_oversize()
                 adapter = detect(up)
                 fmt = adapter.NAME
                 rec = adapter.read(up)

@@ -5,12 +5,11 @@ from __future__ import annotations
 import json
 from collections import Counter
 
-import numpy as np
 import pyarrow as pa
 
 from pipeline.errors import Rejected
 from pipeline.formats.source import Upload
-from pipeline.formats.tables import read_csv
+from pipeline.formats.tables import columns_xyz, read_csv
 from pipeline.recording import Fixes, Recording, Stream
 
 NAME = "canonical"
@@ -37,8 +36,8 @@ def sniff(up: Upload) -> bool:
 
 
 def _stream(up: Upload, name: str, dropped: Counter) -> Stream:
-    cols = read_csv(up.read(up.basenames()[name]), name, XYZ, dropped)
-    return Stream(cols["t_ns"], np.stack([cols["x"], cols["y"], cols["z"]], axis=-1))
+    cols = read_csv(up, up.basenames()[name], name, XYZ, dropped)
+    return Stream(cols["t_ns"], columns_xyz(cols, "xyz"))
 
 
 def _object(meta: dict, key: str) -> dict:
@@ -107,7 +106,8 @@ def read(up: Upload) -> Recording:
     gyro = _stream(up, "gyroscope.csv", dropped)
     mag = _stream(up, "magnetometer.csv", dropped) if "magnetometer.csv" in names else None
     g = read_csv(
-        up.read(names["gnss.csv"]),
+        up,
+        names["gnss.csv"],
         "gnss.csv",
         GNSS,
         dropped,

@@ -19,7 +19,14 @@ import pyarrow.csv as pacsv
 
 from pipeline.errors import Rejected
 from pipeline.formats.source import Upload, read_envelope
-from pipeline.formats.tables import lines, parse_numbers, skipping_into, typed_numbers
+from pipeline.formats.tables import (
+    Columns,
+    columns_xyz,
+    lines,
+    parse_numbers,
+    skipping_into,
+    typed_numbers,
+)
 from pipeline.recording import Fixes, Recording, Stream
 
 NAME = "gnsslogger"
@@ -28,6 +35,7 @@ VERSION = re.compile(
     r"Model:\s*(.+?)\s*$"
 )
 INT_FIELDS = ("MockLocation", "NumberOfUsedSignals", "SolutionType")
+CHUNK = 16 << 20  # bytes of log parsed at a time
 SENSORS = {
     "acc": ("UncalAccel", "Accel"),
     "gyro": ("UncalGyro", "Gyro"),
@@ -80,18 +88,16 @@ def _records(
     kind: str,
     columns: list[str],
     wanted: list[str],
-    dropped: Counter,
     nullable: tuple[str, ...] = (),
     passthrough: tuple[str, ...] = (),
-) -> dict[str, np.ndarray]:
-    """The ``kind`` records as typed columns (wanted ones), malformed rows dropped."""
-    if len(rows) == 0:
-        return {}
+) -> tuple[dict[str, np.ndarray], int]:
+    """The ``kind`` records as typed columns (wanted ones), malformed rows left out and
+    counted (returned beside the columns)."""
     types = {
         c: pa.int64() if c.endswith(("Nanos", "Millis")) or c in INT_FIELDS else pa.float64()
         for c in wanted
     }
-    fast = _records_csv(rows, kind, columns, types, passthrough, dropped, nullable)
+    fast = _records_csv(rows, columns, types, passthrough, nullable)
     if fast is not None:
         return fast
     # slow path (a value does not parse): split fields and check each value
@@ -101,12 +107,11 @@ def _records(
     parts = parts.filter(ok)
     cols = {c: pc.list_element(parts, columns.index(c) + 1) for c in wanted}
     extra = {c: pc.list_element(parts, columns.index(c) + 1) for c in passthrough}
-    return parse_numbers(
-        cols, types, kind, dropped, extra_bad=n_bad, nullable=nullable, passthrough=extra
-    )
+    out, n_unparsable = parse_numbers(cols, types, nullable=nullable, passthrough=extra)
+    return out, n_bad + n_unparsable
 
 
-def _records_csv(rows, kind, columns, types, passthrough, dropped, nullable):
+def _records_csv(rows, columns, types, passthrough, nullable):
     """Fast path: the rows of one type are a CSV; Arrow's reader parses them in C++."""
     lit = pa.scalar("", pa.large_string())
     text = pc.binary_join_element_wise(rows, lit, pa.scalar("\n", pa.large_string()))
@@ -133,28 +138,8 @@ def _records_csv(rows, kind, columns, types, passthrough, dropped, nullable):
         return None
     cols = {c: table.column(c).combine_chunks() for c in types}
     extra = {c: table.column(c).combine_chunks() for c in passthrough}
-    return typed_numbers(cols, types, kind, dropped, len(bad), nullable, extra)
-
-
-def _sensor(all_lines, header, names, dropped) -> tuple[Stream | None, str | None]:
-    for kind in names:
-        if kind not in header:
-            continue
-        cols = header[kind]
-        xyz = _xyz_columns(cols)
-        if len(xyz) != 3 or "elapsedRealtimeNanos" not in cols:
-            continue
-        rec = _records(
-            all_lines.rows(kind),
-            kind,
-            cols,
-            ["utcTimeMillis", "elapsedRealtimeNanos", *xyz],
-            dropped,
-        )
-        if rec and rec["elapsedRealtimeNanos"].size:
-            xyz_values = np.stack([rec[c] for c in xyz], axis=-1)
-            return Stream(rec["elapsedRealtimeNanos"], xyz_values, rec["utcTimeMillis"]), kind
-    return None, None
+    out, n_null = typed_numbers(cols, types, nullable, extra)
+    return out, n_null + len(bad)
 
 
 def _xyz_columns(cols: list[str]) -> list[str]:
@@ -166,87 +151,13 @@ def _xyz_columns(cols: list[str]) -> list[str]:
     ]
 
 
-def _fast_sensors(data: bytes, header: dict[str, list[str]], n_header_lines: int, dropped: Counter):
-    """One pass of Arrow's CSV reader over the whole log for the sensor records.
-
-    Sensor records of one family share a width (v3 Uncal*: 9 fields, calibrated: 6); rows
-    of other widths (Fix, Raw, ...) go through the invalid-row handler, which keeps them
-    for the Fix parser. Returns ``None`` when a value does not parse (the slow path then
-    finds and drops the bad rows).
-    """
-    for family in (("UncalAccel", "UncalGyro", "UncalMag"), ("Accel", "Gyro", "Mag")):
-        declared = [k for k in family if k in header]
-        if not declared or len({len(header[k]) for k in declared}) != 1:
-            continue
-        cols = header[declared[0]]
-        if "elapsedRealtimeNanos" not in cols or len(_xyz_columns(cols)) != 3:
-            continue
-        names = ["record", *[f"f{i}" for i in range(len(cols))]]  # by position
-        others: list[str] = []
-        types = {
-            f"f{i}": pa.int64() if c.endswith(("Nanos", "Millis")) else pa.float64()
-            for i, c in enumerate(cols)
-        }
-        types["record"] = pa.string()
-        try:
-            table = pacsv.read_csv(
-                pa.py_buffer(data),
-                read_options=pacsv.ReadOptions(
-                    column_names=names, skip_rows=n_header_lines, block_size=8 << 20
-                ),
-                parse_options=pacsv.ParseOptions(
-                    invalid_row_handler=skipping_into(others), quote_char=False
-                ),
-                convert_options=pacsv.ConvertOptions(
-                    column_types=types, null_values=[""], strings_can_be_null=True
-                ),
-            )
-        except pa.ArrowInvalid:
-            return None
-        record = table.column("record")
-        streams = {}
-        for kind in declared:
-            sub = table.filter(pc.equal(record, kind))
-            if sub.num_rows == 0:
-                continue
-            kcols = header[kind]
-            xyz = _xyz_columns(kcols)
-            wanted = {
-                c: f"f{kcols.index(c)}" for c in ["utcTimeMillis", "elapsedRealtimeNanos", *xyz]
-            }
-            got = typed_numbers(
-                {c: sub.column(f).combine_chunks() for c, f in wanted.items()},
-                {c: types[f] for c, f in wanted.items()},
-                kind,
-                dropped,
-                0,
-                (),
-            )
-            streams[kind] = Stream(
-                got["elapsedRealtimeNanos"],
-                np.stack([got[c] for c in xyz], axis=-1),
-                got["utcTimeMillis"],
-            )
-        if not streams:
-            continue
-        for text in others:
-            kind = text.split(",", 1)[0]
-            if kind in family:
-                dropped[f"{kind}: malformed row"] += 1
-        # handler calls come from reader threads in any order: restore time order by the
-        # fix's own clock, so the result does not depend on thread timing
-        fix_rows = pa.array([t for t in others if t.startswith("Fix,")], pa.large_string())
-        return streams, fix_rows
-    return None
-
-
-def _refuse_truncated(data: bytes, header: dict, name: str) -> None:
+def _refuse_truncated(tail: bytes, header: dict, name: str) -> None:
     """The app ends every record with a newline: a log whose last record has none is a
     copy cut mid-write (the complete copy, when it comes, is the upload; ingesting the
     cut one too would double its rows)."""
-    if data.endswith(b"\n") or b"\n" not in data:
+    if tail.endswith(b"\n") or b"\n" not in tail:
         return
-    last = data.rsplit(b"\n", 1)[1].rstrip(b"\r").decode("utf-8", errors="replace")
+    last = tail.rsplit(b"\n", 1)[1].rstrip(b"\r").decode("utf-8", errors="replace")
     kind = last.split(",", 1)[0]
     if kind in header:
         raise Rejected(
@@ -256,9 +167,40 @@ def _refuse_truncated(data: bytes, header: dict, name: str) -> None:
         )
 
 
+def _chunks(fh, size: int):
+    """The stream in pieces of about ``size`` bytes, each ending at a line end (the last
+    piece may not)."""
+    rest = b""
+    while block := fh.read(size):
+        cut = block.rfind(b"\n")
+        if cut < 0:
+            rest += block
+            continue
+        yield rest + block[: cut + 1]
+        rest = block[cut + 1 :]
+    if rest:
+        yield rest
+
+
+def _sensor_kinds(header: dict[str, list[str]]) -> dict[str, tuple[list[str], list[str]]]:
+    """The sensor record types the header declares usably: kind -> (columns, wanted)."""
+    out = {}
+    for kinds in SENSORS.values():
+        for kind in kinds:
+            cols = header.get(kind)
+            if not cols:
+                continue
+            xyz = _xyz_columns(cols)
+            if len(xyz) == 3 and "elapsedRealtimeNanos" in cols:
+                out[kind] = (cols, ["utcTimeMillis", "elapsedRealtimeNanos", *xyz])
+    return out
+
+
 def read(up: Upload) -> Recording:
-    data = up.read(up.path.name)
-    head = data[:65536].decode("utf-8", errors="replace").splitlines()
+    """The log, streamed in 16 MiB pieces: only the sensor and ``Fix`` records are kept
+    (as numbers), so memory follows the samples, not the ``Raw``/``Status`` text."""
+    name = up.path.name
+    head = up.head(name).decode("utf-8", errors="replace").splitlines()
     n_header = next(
         (i for i, ln in enumerate(head) if ln.strip() and not ln.startswith("#")), len(head)
     )
@@ -266,32 +208,48 @@ def read(up: Upload) -> Recording:
     if version is None:
         raise Rejected(
             "parse_error",
-            f"{up.path.name}: header has no 'Version: … Manufacturer: …"
+            f"{name}: header has no 'Version: … Manufacturer: …"
             " Model: …' line (expected a GnssLogger log)",
         )
-    _refuse_truncated(data, header, up.path.name)
+    _refuse_truncated(up.tail(name), header, name)
+    kinds = _sensor_kinds(header)
+    found = {kind: Columns(kind, wanted) for kind, (_, wanted) in kinds.items()}
+    fix_parts = []
+    with up.stream(name) as fh:
+        for chunk in _chunks(fh, CHUNK):
+            log = _Log(lines(chunk, name))
+            for kind, (cols, wanted) in kinds.items():
+                rows = log.rows(kind)
+                if len(rows):
+                    out, n_bad = _records(rows, kind, cols, wanted)
+                    found[kind].add(out, len(rows), n_bad)
+            fix_parts.append(log.rows("Fix"))
+            del log, chunk
     dropped: Counter = Counter()
     streams: dict[str, Stream | None] = {}
-    fast = _fast_sensors(data, header, n_header, dropped)
-    if fast is not None:
-        found, fix_rows = fast
-        for key, kinds in SENSORS.items():
-            streams[key] = next((found[k] for k in kinds if k in found), None)
-    fast_ok = fast is not None and streams["acc"] is not None and streams["gyro"] is not None
-    if not fast_ok:
-        dropped.clear()
-        all_lines = _Log(lines(data, up.path.name))
-        for key, kinds in SENSORS.items():
-            streams[key], _ = _sensor(all_lines, header, kinds, dropped)
-        fix_rows = all_lines.rows("Fix")
+    for key, choices in SENSORS.items():  # the first declared type with records
+        kind = next((k for k in choices if k in found and found[k].rows), None)
+        rec = found[kind].result(dropped) if kind else {}
+        if not rec or not rec["elapsedRealtimeNanos"].size:
+            streams[key] = None
+            continue
+        xyz = [c for c in kinds[kind][1] if c not in ("utcTimeMillis", "elapsedRealtimeNanos")]
+        utc = rec.pop("utcTimeMillis")
+        streams[key] = Stream(
+            rec["elapsedRealtimeNanos"],
+            columns_xyz(rec, xyz),
+            utc if key == "acc" else None,  # the accelerometer's maps the clock to UTC
+        )
+    found.clear()  # the types not chosen (calibrated beside uncalibrated records)
     acc, gyro, mag = streams["acc"], streams["gyro"], streams["mag"]
     if acc is None or gyro is None:
         raise Rejected(
             "missing_stream",
-            f"{up.path.name}: no accelerometer or gyroscope "
+            f"{name}: no accelerometer or gyroscope "
             "records (expected UncalAccel/Accel and UncalGyro/Gyro lines)",
         )
-    fixes = _fixes(fix_rows, header, acc, dropped, up.path.name, ordered=not fast_ok)
+    fix_rows = pa.concat_arrays(fix_parts) if fix_parts else pa.array([], pa.large_string())
+    fixes = _fixes(fix_rows, header, acc, dropped, name)
     envelope = read_envelope(up.path)
     return Recording(
         source_format=NAME,
@@ -308,9 +266,7 @@ def read(up: Upload) -> Recording:
     )
 
 
-def _fixes(
-    fix_rows: pa.Array, header, acc: Stream, dropped: Counter, name: str, ordered: bool = True
-) -> Fixes:
+def _fixes(fix_rows: pa.Array, header, acc: Stream, dropped: Counter, name: str) -> Fixes:
     cols = header.get("Fix")
     if not cols:
         raise Rejected("missing_stream", f"{name}: header declares no Fix records")
@@ -320,15 +276,19 @@ def _fixes(
         wanted.append("elapsedRealtimeNanos")
     # every numeric field is checked: one corrupt field means a corrupt row
     numeric = [c for c in cols if c != "Provider"]
-    rec = _records(
+    if len(fix_rows) == 0:
+        return Fixes([], [], [], [])
+    out, n_bad = _records(
         fix_rows,
         "Fix",
         cols,
         numeric,
-        dropped,
         nullable=tuple(c for c in numeric if c not in wanted[3:]),
         passthrough=("Provider",),
     )
+    got = Columns("Fix", numeric)
+    got.add(out, len(fix_rows), n_bad)
+    rec = got.result(dropped)
     if not rec:
         return Fixes([], [], [], [])
     providers = set(rec["Provider"])
@@ -345,7 +305,7 @@ def _fixes(
     has_speed = np.isfinite(speed)
     if (~has_speed).any():
         dropped["Fix: no speed"] += int((~has_speed).sum())
-    fixes = Fixes(
+    return Fixes(
         t[has_speed],
         speed[has_speed],
         rec["SpeedAccuracyMps"][sel][has_speed],
@@ -353,8 +313,3 @@ def _fixes(
         rec["LatitudeDegrees"][sel][has_speed] if "LatitudeDegrees" in rec else None,
         rec["LongitudeDegrees"][sel][has_speed] if "LongitudeDegrees" in rec else None,
     )
-    if not ordered:  # rows arrived in thread order: sort on every field, deterministic
-        fixes = fixes.take(
-            np.lexsort((fixes.horizontal_accuracy, fixes.speed_accuracy, fixes.speed, fixes.t_ns))
-        )
-    return fixes

@@ -21,7 +21,7 @@ import pyarrow as pa
 
 from pipeline.errors import Rejected
 from pipeline.formats.source import Upload, read_envelope
-from pipeline.formats.tables import read_csv
+from pipeline.formats.tables import columns_xyz, read_csv
 from pipeline.recording import Fixes, Recording, Stream
 
 NAME = "phyphox"
@@ -40,7 +40,7 @@ def sniff(up: Upload) -> bool:
     names = up.basenames()
     if up.kind == "file" or "Accelerometer.csv" not in names or "Location.csv" not in names:
         return False
-    head = up.read(names["Accelerometer.csv"])[:64].lstrip(b"\xef\xbb\xbf")
+    head = up.head(names["Accelerometer.csv"], 64).lstrip(b"\xef\xbb\xbf")
     return head.startswith((b'"Time (s)"', b"Time (s)"))
 
 
@@ -54,9 +54,9 @@ def _seconds_to_ns(t: np.ndarray, name: str) -> np.ndarray:
 
 
 def _sensor(up: Upload, fname: str, cols: dict, dropped: Counter) -> Stream:
-    data = read_csv(up.read(up.basenames()[fname]), fname, cols, dropped)
+    data = read_csv(up, up.basenames()[fname], fname, cols, dropped)
     keys = [k for k in cols if k != TIME]
-    return Stream(_seconds_to_ns(data[TIME], fname), np.stack([data[k] for k in keys], axis=-1))
+    return Stream(_seconds_to_ns(data[TIME], fname), columns_xyz(data, keys))
 
 
 def _meta(up: Upload, name: str) -> list[list[str]]:
@@ -105,7 +105,8 @@ def read(up: Upload) -> Recording:
     acc = _sensor(up, "Accelerometer.csv", XYZ_ACC, dropped)
     gyro = _sensor(up, "Gyroscope.csv", XYZ_GYRO, dropped)
     loc = read_csv(
-        up.read(names["Location.csv"]),
+        up,
+        names["Location.csv"],
         "Location.csv",
         LOCATION,
         dropped,

@@ -6,12 +6,11 @@ import csv
 import io
 from collections import Counter
 
-import numpy as np
 import pyarrow as pa
 
 from pipeline.errors import Rejected
 from pipeline.formats.source import Upload, read_envelope
-from pipeline.formats.tables import read_csv
+from pipeline.formats.tables import columns_xyz, read_csv
 from pipeline.recording import Fixes, Recording, Stream
 
 NAME = "sensorlogger"
@@ -40,8 +39,8 @@ def _stream(up: Upload, key: str, dropped: Counter) -> Stream | None:
     names = up.basenames()
     for fname in CHOICES[key]:
         if fname in names:
-            cols = read_csv(up.read(names[fname]), fname, ZYX, dropped)
-            return Stream(cols["time"], np.stack([cols["x"], cols["y"], cols["z"]], axis=-1))
+            cols = read_csv(up, names[fname], fname, ZYX, dropped)
+            return Stream(cols["time"], columns_xyz(cols, "xyz"))
     return None
 
 
@@ -66,7 +65,8 @@ def read(up: Upload) -> Recording:
             "and GyroscopeUncalibrated.csv or Gyroscope.csv)",
         )
     loc = read_csv(
-        up.read(up.basenames()["Location.csv"]),
+        up,
+        up.basenames()["Location.csv"],
         "Location.csv",
         LOCATION,
         dropped,

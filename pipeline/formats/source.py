@@ -3,18 +3,24 @@
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 import stat
 import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
+from typing import BinaryIO
+
+import pyarrow as pa
 
 from pipeline.errors import Rejected
 from pipeline.files import file_kind, hash_file
 
 MAX_UPLOAD_BYTES = 4 << 30  # 4 GiB uncompressed in all
-MAX_MEMBER_BYTES = 2 << 30
+MAX_MEMBER_BYTES = 2 << 30  # one file (a plain upload, a folder's or a zip's member)
+MAX_WHOLE_BYTES = 16 << 20  # files read whole (metadata, one KITTI record); tables stream
 MAX_ZIP_RATIO = 200  # compression ratio beyond which a large member is a zip bomb
 MAX_MEMBERS = 10_000
 SIDE_SUFFIXES = (".upload.json", ".truth.parquet")
@@ -34,6 +40,10 @@ def read_envelope(path: Path) -> dict:
     env = side_file(path, ".upload.json")
     if not env.is_file():
         return {}
+    if env.stat().st_size > MAX_WHOLE_BYTES:
+        raise Rejected(
+            "too_large", f"{env.name}: over {MAX_WHOLE_BYTES} bytes (expected a small envelope)"
+        )
     try:
         data = json.loads(env.read_text())
     except (ValueError, UnicodeDecodeError) as exc:
@@ -170,6 +180,14 @@ class Upload:
             prefix = tops.pop() + "/"
         return cls(path, "zip", sorted(n[len(prefix) :] for n in names), zf, prefix)
 
+    def refuse_oversize(self) -> None:
+        """``too_large`` for a plain file or a folder's file over ``MAX_MEMBER_BYTES``, or
+        a folder over ``MAX_UPLOAD_BYTES`` in all (a zip's declared sizes are judged when
+        it is opened). Separate from :meth:`open`, so an oversize folder is still known
+        as one upload, not taken for an inbox of its files."""
+        if self.kind != "zip":
+            _refuse_large(self.path.name, {n: self.size(n) for n in self._names}, "too_large")
+
     def names(self) -> list[str]:
         return list(self._names)
 
@@ -177,20 +195,54 @@ class Upload:
         """Files at the upload's top level (a zipped folder's top level is its content)."""
         return {n: n for n in self._names if "/" not in n}
 
-    def read(self, name: str) -> bytes:
-        if self.kind == "file":
-            return self.path.read_bytes()
-        if self.kind == "dir":
-            return (self.path / name).read_bytes()
+    def size(self, name: str) -> int:
+        """The member's size in bytes (a zip's declared, uncompressed size)."""
+        if self.kind == "zip":
+            assert self._zip is not None
+            return self._zip.getinfo(self._prefix + name).file_size
+        return (self.path if self.kind == "file" else self.path / name).lstat().st_size
+
+    def stream(self, name: str, native: bool = False) -> BinaryIO:
+        """The member's bytes as a binary stream, read on demand (memory stays flat
+        however large the member): tables are parsed from this, batch by batch.
+        ``native``: a file's stream is Arrow's own (its reader then never takes the GIL)."""
+        if self.kind != "zip":
+            path = self.path if self.kind == "file" else self.path / name
+            return pa.input_stream(str(path)) if native else open(path, "rb")
         assert self._zip is not None
         info = self._zip.getinfo(self._prefix + name)
         try:
-            with self._zip.open(info) as fh:
-                data = fh.read(info.file_size + 1)
-        except (zipfile.BadZipFile, EOFError, OSError) as exc:
+            return io.BufferedReader(_Member(self._zip.open(info), name), 1 << 20)
+        except (zipfile.BadZipFile, OSError, NotImplementedError) as exc:
             raise Rejected("corrupt_archive", f"{name}: cannot be extracted ({exc})") from None
-        if len(data) > info.file_size:
-            raise Rejected("zip_bomb", f"{name}: expands beyond its declared size")
+
+    def head(self, name: str, n: int = 1 << 16) -> bytes:
+        """The member's first ``n`` bytes."""
+        with self.stream(name) as fh:
+            return fh.read(n)
+
+    def tail(self, name: str, n: int = 1 << 16) -> bytes:
+        """The last ``n`` bytes of a plain file or a folder's member (a zip member would
+        have to be inflated whole: not offered)."""
+        assert self.kind != "zip"
+        with self.stream(name) as fh:
+            fh.seek(max(0, self.size(name) - n))
+            return fh.read(n)
+
+    def read(self, name: str, max_bytes: int | None = None) -> bytes:
+        """A small member whole (metadata, a record); larger ones (over
+        ``MAX_WHOLE_BYTES`` unless said) are ``too_large``."""
+        max_bytes = MAX_WHOLE_BYTES if max_bytes is None else max_bytes
+        size = self.size(name)
+        if size > max_bytes:
+            raise Rejected(
+                "too_large",
+                f"{name}: {size} bytes (at most {max_bytes} expected for this file)",
+            )
+        with self.stream(name) as fh:
+            data = fh.read(max_bytes + 1)
+        if len(data) > max_bytes:  # grew since it was listed, or a zip lying about size
+            raise Rejected("too_large", f"{name}: more than {max_bytes} bytes")
         return data
 
     def content_hash(self) -> str:
@@ -210,3 +262,47 @@ class Upload:
     def close(self) -> None:
         if self._zip is not None:
             self._zip.close()
+
+
+def _refuse_large(upload: str, sizes: dict[str, int], code: str) -> None:
+    """Sizes beyond the caps: one file over ``MAX_MEMBER_BYTES``, all over
+    ``MAX_UPLOAD_BYTES``."""
+    for name, size in sizes.items():
+        if size > MAX_MEMBER_BYTES:
+            raise Rejected(
+                code,
+                f"{upload}: {name!r} is {size} bytes (at most {MAX_MEMBER_BYTES} expected "
+                "per file)",
+            )
+    total = sum(sizes.values())
+    if total > MAX_UPLOAD_BYTES:
+        raise Rejected(
+            code, f"{upload}: {total} bytes in all (at most {MAX_UPLOAD_BYTES} expected)"
+        )
+
+
+class _Member(io.RawIOBase):
+    """A zip member being inflated: never more bytes than its declared size (zipfile stops
+    there and checks the CRC), and a damaged archive is ``corrupt_archive``, not a crash
+    half-way through a parser."""
+
+    def __init__(self, fh, name: str) -> None:
+        self._fh = fh
+        self._name = name
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, buf) -> int:
+        try:
+            data = self._fh.read(len(buf))
+        except (zipfile.BadZipFile, EOFError, OSError, zlib.error) as exc:
+            raise Rejected(
+                "corrupt_archive", f"{self._name}: cannot be extracted ({exc})"
+            ) from None
+        buf[: len(data)] = data
+        return len(data)
+
+    def close(self) -> None:
+        self._fh.close()
+        super().close()
