@@ -13,4 +13,6 @@ COPY flows flows
 COPY sql sql
 COPY prefect.yaml ./
 COPY docker/healthcheck.py docker/healthcheck.py
-RUN pip install -e ".[production]"  # editable: sql/ is read from the source tree
+# Not editable: the queries of sql/ are package data of the wheel (tests/test_wheel.py).
+# The sources stay in /app for the worker, which loads prefect.yaml's entrypoints from there.
+RUN pip install ".[production]"

@@ -21,7 +21,7 @@ definitions:
 deployments:
   - name: ingest
     description: Ingest the inbox every 15 minutes (one task per upload, with retries).
-    entrypoint: flows/orchestration.py:ingest_flow
+    entrypoint: flows/deployments.py:ingest_flow
     work_pool: *process_pool
     schedules:
       - interval: 900
@@ -29,26 +29,26 @@ deployments:
     description: >-
       Build the dataset, train DVSE, evaluate it and promote it to `champion` only if it
       beats the current champion on the same test split.
-    entrypoint: flows/orchestration.py:nightly_flow
+    entrypoint: flows/deployments.py:nightly_flow
     work_pool: *process_pool
     schedules:
       - cron: "0 2 * * *"
         timezone: UTC
   - name: build-dataset
     description: The trajectory split of the lake as it is now, and its shards.
-    entrypoint: flows/orchestration.py:build_dataset_flow
+    entrypoint: flows/deployments.py:build_dataset_flow
     work_pool: *process_pool
   - name: train
     description: Train one model config (parameters arch, overrides, epochs).
-    entrypoint: flows/orchestration.py:train_flow
+    entrypoint: flows/deployments.py:train_flow
     work_pool: *process_pool
   - name: evaluate
     description: The outage protocol on a run (latest, champion or an id).
-    entrypoint: flows/orchestration.py:evaluate_flow
+    entrypoint: flows/deployments.py:evaluate_flow
     work_pool: *process_pool
   - name: benchmark
     description: The paper's tables, entries as parallel tasks.
-    entrypoint: flows/orchestration.py:benchmark_flow
+    entrypoint: flows/deployments.py:benchmark_flow
     work_pool: *process_pool
     parameters:
       quick: false

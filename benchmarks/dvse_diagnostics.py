@@ -19,13 +19,14 @@ import torch
 
 from model.baselines.alignment import align_raw, calibration
 from model.dataset import Shards
-from model.experiment import RATE, load_model, selected_trajectories
+from model.experiment import load_model, selected_trajectories
 from model.features import per_second
 from model.networks import PREINT
 from model.outage import OutageProtocol, window_starts
 from model.windows import WindowDataset
 from pipeline.lake import Lake
 from pipeline.rotations import quat_to_matrix
+from pipeline.settings import Workspace
 
 
 def per_position(model, lake: Lake, root: Path, digest: str) -> tuple[np.ndarray, int]:
@@ -72,7 +73,7 @@ def main() -> None:
     ap.add_argument("run_id")
     args = ap.parse_args()
     lake = Lake(args.workdir / "lake").init()
-    root = args.workdir / "datasets" / f"rate{RATE}"
+    root = Workspace(args.workdir).shards
     model, meta = load_model(args.workdir / "runs" / args.run_id)
     pos, n = per_position(model, lake, root, meta["dataset_digest"])
     print(f"|dv error| by position in {n} test windows (m/s): " + " ".join(f"{e:.3f}" for e in pos))

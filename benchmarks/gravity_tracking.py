@@ -36,6 +36,7 @@ from model.features import preintegrate
 from model.outage import outage_windows
 from model.perturb import random_placement
 from pipeline.lake import Lake
+from pipeline.settings import Workspace
 from pipeline.splits import resolve
 
 G = 9.81
@@ -76,7 +77,7 @@ def score(workdir: Path, horizon: int, data: str, tau: float) -> dict[str, float
     tids = selected_trajectories(lake, digest, data)
     perturb = random_placement(1) if "kitti" in data else None
     ws = outage_windows(
-        Shards(workdir / "datasets" / "rate50"), tids, horizon, perturb=perturb, with_raw=True
+        Shards(Workspace(workdir).shards), tids, horizon, perturb=perturb, with_raw=True
     )
     errs: dict[str, list[float]] = {"constant_speed": [], "frozen": [], "tracked": []}
     for i in range(len(ws.trajectory)):

@@ -13,7 +13,9 @@
 Flow parameters are plain values (``workdir`` and the like), so deployments can schedule
 them; the settings resolve inside the flow as the CLI resolves them (env, dvse.toml).
 The task runner is a setting (``orchestration.task_runner``): threads by default, or
-prefect-dask's ``DaskTaskRunner`` (a local cluster, or ``orchestration.dask_address``).
+prefect-dask's ``DaskTaskRunner`` (a local cluster, or ``orchestration.dask_address``);
+:func:`run_flow` applies it, and so does flows/deployments.py for the deployments of
+prefect.yaml. Importing this module resolves nothing (no settings, no environment).
 """
 
 from __future__ import annotations
@@ -26,7 +28,6 @@ from prefect.cache_policies import NONE
 from prefect.task_runners import ThreadPoolTaskRunner
 
 from flows.environment import prefect_environment
-from pipeline.errors import ConfigError
 from pipeline.settings import Settings, load_settings
 
 INGESTION = "ingestion"
@@ -43,15 +44,6 @@ def task_runner(settings: Settings):
     return ThreadPoolTaskRunner(max_workers=o.max_workers)
 
 
-def _default_runner():
-    """The task runner of the environment's settings, for deployments that import this
-    module (a worker); threads if the settings do not resolve here."""
-    try:
-        return task_runner(load_settings())
-    except ConfigError:  # a worker whose settings do not resolve still gets a runner
-        return ThreadPoolTaskRunner(max_workers=4)
-
-
 def _settings(workdir: str | None) -> Settings:
     settings = load_settings(workdir=Path(workdir) if workdir else None)
     prefect_environment(settings)
@@ -65,7 +57,6 @@ def ingest_upload(path: str, settings: Settings) -> dict:
     the task is retried; a bad upload is not an error: it is quarantined."""
     from pipeline.ingest import ingest_path
     from pipeline.lake import Lake
-    from pipeline.segment import SegmentConfig
 
     ws = settings.workspace
     res = ingest_path(
@@ -73,7 +64,7 @@ def ingest_upload(path: str, settings: Settings) -> dict:
         Lake(ws.lake),
         ws.quarantine,
         settings.secret_bytes(),
-        SegmentConfig(**settings.ingest.model_dump()),
+        settings.ingest,
     )
     return {
         "upload": Path(path).name,
@@ -85,7 +76,7 @@ def ingest_upload(path: str, settings: Settings) -> dict:
     }
 
 
-@flow(name="ingest", task_runner=_default_runner())
+@flow(name="ingest", task_runner=ThreadPoolTaskRunner(max_workers=4))
 def ingest_flow(paths: list[str] | None = None, workdir: str | None = None) -> dict:
     """Ingest the inbox (or ``paths``): one task per upload, with retries."""
     from pipeline.ingest import discover
@@ -104,7 +95,14 @@ def ingest_flow(paths: list[str] | None = None, workdir: str | None = None) -> d
         try:
             rows.append(f.result())
         except Exception as exc:  # retries exhausted: report it with the others, then fail
-            rows.append({"upload": u.name, "status": "failed", "reason_code": repr(exc)[:200]})
+            rows.append(
+                {
+                    "upload": u.name,
+                    "status": "failed",
+                    "reason_code": "task_failed",
+                    "reason": f"{type(exc).__name__}: {exc}"[:200],
+                }
+            )
     counts = {
         s: sum(r["status"] == s for r in rows)
         for s in ("ingested", "duplicate", "quarantined", "waiting", "failed")
@@ -142,7 +140,7 @@ def build_dataset_flow(
     """The split of everything the lake holds now (new trajectories change its digest)
     and the shards of the trajectories that have none; returns the digest."""
     from model.dataset import build
-    from model.experiment import RATE, WINDOW_S
+    from pipeline.constants import WINDOW_S
     from pipeline.lake import Lake
     from pipeline.splits import assign, write
 
@@ -150,7 +148,7 @@ def build_dataset_flow(
     ws = settings.workspace.ensure()
     lake = Lake(ws.lake).init()
     digest = write(lake, assign(lake, kind, split_seed, WINDOW_S))
-    summary = build(lake, ws.datasets / f"rate{RATE}", RATE)
+    summary = build(lake, ws.shards)
     get_run_logger().info(
         "split %s %s; shards: %d built, %d there", kind, digest[:16], summary.built, summary.skipped
     )
@@ -170,26 +168,25 @@ def train_flow(
     """Train one model config (``overrides``: TrainConfig fields, nested dicts) on the
     split ``digest``, else the trajectory split of ``split_seed``, else the latest split
     (pipeline.splits.resolve)."""
-    from flows.tracking import tracked_train
-    from model.benchmark import _merge
+    from flows.services import tracked_train
     from model.train import TrainConfig
     from pipeline.lake import Lake
     from pipeline.splits import resolve
 
     settings = _settings(workdir)
-    data = _merge({"arch": arch}, overrides or {})
-    if epochs is not None:
-        data["epochs"] = epochs
+    cfg = TrainConfig.layered(
+        {"arch": arch}, overrides or {}, {} if epochs is None else {"epochs": epochs}
+    )
     digest, how = resolve(Lake(settings.workspace.ensure().lake).init(), digest, split_seed)
     get_run_logger().info("train: %s", how)
-    run_dir = tracked_train(settings, TrainConfig(**data), digest)
-    return run_dir.name
+    return tracked_train(settings, cfg, digest).name
 
 
 @flow(name="evaluate")
 def evaluate_flow(run: str = "latest", selection: str = "test", workdir: str | None = None) -> dict:
     from flows.registry import run_folder
-    from flows.tracking import results_markdown, tracked_evaluate
+    from flows.services import tracked_evaluate
+    from flows.tracking import results_markdown
 
     settings = _settings(workdir)
     run_dir = run_folder(settings, run)
@@ -206,7 +203,7 @@ def benchmark_entry(runner, entry, train_cfg, digest):
     return runner(entry, train_cfg, digest)
 
 
-@flow(name="benchmark", task_runner=_default_runner())
+@flow(name="benchmark", task_runner=ThreadPoolTaskRunner(max_workers=4))
 def benchmark_flow(
     quick: bool = True,
     suites: list[str] | None = None,
@@ -215,8 +212,9 @@ def benchmark_flow(
     workdir: str | None = None,
 ) -> str:
     """model.benchmark's entries as parallel tasks (one per distinct training and seed)."""
-    from flows.tracking import tracked_benchmark
-    from model.benchmark import SUITES, BenchmarkConfig
+    from flows.services import tracked_benchmark
+    from model.benchmark import BenchmarkConfig
+    from pipeline.constants import SUITES
     from pipeline.errors import DvseError
 
     settings = _settings(workdir)
@@ -236,8 +234,8 @@ def benchmark_flow(
         return out
 
     out = tracked_benchmark(settings, cfg, execute=parallel)
-    create_markdown_artifact(key="benchmark", markdown=out["text"])
-    return out["id"]
+    create_markdown_artifact(key="benchmark", markdown=out.text)
+    return out.id
 
 
 # ---------------------------------------------------------------------------- nightly
@@ -251,7 +249,7 @@ def nightly_flow(
     """Champion/challenger: build the dataset, train DVSE, evaluate it and the champion on
     the same (new) test split, promote the challenger only if it is better."""
     from flows import registry
-    from flows.tracking import tracked_evaluate, tracked_export
+    from flows.services import tracked_evaluate, tracked_export
     from model.evaluate import model_scores
 
     settings = _settings(workdir)

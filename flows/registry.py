@@ -65,7 +65,7 @@ def champion_run(settings, runs_dir: Path) -> Path:
     if found is None:
         raise DvseError(
             f"no '{CHAMPION}' in the registry (model {MODEL_NAME!r}): run the nightly flow "
-            "or `dvse promote RUN`"
+            "or `dvse promote --run RUN`"
         )
     version, run_id = found
     run_dir = runs_dir / run_id

@@ -34,7 +34,8 @@ from dataclasses import dataclass, field
 
 from pydantic import BaseModel, ConfigDict, Field
 
-SUITES = ("accuracy", "networks", "ablations", "generalization", "mix")
+from pipeline.constants import SUITES
+
 PAPER_RNN = {"gru_hidden": [128]}  # the network table: one layer, 128 hidden units
 AIIMU_DEFAULT_WINDOWS = 20000  # the share's base when the benchmark sets no cap
 
@@ -139,18 +140,11 @@ def selected(cfg: BenchmarkConfig) -> list[Entry]:
     return [e for e in ENTRIES if e.suite in cfg.suites]
 
 
-def _merge(base: dict, extra: dict) -> dict:
-    out = dict(base)
-    for k, v in extra.items():
-        out[k] = _merge(out.get(k, {}), v) if isinstance(v, dict) else v
-    return out
-
-
 def train_config(entry: Entry, cfg: BenchmarkConfig, seed: int | None = None):
     from model.train import TrainConfig
 
     seed = cfg.seed if seed is None else seed
-    return TrainConfig(**_merge({"epochs": cfg.epochs, "seed": seed}, entry.overrides))
+    return TrainConfig.layered({"epochs": cfg.epochs, "seed": seed}, entry.overrides)
 
 
 def seeds(entry: Entry, cfg: BenchmarkConfig) -> list[int]:

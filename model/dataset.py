@@ -30,7 +30,8 @@ import pyarrow.compute as pc
 
 from model.features import FEATURES, per_second, resample
 from pipeline import atomic
-from pipeline.lake import Lake
+from pipeline.constants import RATE
+from pipeline.lake import Lake, sql_text
 
 SHARD_VERSION = 2  # 2: mag.npy
 LABELS = ["speed_mps", "labeled", "truth_speed_mps", "truth_qx", "truth_qy", "truth_qz"]
@@ -82,15 +83,15 @@ def write_shard(
 
 
 def build(
-    lake: Lake, root: Path, rate: int = 50, on_trajectory: Callable[[str, bool], None] | None = None
+    lake: Lake,
+    root: Path,
+    rate: int = RATE,
+    on_trajectory: Callable[[str, bool], None] | None = None,
 ) -> BuildSummary:
     """Shards for the lake's committed trajectories that have none yet, or an outdated
     one (incremental)."""
     con = lake.connect()
-    rows = con.sql(
-        "SELECT trajectory_id, upload_hash, day, n_seconds FROM trajectories "
-        "ORDER BY upload_hash, segment_index"
-    ).fetchall()
+    rows = con.sql(sql_text("trajectories_by_upload")).fetchall()
     summary = BuildSummary()
     by_upload: dict[tuple[str, str], list[tuple[str, int]]] = {}
     for tid, h, day, n in rows:

@@ -30,11 +30,9 @@ from model.train import TrainConfig, train
 from model.windows import WindowDataset
 from model.zoo import build_model, model_name
 from pipeline import atomic
+from pipeline.constants import RATE, WINDOW_S
 from pipeline.errors import DvseError
-from pipeline.lake import SQL_DIR, Lake
-
-RATE = 50
-WINDOW_S = 10
+from pipeline.lake import Lake, sql_text
 
 
 @dataclass(frozen=True)
@@ -127,6 +125,21 @@ def resolve_run(runs_dir: Path, run: str) -> Path:
     return match[0]
 
 
+@dataclass(frozen=True)
+class TrainedRun:
+    """A finished training run: its folder and what it trained on."""
+
+    run_dir: Path
+    digest: str
+    n_train: int
+    n_train_real: int
+    n_val: int
+
+    @property
+    def name(self) -> str:
+        return self.run_dir.name
+
+
 def train_run(
     lake: Lake,
     shards_root: Path,
@@ -136,8 +149,8 @@ def train_run(
     on_epoch: Callable[[dict], None] | None = None,
     run_id: str | None = None,
     max_train_windows: int | None = None,
-) -> Path:
-    """Build features, train on the stored split ``digest``; returns the run folder.
+) -> TrainedRun:
+    """Build features, train on the stored split ``digest``; returns the run.
     ``max_train_windows`` trains on a subsample (seeded by the training seed)."""
     build(lake, shards_root, RATE)
     alignment = build_model(cfg).alignment
@@ -174,7 +187,7 @@ def train_run(
     )
     result = train(cfg, train_ds, val_ds, paths.checkpoints, on_epoch=on_epoch)
     atomic.write_bytes(paths.history, json.dumps(result.history, indent=2).encode())
-    return paths.root
+    return TrainedRun(paths.root, digest, len(train_ds), n_real, len(val_ds))
 
 
 def training_mix(
@@ -188,12 +201,7 @@ def training_mix(
     seed), then every window of a training-only trajectory ``cfg.real_repeat`` times."""
     import random
 
-    real_ids = {
-        t
-        for (t,) in lake.connect()
-        .sql("SELECT trajectory_id FROM trajectories WHERE training_only")
-        .fetchall()
-    }
+    real_ids = {t for (t,) in lake.connect().sql(sql_text("training_only_trajectories")).fetchall()}
     real = [w for w in windows if w[0] in real_ids]
     rest = [w for w in windows if w[0] not in real_ids]
     if max_train_windows is not None and len(rest) > max_train_windows:
@@ -237,7 +245,7 @@ def selected_trajectories(lake: Lake, digest: str, selection: str) -> list[str]:
                 f"data selection {selection!r}: {part!r} is not one of test, evaluation, "
                 "format=NAME, frame=phone|vehicle (comma-separated filters)"
             )
-    rows = lake.connect().sql((SQL_DIR / "selection.sql").read_text(), params=params).fetchall()
+    rows = lake.connect().sql(sql_text("selection"), params=params).fetchall()
     return [r[0] for r in rows]
 
 
@@ -256,10 +264,7 @@ def result_rows(lake: Lake, meta: dict, run_id: str, selection: str, results: di
                 rows += [(e, ref, m, v, breakdown, value) for m, v in sorted(ms.items())]
     kinds = (
         lake.connect()
-        .sql(
-            "SELECT DISTINCT kind FROM splits WHERE digest = $d",
-            params={"d": meta["dataset_digest"]},
-        )
+        .sql(sql_text("split_kind"), params={"digest": meta["dataset_digest"]})
         .fetchall()
     )
     n = len(rows)
@@ -318,8 +323,7 @@ def evaluate_run(
     paths = RunPaths(run_dir)
     plots_dir = paths.plots(selection)
     plots_dir.mkdir(parents=True, exist_ok=True)
-    facts = lake.connect().sql("SELECT trajectory_id, device_class, upload_hash FROM trajectories")
-    facts = facts.fetchall()
+    facts = lake.connect().sql(sql_text("trajectory_groups")).fetchall()
     evaluation = evaluate(
         model,
         Shards(shards_root),

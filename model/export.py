@@ -16,15 +16,15 @@ from __future__ import annotations
 
 import time
 import warnings
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from model.experiment import RATE
 from model.networks import n_parameters
 from pipeline import atomic
+from pipeline.constants import RATE
 
 
 class _Wrapper(torch.nn.Module):
@@ -131,10 +131,6 @@ def export(
     return ExportReport(
         str(path), n_parameters(model), path.stat().st_size, d_random, d_real, latency, opset
     )
-
-
-def report_dict(report: ExportReport) -> dict:
-    return asdict(report)
 
 
 _PEAK_SCRIPT = """

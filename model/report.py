@@ -12,11 +12,14 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
-from model.benchmark import BLOCKS, SUITES, Outcome, Scored
+from model.benchmark import BLOCKS, Outcome, Scored
 from model.confidence import DriveBootstrap, interval, seed_mean_replicates
 from model.evaluate import CONSTANT, TRUE_POSE
+from pipeline.constants import SUITES
 
 TABLE_METRICS = ("vel_mae_30s", "vel_mae_60s", "dist_mae_60s", "skill_60s")
 DEPLOYMENT = ("parameters", "onnx_kb", "peak_mem_mb", "latency_ms")
@@ -290,3 +293,38 @@ def bars(outcomes: list[Outcome], suite: str, metric: str = "vel_mae_60s") -> di
         if entries:
             out[b.name] = {"entries": entries, "floor": floor}
     return out
+
+
+def document(outcomes: list[Outcome], cfg, bench_id: str) -> str:
+    """The benchmark's report as Markdown (``tables.md``): the setting, the findings, the
+    tables against GNSS and against ground truth. Pure: the same outcomes, the same text."""
+    return (
+        f"# Benchmark {bench_id}\n\n"
+        f"{cfg.seeds} training seeds per entry (from {cfg.seed}), {cfg.epochs} epochs, "
+        f"split seed {cfg.split_seed}; outage protocol of docs/metrics.md.\n\n"
+        "## Findings (velocity MAE against GNSS at 60 s and 30 s; 95 % paired bootstrap "
+        "intervals over drives, seeds resampled)\n\n"
+        + "\n".join(f"- {line}" for line in findings(outcomes))
+        + "\n\n## Against GNSS\n\n"
+        + markdown(outcomes, "gnss")
+        + "\n## Against ground truth\n\n"
+        + markdown(outcomes, "truth")
+    )
+
+
+def save(out_dir: Path, outcomes: list[Outcome], text: str) -> None:
+    """The report's files: ``tables.md``, ``tables.parquet`` (long rows) and one bar
+    chart per suite."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from model import plots
+
+    (out_dir / "tables.md").write_text(text)
+    pq.write_table(pa.table(long_rows(outcomes)), out_dir / "tables.parquet")
+    for suite in SUITES:
+        plots.metric_bars(
+            bars(outcomes, suite),
+            f"{suite}: 60 s velocity MAE against GNSS (mean ± std over seeds)",
+            out_dir / f"{suite}.png",
+        )

@@ -30,6 +30,7 @@ from model.losses import LossConfig, dvse_loss
 from model.networks import DVSEConfig, n_parameters
 from model.zoo import build_model
 from pipeline import atomic
+from pipeline.constants import MODEL_NAMES
 from pipeline.errors import DvseError
 
 # The sim + real mix (docs/datasets.md): each window of a real labelled drive ingested
@@ -44,9 +45,7 @@ class TrainingDiverged(DvseError):
 class TrainConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    arch: Literal["dvse", "physics", "deeptrack", "vetorch", "aiimu", "deepvip"] = Field(
-        "dvse", description="model to train (model.zoo)"
-    )
+    arch: Literal[MODEL_NAMES] = Field("dvse", description="model to train (model.zoo)")
     model: DVSEConfig = Field(default_factory=DVSEConfig)
     deeptrack: DeepTrackConfig = Field(default_factory=DeepTrackConfig)
     vetorch: VeTorchConfig = Field(default_factory=VeTorchConfig)
@@ -88,6 +87,33 @@ class TrainConfig(BaseModel):
     @property
     def augments(self) -> bool:
         return self.augment if self.augment is not None else self.augments_by_default
+
+    @classmethod
+    def layered(cls, *layers: dict) -> TrainConfig:
+        """The config that ``layers`` give applied in order, later ones winning and nested
+        tables merged (a file, then ``--set`` overrides, then flags): the one way every
+        caller (CLI, flows, benchmark) builds a config. Invalid fields are one
+        :class:`DvseError` naming each."""
+        from pydantic import ValidationError
+
+        data: dict = {}
+        for layer in layers:
+            data = merged(data, layer)
+        try:
+            return cls(**data)
+        except ValidationError as exc:
+            problems = "; ".join(
+                f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors()
+            )
+            raise DvseError(f"invalid training config: {problems}") from None
+
+
+def merged(base: dict, extra: dict) -> dict:
+    """``extra`` over ``base``: nested dicts merged key by key, anything else replaced."""
+    out = dict(base)
+    for k, v in extra.items():
+        out[k] = merged(out.get(k, {}), v) if isinstance(v, dict) else v
+    return out
 
 
 @dataclass

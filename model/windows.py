@@ -34,7 +34,7 @@ from model.features import per_second, per_second_torch
 from model.networks import PREINT
 from model.outage import OutageProtocol
 from model.perturb import random_placement
-from pipeline.lake import Lake
+from pipeline.lake import Lake, sql_text
 
 
 class PlacedShards(Shards):
@@ -85,18 +85,11 @@ class WindowDataset(Dataset):
     ) -> WindowDataset:
         con = lake.connect()
         rows = con.sql(
-            "SELECT trajectory_id, start_sec, window_s FROM splits "
-            "WHERE digest = $d AND split = $s ORDER BY trajectory_id, start_sec",
-            params={"d": digest, "s": split},
+            sql_text("split_windows"), params={"digest": digest, "split": split}
         ).fetchall()
         if not rows:
             raise LookupError(f"no {split!r} windows under digest {digest[:16]}")
-        placed = {
-            t
-            for (t,) in con.sql(
-                "SELECT trajectory_id FROM trajectories WHERE frame = 'vehicle'"
-            ).fetchall()
-        }
+        placed = {t for (t,) in con.sql(sql_text("vehicle_frame_trajectories")).fetchall()}
         windows = [(t, s) for t, s, _ in rows]
         placed &= {t for t, _ in windows}
         return cls(windows, shards_root, rows[0][2], alignment, placed, placement_seed)

@@ -17,8 +17,9 @@ from model.baselines.deepvip import DeepVIP
 from model.baselines.physics import Physics
 from model.baselines.vetorch import VeTorch
 from model.networks import DVSE
+from pipeline.constants import MODEL_NAMES
 
-ARCHS = ("dvse", "physics", "deeptrack", "vetorch", "aiimu", "deepvip")
+ARCHS = MODEL_NAMES  # pipeline.constants owns the names; build_model maps each
 
 
 def build_model(cfg) -> nn.Module:

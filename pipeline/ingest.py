@@ -526,15 +526,3 @@ def _refuse_nested(uploads: list[Path], lake: Lake, quarantine_dir: Path) -> Non
                     f"{up}: holds this workspace's {p.name} folder ({p}); put the workdir "
                     "outside the inbox (or ingest the uploads one by one)"
                 )
-
-
-def ingest(
-    paths: Iterable[Path],
-    lake: Lake,
-    quarantine_dir: Path,
-    secret: bytes,
-    cfg: SegmentConfig | None = None,
-    on_result: Callable[[IngestResult], None] | None = None,
-) -> list[IngestResult]:
-    """Ingest the uploads that ``paths`` name (uploads or folders of uploads)."""
-    return ingest_uploads(discover(paths), lake, quarantine_dir, secret, cfg, on_result=on_result)

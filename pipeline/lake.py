@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import importlib.resources
 import json
 import os
 from collections.abc import Iterator
@@ -30,7 +31,6 @@ import pyarrow.parquet as pq
 from pipeline import atomic
 
 SCHEMA_VERSION = 1
-SQL_DIR = Path(__file__).resolve().parents[1] / "sql"
 f32, i32, i64, s = pa.float32(), pa.int32(), pa.int64(), pa.string()
 d = pa.dictionary(pa.int32(), pa.string())  # few distinct values over many rows
 
@@ -152,6 +152,13 @@ DICTIONARY = {
 }
 
 
+def sql_text(name: str) -> str:
+    """The text of the query ``sql/NAME.sql``. The queries are package data of the ``sql``
+    package, read through :mod:`importlib.resources`, so an installed wheel finds its own
+    copies, never the source tree's (``tests/test_wheel.py``)."""
+    return (importlib.resources.files("sql") / f"{name}.sql").read_text(encoding="utf-8")
+
+
 def named_query(name: str) -> str | None:
     """The text of the named query ``sql/NAME.sql`` (or ``sql/results_NAME.sql``, the
     analysts' queries: ``leaderboard``, ``by_device_class`` ...), ``None`` if there is none."""
@@ -159,9 +166,10 @@ def named_query(name: str) -> str | None:
 
     if not re.fullmatch(r"[a-z_][a-z0-9_]*", name):
         return None
-    for candidate in (SQL_DIR / f"{name}.sql", SQL_DIR / f"results_{name}.sql"):
-        if candidate.is_file():
-            return candidate.read_text()
+    queries = importlib.resources.files("sql")
+    for candidate in (name, f"results_{name}"):
+        if (queries / f"{candidate}.sql").is_file():
+            return sql_text(candidate)
     return None
 
 
@@ -327,6 +335,6 @@ class Lake:
 
         con = duckdb.connect()
         lake = str(self.root.resolve()).replace("'", "''")
-        con.execute((SQL_DIR / "catalog.sql").read_text().replace("{lake}", lake))
-        con.execute((SQL_DIR / "windows.sql").read_text())
+        con.execute(sql_text("catalog").replace("{lake}", lake))
+        con.execute(sql_text("windows"))
         return con

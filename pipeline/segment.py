@@ -13,21 +13,27 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
 
 from pipeline.recording import Recording, Stream, ground_distance_m
 
 NS = 1_000_000_000
 
 
-@dataclass(frozen=True)
-class SegmentConfig:
-    privacy_zone_m: float = 200.0
-    privacy_zone_s: float = 30.0
-    imu_gap_s: float = 1.0
-    max_gnss_gap_s: float = 20.0
-    min_trajectory_s: int = 30
-    handling_rad_s: float = 0.25
-    handling_pad_s: float = 1.0
+class SegmentConfig(BaseModel):
+    """Segmentation and privacy knobs of ingestion (the ``[ingest]`` table of the settings)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    privacy_zone_m: float = Field(200.0, ge=0, description="cut this far from trip ends")
+    privacy_zone_s: float = Field(30.0, ge=0, description="and at least this long")
+    imu_gap_s: float = Field(1.0, gt=0, description="an IMU gap longer than this cuts")
+    max_gnss_gap_s: float = Field(
+        20.0, gt=0, description="longer GNSS outages cut; shorter ones stay as unlabeled seconds"
+    )
+    min_trajectory_s: int = Field(30, ge=1, description="shorter pieces are dropped")
+    handling_rad_s: float = Field(0.25, gt=0, description="tilt rate that means phone handling")
+    handling_pad_s: float = Field(1.0, ge=0, description="seconds cut either side of handling")
 
 
 @dataclass(frozen=True)

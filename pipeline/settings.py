@@ -2,7 +2,8 @@
 
 Resolution order (highest first): explicit overrides (CLI flags), environment
 variables (``DVSE_*``; nested fields with ``__``, e.g. ``DVSE_SIMULATE__DRIVERS=8``),
-the TOML file (``DVSE_CONFIG`` or ``./dvse.toml``), then defaults.
+the TOML file (``dvse --settings FILE``, ``DVSE_SETTINGS`` or ``./dvse.toml``), then
+defaults.
 
 The workspace is one folder holding all state; :class:`Workspace` is the only code
 that knows its layout.
@@ -11,6 +12,7 @@ that knows its layout.
 from __future__ import annotations
 
 import os
+from contextvars import ContextVar
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -23,7 +25,9 @@ from pydantic_settings import (
     TomlConfigSettingsSource,
 )
 
+from pipeline.constants import RATE, SIM_FORMATS
 from pipeline.errors import ConfigError
+from pipeline.segment import SegmentConfig
 from pipeline.simulate.config import FleetConfig
 
 DEFAULT_CONFIG_FILE = "dvse.toml"
@@ -35,22 +39,9 @@ class SimulateSettings(BaseModel):
     drivers: int = Field(4, ge=1, description="number of drivers in the fleet")
     hours: float = Field(0.25, gt=0, description="driving hours per driver")
     seed: int = Field(0, ge=0, description="seed of every random choice")
-    format: Literal["canonical", "gnsslogger", "sensorlogger", "mixed"] = "canonical"
+    format: Literal[SIM_FORMATS] = "canonical"
     jobs: int = Field(0, ge=0, description="worker processes (0: one per CPU core)")
     fleet: FleetConfig = Field(default_factory=FleetConfig)
-
-
-class IngestSettings(BaseModel):
-    """Segmentation and privacy knobs of ``dvse ingest``."""
-
-    privacy_zone_m: float = Field(200.0, ge=0, description="cut this far from trip ends")
-    privacy_zone_s: float = Field(30.0, ge=0, description="and at least this long")
-    imu_gap_s: float = Field(1.0, gt=0, description="an IMU gap longer than this cuts")
-    max_gnss_gap_s: float = Field(
-        20.0, gt=0, description="longer GNSS outages cut; shorter ones stay as unlabeled seconds"
-    )
-    min_trajectory_s: int = Field(30, ge=1, description="shorter pieces are dropped")
-    handling_rad_s: float = Field(0.25, gt=0, description="tilt rate that means phone handling")
 
 
 class OrchestrationSettings(BaseModel):
@@ -96,7 +87,7 @@ class Settings(BaseSettings):
         None, description="pseudonymisation key (embedded default: generated in the workspace)"
     )
     simulate: SimulateSettings = Field(default_factory=SimulateSettings)
-    ingest: IngestSettings = Field(default_factory=IngestSettings)
+    ingest: SegmentConfig = Field(default_factory=SegmentConfig)
     orchestration: OrchestrationSettings = Field(default_factory=OrchestrationSettings)
 
     @field_validator("workdir")
@@ -134,26 +125,36 @@ class Settings(BaseSettings):
         return self.mlflow_tracking_uri or f"sqlite:///{self.workspace.mlflow_db.resolve()}"
 
 
-def config_file_path() -> Path | None:
-    """The TOML file in force: ``$DVSE_CONFIG`` (must exist) or ``./dvse.toml`` if present."""
-    explicit = os.environ.get("DVSE_CONFIG")
-    if explicit:
-        path = Path(explicit)
+_SETTINGS_FILE: ContextVar[Path | None] = ContextVar("settings_file", default=None)
+
+
+def config_file_path(explicit: Path | None = None) -> Path | None:
+    """The TOML file in force: ``explicit`` (``dvse --settings``), else
+    ``$DVSE_SETTINGS`` (or its older name ``$DVSE_CONFIG``), each of which must exist,
+    else ``./dvse.toml`` if present."""
+    explicit = explicit or _SETTINGS_FILE.get()
+    named = [("--settings", str(explicit))] if explicit else []
+    named += [(k, os.environ[k]) for k in ("DVSE_SETTINGS", "DVSE_CONFIG") if os.environ.get(k)]
+    if named:
+        source, value = named[0]
+        path = Path(value)
         if not path.is_file():
-            raise ConfigError(f"DVSE_CONFIG={explicit}: no such file (expected a TOML file)")
+            raise ConfigError(f"{source}={value}: no such file (expected a TOML file)")
         return path
     default = Path(DEFAULT_CONFIG_FILE)
     return default if default.is_file() else None
 
 
-def load_settings(**overrides: Any) -> Settings:
-    """Resolve settings; overrides with value ``None`` are ignored.
+def load_settings(settings_file: Path | None = None, **overrides: Any) -> Settings:
+    """Resolve settings (``settings_file``: the TOML file, else as
+    :func:`config_file_path` finds one); overrides with value ``None`` are ignored.
 
     Raises :class:`ConfigError` with one readable line per invalid field.
     """
     from pydantic import ValidationError
 
     given = {k: v for k, v in overrides.items() if v is not None}
+    token = _SETTINGS_FILE.set(settings_file)  # read by settings_customise_sources
     try:
         return Settings(**given)
     except ValidationError as exc:
@@ -163,8 +164,12 @@ def load_settings(**overrides: Any) -> Settings:
             f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors()
         )
         raise ConfigError(f"invalid settings{where}: {problems}") from None
+    except ConfigError:
+        raise
     except Exception as exc:  # malformed TOML, unreadable file
         raise ConfigError(f"cannot read settings: {exc}") from None
+    finally:
+        _SETTINGS_FILE.reset(token)
 
 
 @dataclass(frozen=True)
@@ -192,6 +197,11 @@ class Workspace:
     @property
     def datasets(self) -> Path:
         return self.root / "datasets"
+
+    @property
+    def shards(self) -> Path:
+        """The per-second dataset the models read (``dvse dataset build``), at ``RATE``."""
+        return self.datasets / f"rate{RATE}"
 
     @property
     def benchmarks(self) -> Path:

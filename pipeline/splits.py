@@ -15,13 +15,13 @@ from dataclasses import dataclass
 import pyarrow as pa
 
 from pipeline.errors import DvseError
-from pipeline.lake import SQL_DIR, Lake, sql_parameters
+from pipeline.lake import Lake, sql_parameters, sql_text
 
 KINDS = {
-    "trajectory": ("splits_trajectory.sql", {}),
-    "traditional": ("splits_traditional.sql", {}),
-    "device": ("splits_grouped.sql", {"group": "device"}),
-    "driver": ("splits_grouped.sql", {"group": "driver"}),
+    "trajectory": ("splits_trajectory", {}),
+    "traditional": ("splits_traditional", {}),
+    "device": ("splits_grouped", {"group": "device"}),
+    "driver": ("splits_grouped", {"group": "driver"}),
 }
 
 
@@ -51,14 +51,14 @@ def assign(lake: Lake, kind: str, seed: int, window_s: int = 10) -> Split:
         raise DvseError(f"unknown split kind {kind!r}; expected one of {', '.join(KINDS)}")
     if window_s < 1:
         raise DvseError(f"window_s: {window_s}, expected at least 1 second")
-    file, extra = KINDS[kind]
+    query, extra = KINDS[kind]
     con = lake.connect()
-    con.execute((SQL_DIR / "candidate_windows.sql").read_text(), {"window_s": window_s})
-    sql = (SQL_DIR / file).read_text()
+    con.execute(sql_text("candidate_windows"), {"window_s": window_s})
+    sql = sql_text(query)
     available = {"seed": seed, **extra}
     cols = ["trajectory_id", "start_sec", "split"]
     assigned = con.sql(sql, params=_params(sql, available)).to_arrow_table().select(cols)
-    training_only = (SQL_DIR / "training_only_windows.sql").read_text()
+    training_only = sql_text("training_only_windows")
     always_train = con.sql(training_only, params={"window_s": window_s}).to_arrow_table()
     table = pa.concat_tables([assigned, always_train.select(cols).cast(assigned.schema)])
     table = table.sort_by([("trajectory_id", "ascending"), ("start_sec", "ascending")])
@@ -115,10 +115,7 @@ def resolve(lake: Lake, digest: str | None = None, seed: int | None = None) -> t
     if digest is not None:
         rows = (
             lake.connect()
-            .sql(
-                "SELECT DISTINCT digest, kind, seed FROM splits WHERE starts_with(digest, $d)",
-                params={"d": digest},
-            )
+            .sql(sql_text("split_by_digest_prefix"), params={"prefix": digest})
             .fetchall()
         )
         if len(rows) != 1:

@@ -85,9 +85,13 @@ def test_prefect_yaml_deploys_every_flow_with_the_schedules(compose):
     spec = yaml.safe_load((ROOT / "prefect.yaml").read_text())
     deployments = {d["name"]: d for d in spec["deployments"]}
     assert set(deployments) == set(FLOWS)
+    import flows.deployments as entry
+
     for name, d in deployments.items():
-        path, func = d["entrypoint"].split(":")
-        assert (ROOT / path).is_file() and FLOWS[name].fn.__name__ == func
+        path, attr = d["entrypoint"].split(":")
+        assert path == "flows/deployments.py" and (ROOT / path).is_file()
+        assert getattr(entry, attr).name == FLOWS[name].name  # the flow, with its runner
+        assert getattr(entry, attr).fn is FLOWS[name].fn
         assert d["work_pool"]["name"] == "dvse-process"
     assert deployments["ingest"]["schedules"] == [{"interval": 900}]
     assert deployments["nightly"]["schedules"][0]["cron"] == "0 2 * * *"

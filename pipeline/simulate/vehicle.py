@@ -58,7 +58,6 @@ ROADS: dict[str, RoadProfile] = {
     ),
     "congested": RoadProfile(3, (2.0, 8.0), 1.5, (2, 10), 0.4, (2, 15), 0.05, 0.05, (30, 100), 0.0),
 }
-ROAD_NAMES = {p.code: name for name, p in ROADS.items()}
 
 TRIP_KINDS: dict[str, list[tuple[str, float]]] = {
     # road type and its share of the trip

@@ -120,3 +120,43 @@ def test_console_script_runs_demo(tmp_path):
     assert re.search(r"dataset: [1-9]\d* trajectories built", res.stdout)
     for sub in ("inbox", "lake", "quarantine", "datasets", "mlartifacts", "prefect"):
         assert (tmp_path / "ws" / sub).is_dir()
+
+
+def test_the_settings_file_and_a_training_config_are_two_options(tmp_path, monkeypatch, capsys):
+    """``dvse --settings`` names the settings file for this invocation only (no variable
+    is left behind in the environment); ``dvse train --config`` is a training config."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("DVSE_SETTINGS", raising=False)
+    monkeypatch.delenv("DVSE_CONFIG", raising=False)
+    (tmp_path / "a.toml").write_text("[simulate]\ndrivers = 7\n")
+    assert main(["--settings", "a.toml", "config", "show", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["simulate"]["drivers"] == 7
+    assert "DVSE_SETTINGS" not in __import__("os").environ
+    assert main(["config", "show", "--json"]) == 0  # the next invocation: defaults again
+    assert json.loads(capsys.readouterr().out)["simulate"]["drivers"] == 4
+    assert main(["--settings", "missing.toml", "config", "show"]) == 2
+    assert "--settings=missing.toml: no such file" in capsys.readouterr().err
+    train = cli.commands["train"]
+    assert "--config" in {o for p in train.params for o in p.opts}
+    assert "--config" not in {o for p in cli.params for o in p.opts}
+
+
+def test_query_takes_sql_with_leading_comments_or_a_file(tmp_path, capsys):
+    ws = ["--workdir", str(tmp_path / "ws")]
+    assert main([*ws, "query", "-- how many\nSELECT 41 + 1 AS answer", "--format", "csv"]) == 0
+    assert capsys.readouterr().out.splitlines() == ["answer", "42"]  # csv: CRLF rows
+    q = tmp_path / "q.sql"
+    q.write_text("-- from a file\nSELECT 'x' AS k\n")
+    assert main([*ws, "query", "--file", str(q), "--format", "json"]) == 0
+    assert json.loads(capsys.readouterr().out) == [{"k": "x"}]
+    assert main([*ws, "query"]) == 2  # neither
+    assert main([*ws, "query", "SELECT 1", "--file", str(q)]) == 2  # both
+    assert "one of them" in capsys.readouterr().err
+
+
+def test_key_value_options_refuse_malformed_items(tmp_path, capsys):
+    ws = ["--workdir", str(tmp_path / "ws")]
+    assert main([*ws, "query", "SELECT 1", "--param", "no-equals"]) == 2
+    assert "'no-equals': expected KEY=VALUE" in capsys.readouterr().err
+    assert main([*ws, "train", "--set", "model..x=1"]) == 2
+    assert "expected KEY=VALUE" in capsys.readouterr().err

@@ -6,7 +6,7 @@ import shutil
 
 import pytest
 
-from flows.registry import Decision, decide
+from flows.registry import decide
 
 
 def _settings(workdir, monkeypatch, **env):
@@ -137,7 +137,9 @@ def test_nightly_keeps_the_champion_when_the_challenger_is_worse(
 )
 def test_decide(challenger, champion, promote):
     d = decide(challenger, champion, "vel_mae_60s")
-    assert isinstance(d, Decision) and d.promote is promote and "vel_mae_60s" in d.reason
+    assert d.promote is promote and "vel_mae_60s" in d.reason
+    if champion is not None and challenger is not None:  # the reason gives both scores
+        assert f"{challenger:.3f}" in d.reason and f"{champion:.3f}" in d.reason
 
 
 def test_serve_serves_ingest_every_15_minutes_and_nightly_at_2(tmp_path, monkeypatch):

@@ -25,16 +25,11 @@ def tracking_uri(request, tmp_path):
 
 def test_a_training_run_logs_and_registers(tracking_uri, fleet, tmp_path, monkeypatch):
     from flows import registry
-    from flows.tracking import (
-        connect_mlflow,
-        logged_run_id,
-        tracked_evaluate,
-        tracked_export,
-        tracked_train,
-    )
+    from flows.services import tracked_evaluate, tracked_export, tracked_train
+    from flows.tracking import connect_mlflow, logged_run_id
     from model.networks import DVSEConfig, MTNConfig, NoiseNetConfig
     from model.train import TrainConfig
-    from pipeline.ingest import ingest
+    from pipeline.ingest import discover, ingest_uploads
     from pipeline.lake import Lake
     from pipeline.settings import load_settings
     from pipeline.splits import resolve
@@ -43,24 +38,30 @@ def test_a_training_run_logs_and_registers(tracking_uri, fleet, tmp_path, monkey
     settings = load_settings(workdir=tmp_path / "w")
     ws = settings.workspace.ensure()
     lake = Lake(ws.lake).init()
-    ingest([fleet], lake, ws.quarantine, b"k" * 32)
+    ingest_uploads(discover([fleet]), lake, ws.quarantine, b"k" * 32)
     small = DVSEConfig(noise=NoiseNetConfig(embed=8, gru_hidden=(8,)), mtn=MTNConfig(channels=8))
     digest, _ = resolve(lake)
-    run_dir = tracked_train(settings, TrainConfig(model=small, epochs=2, batch_size=256), digest)
+    run = tracked_train(settings, TrainConfig(model=small, epochs=2, batch_size=256), digest)
+    run_dir = run.run_dir
+    assert run.digest == digest and run.n_train > 0 and run.n_val > 0
     tracked_evaluate(settings, run_dir, "test")
-    tracked_export(settings, run_dir)
+    exported = tracked_export(settings, run_dir)
+    assert exported.onnx.max_abs_diff_random < 1e-4 and exported.step is not None
+    saved = json.loads((run_dir / "export.json").read_text())
+    assert saved == json.loads(json.dumps(exported.to_dict()))
     version = registry.register(settings, run_dir)
     registry.promote(settings, version, "test")
 
     mlflow = connect_mlflow(settings)
     assert mlflow.get_tracking_uri() == tracking_uri
-    run = mlflow.get_run(logged_run_id(run_dir))
-    assert run.data.params["model.noise.kind"] == "gru" and run.data.params["epochs"] == "2"
-    assert len(run.data.tags["git_commit"]) >= 7
-    history = mlflow.MlflowClient().get_metric_history(run.info.run_id, "val_vel_mae_10s")
+    logged = mlflow.get_run(logged_run_id(run_dir))
+    assert logged.data.params["model.noise.kind"] == "gru" and logged.data.params["epochs"] == "2"
+    assert logged.data.params["n_train_windows"] == str(run.n_train)
+    assert len(logged.data.tags["git_commit"]) >= 7
+    history = mlflow.MlflowClient().get_metric_history(logged.info.run_id, "val_vel_mae_10s")
     assert [m.step for m in history] == [1, 2]
-    assert "gnss_vel_mae_60s" in run.data.metrics
-    (dataset,) = run.inputs.dataset_inputs
+    assert "gnss_vel_mae_60s" in logged.data.metrics
+    (dataset,) = logged.inputs.dataset_inputs
     tags = {t.key: t.value for t in dataset.tags}
     assert tags["split_kind"] == "trajectory" and len(tags["split_digest"]) == 64
     assert registry.champion(settings) == (version, run_dir.name)
@@ -70,29 +71,31 @@ def test_a_training_run_logs_and_registers(tracking_uri, fleet, tmp_path, monkey
 def test_benchmark_nests_its_entries_under_one_parent_run(fleet, tmp_path, monkeypatch):
     import pyarrow.parquet as pq
 
-    from flows.tracking import connect_mlflow, tracked_benchmark
+    from flows.services import tracked_benchmark
+    from flows.tracking import connect_mlflow
     from model.benchmark import BenchmarkConfig
-    from pipeline.ingest import ingest
+    from pipeline.ingest import discover, ingest_uploads
     from pipeline.lake import Lake
     from pipeline.settings import load_settings
 
     settings = load_settings(workdir=tmp_path / "w")
     ws = settings.workspace.ensure()
-    ingest([fleet], Lake(ws.lake).init(), ws.quarantine, b"k" * 32)
+    ingest_uploads(discover([fleet]), Lake(ws.lake).init(), ws.quarantine, b"k" * 32)
     cfg = BenchmarkConfig(suites=("accuracy", "networks"), epochs=1, max_train_windows=64, seeds=1)
     out = tracked_benchmark(settings, cfg)
-    names = [o.entry.name for o in out["outcomes"]]
+    names = [o.entry.name for o in out.outcomes]
     assert names[:6] == ["physics", "vetorch", "deeptrack", "deepvip", "aiimu", "dvse"]
     assert names[6:] == ["gru", "lstm", "tcn", "attention"]
-    for o in out["outcomes"]:
+    for o in out.outcomes:
         (scored,) = o.scored("test_split")
         mine = scored.results["scores"][scored.results["model"]]["gnss"]
         floor = scored.results["scores"]["constant_speed"]["gnss"]
         assert mine["windows_60s"] == floor["windows_60s"] > 0
-    assert "| constant_speed | trajectory |" in (out["dir"] / "tables.md").read_text()
-    assert (out["dir"] / "tables.md").read_text().count("| dvse |") == 2  # gnss and truth
-    assert (out["dir"] / "accuracy.png").stat().st_size > 5000
-    assert pq.read_table(out["dir"] / "tables.parquet").num_rows > 6 * 8
+    assert "| constant_speed | trajectory |" in (out.dir / "tables.md").read_text()
+    assert (out.dir / "tables.md").read_text() == out.text  # model.report.document
+    assert (out.dir / "tables.md").read_text().count("| dvse |") == 2  # gnss and truth
+    assert (out.dir / "accuracy.png").stat().st_size > 5000
+    assert pq.read_table(out.dir / "tables.parquet").num_rows > 6 * 8
     mlflow = connect_mlflow(settings)
     (parent,) = mlflow.search_runs(
         experiment_names=["benchmark"], filter_string="tags.benchmark != ''", output_format="list"
@@ -111,12 +114,12 @@ def test_benchmark_nests_its_entries_under_one_parent_run(fleet, tmp_path, monke
     )
     assert {m for m, _, _ in deployment} == {"gru", "lstm", "tcn", "attention"}
     assert all(v > 0 for _, metric, v in deployment if metric != "peak_memory_mb")
-    assert "| lstm |" in (out["dir"] / "tables.md").read_text()
+    assert "| lstm |" in (out.dir / "tables.md").read_text()
     assert "tables.md" in {a.path for a in mlflow.MlflowClient().list_artifacts(parent.info.run_id)}
     # the tables can be rebuilt from the finished runs (benchmarks/tables_from_runs.py)
     from model.benchmark import seed_run_from
 
-    (dvse,) = [o for o in out["outcomes"] if o.entry.name == "dvse"]
+    (dvse,) = [o for o in out.outcomes if o.entry.name == "dvse"]
     (run,) = dvse.runs
     again = seed_run_from(ws.runs / run.run_id)
     a, b = again.blocks["test_split"], run.blocks["test_split"]

@@ -8,7 +8,7 @@ import torch
 
 from model.dataset import Shards, build, shard_dir
 from model.features import per_second
-from pipeline.ingest import ingest
+from pipeline.ingest import discover, ingest_uploads
 from pipeline.lake import Lake
 from pipeline.simulate.config import FleetConfig, TripConfig
 from pipeline.simulate.fleet import plan_fleet, simulate_fleet
@@ -23,7 +23,7 @@ def world(tmp_path_factory):
     simulate_fleet(specs[:2], CFG, root / "inbox1", jobs=1)
     simulate_fleet(specs[2:], CFG, root / "inbox2", jobs=1)
     lake = Lake(root / "lake").init()
-    ingest([root / "inbox1"], lake, root / "q", b"s" * 32)
+    ingest_uploads(discover([root / "inbox1"]), lake, root / "q", b"s" * 32)
     return root, lake
 
 
@@ -35,7 +35,7 @@ def test_build_is_complete_then_incremental(world):
     assert first.built == n1 > 0 and first.skipped == 0
     again = build(lake, out, rate=50)
     assert again.built == 0 and again.skipped == n1
-    ingest([root / "inbox2"], lake, root / "q", b"s" * 32)
+    ingest_uploads(discover([root / "inbox2"]), lake, root / "q", b"s" * 32)
     n2 = lake.connect().sql("SELECT count(*) FROM trajectories").fetchall()[0][0]
     third = build(lake, out, rate=50)
     assert third.built == n2 - n1 > 0 and third.skipped == n1  # only the new ones

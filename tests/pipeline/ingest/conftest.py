@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.ingest import ingest
+from pipeline.ingest import discover, ingest_uploads
 from pipeline.lake import Lake
 from pipeline.simulate.config import FleetConfig, GnssConfig, TripConfig
 from pipeline.simulate.fleet import plan_fleet, simulate_fleet
@@ -38,7 +38,7 @@ class Workspace:
         self.quarantine = root / "quarantine"
 
     def ingest(self, *paths: Path):
-        return ingest(list(paths), self.lake, self.quarantine, SECRET)
+        return ingest_uploads(discover(paths), self.lake, self.quarantine, SECRET)
 
     def sql(self, query: str):
         return self.lake.connect().sql(query).fetchall()

@@ -1,0 +1,92 @@
+"""The ``dvse`` command line: one entry point to every stage of the platform.
+
+Each command is a thin shell over functions in ``pipeline/``, ``model/`` and
+``flows/tracking.py``; heavy imports happen inside the commands so that ``dvse --help``
+stays instant. The commands live by group: data.py (simulate, ingest, splits, dataset),
+query.py, models.py (train, evaluate, promote, export, benchmark), ops.py (config, flow,
+serve), demo.py; render.py prints, options.py holds what they share.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from flows.cli import data, demo, models, ops, query
+from flows.cli.options import CONTEXT, State
+from pipeline.errors import DvseError
+
+
+@click.group(context_settings=CONTEXT)
+@click.option(
+    "--workdir",
+    type=click.Path(path_type=Path, file_okay=False),
+    default=None,
+    help="Workspace folder for all state [env DVSE_WORKDIR; default ./dvse-work].",
+)
+@click.option(
+    "--settings",
+    "settings_file",
+    type=click.Path(path_type=Path, dir_okay=False),
+    default=None,
+    help="Settings file, TOML [env DVSE_SETTINGS; default ./dvse.toml if present] "
+    "(not a training config: that is `dvse train --config`).",
+)
+@click.version_option(package_name="dvse-platform", prog_name="dvse")
+@click.pass_context
+def cli(ctx: click.Context, workdir: Path | None, settings_file: Path | None) -> None:
+    """DVSE Platform: smartphone drives in, a vehicle-speed model and benchmarks out.
+
+    Settings resolve from flags, then DVSE_* environment variables, then dvse.toml,
+    then defaults; `dvse config show` prints the result.
+    """
+    ctx.obj = State(workdir, settings_file)
+
+
+for command in (
+    ops.config,
+    data.simulate,
+    data.ingest,
+    data.splits,
+    data.dataset,
+    models.train,
+    models.evaluate,
+    models.promote,
+    models.export_cmd,
+    query.query,
+    ops.flow_cmd,
+    ops.serve,
+    models.benchmark,
+    demo.demo,
+):
+    cli.add_command(command)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: user errors print one line and exit non-zero, without a traceback."""
+    args = sys.argv[1:] if argv is None else argv
+    try:
+        rv = cli.main(args=args, prog_name="dvse", standalone_mode=False)
+    except click.exceptions.NoArgsIsHelpError as exc:
+        click.echo(exc.ctx.get_help() if exc.ctx else str(exc))
+        return 0
+    except click.UsageError as exc:
+        cmd = exc.ctx.command_path if exc.ctx else "dvse"
+        hint = f" (see '{cmd} --help')"
+        click.echo(f"{cmd}: error: {exc.format_message()}{hint}", err=True)
+        return exc.exit_code
+    except click.ClickException as exc:
+        click.echo(f"dvse: error: {exc.format_message()}", err=True)
+        return exc.exit_code
+    except click.exceptions.Abort:
+        click.echo("dvse: aborted", err=True)
+        return 130
+    except DvseError as exc:
+        click.echo(f"dvse: error: {exc}", err=True)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        click.echo("dvse: interrupted", err=True)
+        return 130
+    return rv if isinstance(rv, int) else 0

@@ -1,0 +1,317 @@
+"""Model commands: train, evaluate, promote, export, benchmark."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from flows.cli.options import CONTEXT, State, json_option, json_or_text, pairs, run_option
+from flows.cli.render import print_results
+from pipeline.constants import MODEL_NAMES, SUITES
+from pipeline.errors import DvseError
+
+
+def train_config(config_file: Path | None, overrides: tuple[str, ...], **flags):
+    """TrainConfig from a TOML/JSON file, then ``key.sub=value`` overrides, then flags."""
+    import tomllib
+
+    from model.train import TrainConfig
+
+    data: dict = {}
+    if config_file is not None:
+        text = config_file.read_text()
+        try:
+            data = json.loads(text) if config_file.suffix == ".json" else tomllib.loads(text)
+        except (ValueError, tomllib.TOMLDecodeError) as exc:
+            raise DvseError(f"{config_file}: not valid TOML/JSON ({exc})") from None
+    nested: dict = {}
+    for key, value in pairs(overrides, "--set", dotted=True):
+        node = nested
+        *parents, leaf = key.split(".")
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = json_or_text(value)
+    given = {k: v for k, v in flags.items() if v is not None}
+    return TrainConfig.layered(data, nested, given)
+
+
+@click.command(context_settings=CONTEXT)
+@click.option(
+    "--model",
+    "model_name",
+    type=click.Choice(MODEL_NAMES),
+    default=None,
+    help="Model to train: DVSE, or a baseline of model.baselines (physics, deeptrack, "
+    "vetorch and aiimu are trained in a PCA frame from the trajectory's first 100 s and "
+    "evaluated in one from each outage's context; deepvip in the world frame per second)  "
+    "[default: the config's arch, dvse].",
+)
+@click.option(
+    "--config",
+    "config_file",
+    type=click.Path(path_type=Path, dir_okay=False, exists=True),
+    default=None,
+    help="TrainConfig as TOML or JSON.",
+)
+@click.option(
+    "--set",
+    "overrides",
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Override a config field, e.g. --set model.use_mtn=false --set lr=3e-4.",
+)
+@click.option("--epochs", type=click.IntRange(min=1), default=None)
+@click.option("--seed", type=click.IntRange(min=0), default=None, help="Training seed.")
+@click.option(
+    "--split-seed",
+    type=click.IntRange(min=0),
+    default=None,
+    help="Make (or reuse) the trajectory split of this seed instead of the latest split.",
+)
+@click.option(
+    "--digest",
+    default=None,
+    help="Train on this stored split (a digest or a unique prefix of one).",
+)
+@click.option("-q", "--quiet", is_flag=True, help="No per-epoch lines.")
+@click.pass_obj
+def train(
+    state: State, model_name, config_file, overrides, epochs, seed, split_seed, digest, quiet
+) -> None:
+    """Train a model; the run lands in <workdir>/runs/ and is logged to MLflow.
+
+    The data is the split you made last with `dvse splits` (or --digest, or a new
+    trajectory split with --split-seed); which one is printed first. Evaluation-only
+    trajectories (`dvse ingest --evaluation-only`) are in no split.
+    """
+    from flows.services import tracked_train
+    from pipeline.lake import Lake
+    from pipeline.splits import resolve
+
+    if digest is not None and split_seed is not None:
+        raise click.UsageError("--digest and --split-seed name two different splits: pick one")
+    cfg = train_config(config_file, overrides, epochs=epochs, seed=seed, arch=model_name)
+    settings = state.settings()
+    digest, how = resolve(Lake(settings.workspace.ensure().lake).init(), digest, split_seed)
+    click.echo(f"data: {how}")
+
+    def show(m: dict) -> None:
+        if not quiet:
+            click.echo(
+                f"epoch {m['epoch']:3d}  train_loss {m['train_loss']:.4f}  "
+                f"val_loss {m['val_loss']:.4f}  "
+                + "".join(f"{k} {v:.3f} m/s  " for k, v in m.items() if k.startswith("val_vel"))
+                + f"lr {m['lr']:.2e}"
+            )
+
+    run = tracked_train(settings, cfg, digest, on_epoch=show)
+    click.echo(
+        f"run {run.name}: {run.run_dir} ({run.n_train} training, {run.n_val} validation "
+        "windows; logged to MLflow)"
+    )
+
+
+@click.command(context_settings=CONTEXT)
+@run_option()
+@click.option(
+    "--data",
+    "selection",
+    default="test",
+    show_default=True,
+    help="Comma-separated filters: 'test' (the run's test split), 'evaluation' "
+    "(evaluation-only data), 'format=NAME', 'frame=phone|vehicle'; e.g. "
+    "evaluation,format=kitti.",
+)
+@click.option(
+    "--placement",
+    type=click.Choice(["as-recorded", "random"]),
+    default="as-recorded",
+    show_default=True,
+    help="random: a seeded random phone pose and phone-grade noise per trajectory "
+    "(tests placement robustness on vehicle-frame sources such as KITTI).",
+)
+@click.option(
+    "--seed",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Seed of --placement random.",
+)
+@click.option(
+    "--min-context",
+    type=click.IntRange(min=0),
+    default=30,
+    show_default=True,
+    help="Seconds of IMU + GNSS a window needs before GNSS goes.",
+)
+@click.option(
+    "--max-context",
+    type=click.IntRange(min=0),
+    default=120,
+    show_default=True,
+    help="Seconds of context a model gets, at most.",
+)
+@click.option(
+    "--grid-offset",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Shift the grid of outage windows by this many seconds.",
+)
+@json_option
+@click.pass_obj
+def evaluate(
+    state: State,
+    run: str,
+    selection: str,
+    placement: str,
+    seed: int,
+    min_context: int,
+    max_context: int,
+    grid_offset: int,
+    as_json: bool,
+) -> None:
+    """Outage protocol (docs/metrics.md): GNSS withheld for 30 s and 60 s after a context
+    of IMU + GNSS; the model streamed second by second, beside constant_speed (the GNSS
+    speed of the outage start, held) and the true-pose integration, on the same windows.
+
+    Results go to the lake's results table: `dvse query leaderboard`.
+    """
+    from pydantic import ValidationError
+
+    from flows.registry import run_folder
+    from flows.services import tracked_evaluate
+    from model.outage import OutageProtocol
+
+    try:
+        protocol = OutageProtocol(
+            min_context_s=min_context, max_context_s=max_context, grid_offset_s=grid_offset
+        )
+    except ValidationError as exc:
+        raise click.BadParameter(exc.errors()[0]["msg"], param_hint="--max-context") from None
+    settings = state.settings()
+    run_dir = run_folder(settings, run)
+    placement_seed = seed if placement == "random" else None
+    results = tracked_evaluate(settings, run_dir, selection, placement_seed, protocol=protocol)
+    if as_json:
+        click.echo(json.dumps({"run": run_dir.name, "data": results["selection"], **results}))
+        return
+    print_results(run_dir.name, results)
+
+
+@click.command(context_settings=CONTEXT)
+@run_option("'latest' or a run id (or a unique prefix).")
+@click.pass_obj
+def promote(state: State, run: str) -> None:
+    """Register a run's model (ONNX, exported first if needed) and make it the champion,
+    whatever the current champion scores: the manual override of the nightly flow's
+    champion/challenger rule."""
+    from flows.registry import promote as set_champion
+    from flows.registry import register, run_folder
+    from flows.services import tracked_export
+    from model.experiment import RunPaths
+
+    settings = state.settings()
+    run_dir = run_folder(settings, run)
+    if not RunPaths(run_dir).onnx.exists():
+        tracked_export(settings, run_dir)
+    version = register(settings, run_dir)
+    set_champion(settings, version, "promoted by hand (dvse promote)")
+    click.echo(f"run {run_dir.name}: registered as dvse version {version}, now the champion")
+
+
+@click.command("export", context_settings=CONTEXT)
+@run_option()
+@click.pass_obj
+def export_cmd(state: State, run: str) -> None:
+    """Export a run to ONNX (per-second inputs in, dv and v out; see model/export.py),
+    checked against PyTorch with ONNX Runtime; DVSE also as its streaming step
+    (model_step.onnx: one second and the state in, dv and the state out; see
+    model/export_step.py), checked closed loop over a whole test trajectory."""
+    from flows.registry import run_folder
+    from flows.services import tracked_export
+
+    settings = state.settings()
+    run_dir = run_folder(settings, run)
+    r = tracked_export(settings, run_dir)
+    o = r.onnx
+    real = "n/a" if o.max_abs_diff_real is None else f"{o.max_abs_diff_real:.1e}"
+    click.echo(
+        f"{o.path}: {o.parameters} parameters, {o.file_bytes / 1e3:.0f} kB, "
+        f"max |onnx - torch| {o.max_abs_diff_random:.1e} (random), {real} (real), "
+        f"{o.latency_ms_per_window:.2f} ms per 10 s window (ONNX Runtime, 1 thread)"
+    )
+    if r.step is not None:
+        s, peak = r.step, r.step_peak_memory_mb
+        click.echo(
+            f"{s.path}: step of one second, {s.state_floats} state values in "
+            f"{s.state_tensors} tensors, max |onnx - torch| {s.max_abs_diff_speed:.1e} m/s "
+            f"over {s.seconds_checked} s closed loop, {s.latency_ms_per_second:.2f} ms "
+            f"per second, peak memory {peak or float('nan'):.1f} MiB"
+        )
+
+
+@click.command(context_settings=CONTEXT)
+@click.option("--quick", is_flag=True, help="Every table, small: 3 epochs on 3000 windows.")
+@click.option(
+    "--suite",
+    "suites",
+    multiple=True,
+    type=click.Choice(SUITES),
+    help="Build only these tables (repeatable) [default: all].",
+)
+@click.option("--epochs", type=click.IntRange(min=1), default=None, help="Epochs per entry.")
+@click.option(
+    "--max-train-windows",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Seeded subsample of each training split.",
+)
+@click.option(
+    "--seed", type=click.IntRange(min=0), default=0, show_default=True, help="First seed."
+)
+@click.option(
+    "--seeds",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Training seeds per entry (seed, seed + 1, ...)  [default: 3; --quick: 1].",
+)
+@click.option("--split-seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.pass_obj
+def benchmark(
+    state: State, quick, suites, epochs, max_train_windows, seed, seeds, split_seed
+) -> None:
+    """The paper's tables from one command: baselines, network variants, ablations,
+    generalization (model.benchmark), each beside constant_speed.
+
+    Every entry is trained with each seed and evaluated by the same harness (the outage
+    protocol of docs/metrics.md) on the test split and on the evaluation-only data the
+    lake holds (KITTI in a random phone pose, real phone recordings: `dvse ingest
+    --evaluation-only`); nested MLflow runs under one parent in the 'benchmark'
+    experiment; results in the lake's results table. Tables (mean ± std over seeds;
+    Markdown, Parquet), findings (only where 95 % intervals say so) and bar charts go to
+    <workdir>/benchmarks/ID/.
+    """
+    from flows.services import tracked_benchmark
+    from model.benchmark import BenchmarkConfig
+
+    kw = {
+        k: v
+        for k, v in {
+            "epochs": epochs,
+            "max_train_windows": max_train_windows,
+            "seed": seed,
+            "seeds": seeds,
+            "split_seed": split_seed,
+            "suites": tuple(suites) or SUITES,
+        }.items()
+        if v is not None
+    }
+    cfg = BenchmarkConfig.quick(**kw) if quick else BenchmarkConfig(**kw)
+    out = tracked_benchmark(
+        state.settings(), cfg, on_entry=lambda what: click.echo(f"benchmark: {what}", err=True)
+    )
+    click.echo(out.text)
+    click.echo(f"benchmark {out.id}: {out.dir}")

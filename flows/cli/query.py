@@ -1,0 +1,109 @@
+"""``dvse query``: read-only SQL against the lake, for analysts and scripts."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from flows.cli.options import CONTEXT, State, pairs
+from flows.cli.render import print_table
+from pipeline.errors import DvseError
+
+
+@click.command(context_settings={**CONTEXT, "ignore_unknown_options": True})
+@click.argument("sql", required=False)
+@click.option(
+    "--file",
+    "sql_file",
+    type=click.Path(path_type=Path, dir_okay=False, exists=True),
+    default=None,
+    help="Read the SQL from this file instead of the argument.",
+)
+@click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(["table", "csv", "json"]),
+    default="table",
+    show_default=True,
+    help="Output format.",
+)
+@click.option(
+    "--limit",
+    type=click.IntRange(min=1),
+    default=1000,
+    show_default=True,
+    help="Most rows printed in table format.",
+)
+@click.option(
+    "--param",
+    "params",
+    multiple=True,
+    metavar="NAME=VALUE",
+    help="A $NAME parameter of a named query (repeatable).",
+)
+@click.pass_obj
+def query(
+    state: State,
+    sql: str | None,
+    sql_file: Path | None,
+    fmt: str,
+    limit: int,
+    params: tuple[str, ...],
+) -> None:
+    """Run read-only SQL, or a named query of sql/, against the lake's catalog views.
+
+    Only SELECT (and EXPLAIN SELECT) runs, over the views and macros below; writes,
+    file-reading functions and anything outside the lake are refused (docs/lake.md).
+
+    Views: uploads, trajectories, imu, gnss, quarantine, splits, results, test_evaluations
+    (sql/catalog.sql), the table macros windows(window_s) and latest_breakdown(kind).
+    Named queries are sql/*.sql files without their extension (and without `results_`
+    for the analysts' ones):
+    `dvse query stats_split_hours --param digest=ab12`, `dvse query leaderboard`,
+    `dvse query by_device_class`, `dvse query by_speed_band`, `dvse query change`.
+    SQL may start with a `--` comment; `--file q.sql` reads it from a file.
+
+        dvse query "SELECT source_format, count(*) FROM trajectories GROUP BY 1"
+    """
+    import duckdb
+
+    from pipeline import query_sandbox
+    from pipeline.lake import Lake, named_query, sql_parameters
+
+    if (sql is None) == (sql_file is None):
+        raise click.UsageError("give the SQL (or a named query) or --file FILE, one of them")
+    if sql_file is not None:
+        sql = sql_file.read_text()
+    lake = Lake(state.settings().workspace.ensure().lake).init()
+    con = query_sandbox.connect(lake)
+    bound = dict(pairs(params, "--param"))
+    sql = named_query(sql) or sql
+    missing = sorted(sql_parameters(sql) - set(bound))
+    if missing:
+        raise DvseError(f"query needs --param {' --param '.join(m + '=...' for m in missing)}")
+    query_sandbox.check(con, sql)
+    try:
+        rel = con.sql(sql, params=bound or None)
+    except duckdb.Error as exc:
+        raise DvseError(f"query failed: {str(exc).splitlines()[0]}") from None
+    if rel is None:
+        return
+    cols = rel.columns
+    rows = rel.fetchall()
+    if fmt == "json":
+        click.echo(
+            json.dumps([dict(zip(cols, r, strict=True)) for r in rows], default=str, indent=2)
+        )
+    elif fmt == "csv":
+        import csv
+        import io
+
+        buf = io.StringIO()
+        w = csv.writer(buf)
+        w.writerow(cols)
+        w.writerows(rows)
+        click.echo(buf.getvalue(), nl=False)
+    else:
+        print_table(cols, rows, limit)

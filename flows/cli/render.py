@@ -1,0 +1,195 @@
+"""What the commands print: Rich tables for people, JSON or CSV for scripts."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+
+def print_simulation(summary, out: Path, as_json: bool) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    written = summary.written
+    data = {
+        "out": str(out),
+        "uploads": len(summary.trips),
+        "written": len(written),
+        "skipped_existing": len(summary.trips) - len(written),
+        "drivers": len(summary.counts("driver_id")),
+        "devices": len(summary.counts("device_id")),
+        "hours": round(summary.hours, 3),
+        "bytes": summary.bytes,
+        "wall_s": round(summary.wall_s, 2),
+        "formats": dict(summary.counts("format")),
+        "device_models": dict(summary.counts("device_model")),
+        "placements": dict(summary.counts("placement")),
+        "imu_rates_hz": {f"{k:g}": v for k, v in summary.counts("imu_rate_hz").items()},
+        "gnss_outages": sum(t.gnss_outages for t in summary.trips),
+        "handling_events": sum(t.handling_events for t in summary.trips),
+    }
+    if as_json:
+        click.echo(json.dumps(data, indent=2))
+        return
+    table = Table(title=f"Simulated fleet → {out}", show_header=False, title_justify="left")
+    table.add_column(style="bold")
+    table.add_column()
+    for key in (
+        "uploads",
+        "written",
+        "skipped_existing",
+        "drivers",
+        "devices",
+        "hours",
+        "gnss_outages",
+        "handling_events",
+    ):
+        table.add_row(key.replace("_", " "), str(data[key]))
+    table.add_row("bytes", f"{data['bytes'] / 1e6:.1f} MB")
+    rate = summary.hours / summary.wall_s if summary.wall_s > 0 and written else 0.0
+    table.add_row("wall time", f"{data['wall_s']:.1f} s ({rate:.2f} simulated h/s)")
+    for key in ("formats", "device_models", "placements", "imu_rates_hz"):
+        table.add_row(
+            key.replace("_", " "), ", ".join(f"{k}: {v}" for k, v in sorted(data[key].items()))
+        )
+    Console().print(table)
+
+
+def print_ingest(results, as_json: bool) -> None:
+    from collections import Counter
+
+    from rich.console import Console
+    from rich.table import Table
+
+    from pipeline.errors import printable
+
+    counts = Counter(r.status for r in results)
+    rows = [
+        {
+            "upload": printable(r.path.name),
+            "status": r.status,
+            "format": r.source_format,
+            "trajectories": r.n_trajectories,
+            "seconds": r.n_seconds,
+            "reason_code": r.reason_code,
+            "reason": printable(r.reason.splitlines()[0]) if r.reason else None,
+            "dropped": dict(r.dropped),
+        }
+        for r in results
+    ]
+    if as_json:
+        click.echo(json.dumps({"counts": dict(counts), "uploads": rows}, indent=2))
+        return
+    table = Table(
+        title=f"Ingestion: {counts.get('ingested', 0)} ingested, "
+        f"{counts.get('duplicate', 0)} duplicate, "
+        f"{counts.get('quarantined', 0)} quarantined"
+        + (f", {counts['waiting']} still being written" if counts.get("waiting") else "")
+        + (f", {counts['failed']} failed" if counts.get("failed") else ""),
+        title_justify="left",
+    )
+    for col in ("upload", "status", "format", "trajectories", "seconds", "reason / dropped"):
+        table.add_column(col, overflow="fold")
+    style = {
+        "ingested": "green",
+        "duplicate": "dim",
+        "quarantined": "red",
+        "waiting": "yellow",
+        "failed": "bold red",
+    }
+    for r in rows:
+        note = (
+            f"{r['reason_code']}: {r['reason']}"
+            if r["reason_code"]
+            else ", ".join(f"{k} ({v})" for k, v in r["dropped"].items())
+        )
+        table.add_row(
+            r["upload"],
+            f"[{style[r['status']]}]{r['status']}",
+            r["format"] or "?",
+            str(r["trajectories"]),
+            str(r["seconds"]),
+            note,
+        )
+    Console().print(table)
+
+
+def print_results(run: str, results: dict) -> None:
+    """One table per reference speed: the model, constant_speed and the true pose side by
+    side, 95 % intervals over trajectories in brackets."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from model.evaluate import result_columns
+
+    console = Console()
+    cols = result_columns(results)
+    for ref in ("gnss", "truth"):
+        mine = [(label, ms) for label, prefix, ms in cols if prefix.endswith(ref)]
+        if not mine:
+            continue
+        table = Table(title=f"run {run}, data {results['selection']}, against {ref}")
+        table.title_justify = "left"
+        table.add_column("metric")
+        for label, _ in mine:
+            table.add_column(label, justify="right")
+        for h in results["protocol"]["horizons"]:
+            for m, unit, ci in (
+                ("vel_mae", "m/s", True),
+                ("vel_p80", "m/s", False),
+                ("dist_mae", "m", True),
+                ("dist_p80", "m", False),
+                ("skill", "", True),
+                ("windows", "", False),
+                ("trajectories", "", False),
+            ):
+                key = f"{m}_{h}s"
+                table.add_row(f"{key} {unit}".strip(), *(_cell(ms, key, ci) for _, ms in mine))
+        console.print(table)
+    p = results["protocol"]
+    skipped = ", ".join(
+        f"{h} s: {p[f'no_fix_{h}s']} windows without a fix at the start, "
+        f"{p[f'short_trajectories_{h}s']} trajectories too short"
+        for h in p["horizons"]
+    )
+    console.print(
+        f"context {p['min_context_s']}-{p['max_context_s']} s before each outage; "
+        f"skipped: {skipped}"
+    )
+
+
+def _cell(ms: dict, key: str, ci: bool) -> str:
+    import numpy as np
+
+    if key not in ms:
+        return "n/a"
+    digits = 0 if key.startswith(("windows", "trajectories", "dist")) else 2
+    text = f"{ms[key]:.{digits}f}"
+    if ci and np.isfinite(ms.get(f"{key}_lo95", np.nan)):
+        text += f" [{ms[f'{key}_lo95']:.{digits}f}, {ms[f'{key}_hi95']:.{digits}f}]"
+    return text
+
+
+def print_table(cols: list[str], rows: list, limit: int = 50, title: str | None = None) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(*cols, title=title)
+    for r in rows[:limit]:
+        table.add_row(*("" if v is None else str(v) for v in r))
+    Console(width=max(100, Console().width)).print(table)
+    if len(rows) > limit:
+        click.echo(f"({len(rows) - limit} more rows; use --format csv for all)")
+
+
+def print_query(name: str, title: str, settings, columns: str = "*") -> None:
+    """Some ``columns`` of a named query of sql/ against the workspace's lake, as a table."""
+    from pipeline import query_sandbox
+    from pipeline.lake import Lake, named_query
+
+    sql = named_query(name).strip().rstrip(";")
+    con = query_sandbox.connect(Lake(settings.workspace.lake))
+    rel = con.sql(f"SELECT {columns} FROM ({sql})")
+    print_table(rel.columns, rel.fetchall(), title=title)

@@ -1,0 +1,346 @@
+"""The platform's use cases: train, evaluate, export and benchmark a model, each logged to
+MLflow (flows/tracking.py). The CLI, the Prefect flows and the demo call these; nothing
+else composes model/ with MLflow.
+
+Each training run records the full config (params), the git commit, the dataset digest,
+per-epoch metrics with stable names (``train_loss``, ``val_loss``, ``val_vel_mae_10s``:
+over the 10 s validation windows), the dataset and split as an MLflow input, and its
+artifacts; each evaluation adds ``<reference>_<metric>`` metrics (``gnss_vel_mae_60s``
+...) and a Markdown results table; an export adds the ONNX files and their checks.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from flows.tracking import (
+    BENCHMARK,
+    TRAINING,
+    connect_mlflow,
+    experiment_id,
+    flatten,
+    git_commit,
+    log_split,
+    logged_run,
+    results_markdown,
+)
+from model.experiment import RunPaths, TrainedRun
+
+if TYPE_CHECKING:
+    from model.benchmark import BenchmarkConfig, Outcome
+    from model.export import ExportReport
+    from model.export_step import StepReport
+    from model.outage import OutageProtocol
+    from model.train import TrainConfig
+    from pipeline.settings import Settings
+
+
+@dataclass(frozen=True)
+class ExportedRun:
+    """What ``dvse export`` made of a run: the ONNX model and, for a model that streams
+    per second, its step (one second and the state in, dv and the state out)."""
+
+    onnx: ExportReport
+    step: StepReport | None = None
+    step_peak_memory_mb: float | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """As ``export.json`` holds it: the ONNX checks, the step's under ``step``."""
+        out = asdict(self.onnx)
+        if self.step is not None:
+            out["step"] = {**asdict(self.step), "peak_memory_mb": self.step_peak_memory_mb}
+        return out
+
+
+@dataclass(frozen=True)
+class BenchmarkReport:
+    """One benchmark: its id, folder, every entry's outcome and the report's text."""
+
+    id: str
+    dir: Path
+    outcomes: list[Outcome]
+    text: str
+
+
+def tracked_train(
+    settings: Settings,
+    cfg: TrainConfig,
+    digest: str,
+    on_epoch: Callable[[dict], None] | None = None,
+    experiment: str = TRAINING,
+    max_train_windows: int | None = None,
+    parent_run_id: str | None = None,
+) -> TrainedRun:
+    """Train and log; with ``parent_run_id`` (a benchmark) the run nests under it."""
+    from model.experiment import new_run_id, train_run
+    from model.zoo import model_name
+    from pipeline.lake import Lake
+
+    mlflow = connect_mlflow(settings)
+    ws = settings.workspace.ensure()
+    lake = Lake(ws.lake).init()
+    run_id = new_run_id()
+    with mlflow.start_run(
+        experiment_id=experiment_id(mlflow, settings, experiment),
+        run_name=run_id,
+        parent_run_id=parent_run_id,
+        nested=mlflow.active_run() is not None,  # the parent, in this thread
+    ) as active:
+        mlflow.log_params(flatten(cfg.model_dump(mode="json")))
+        mlflow.set_tags({"git_commit": git_commit(), "model": model_name(cfg), "dvse_run": run_id})
+
+        def log(metrics: dict) -> None:
+            mlflow.log_metrics(
+                {k: float(v) for k, v in metrics.items() if k != "epoch"},
+                step=int(metrics["epoch"]),
+            )
+            if on_epoch:
+                on_epoch(metrics)
+
+        run = train_run(
+            lake,
+            ws.shards,
+            ws.runs,
+            cfg,
+            digest,
+            on_epoch=log,
+            run_id=run_id,
+            max_train_windows=max_train_windows,
+        )
+        mlflow.log_params(
+            {
+                "dataset_digest": run.digest,
+                "n_train_windows": run.n_train,
+                "n_val_windows": run.n_val,
+            }
+        )
+        log_split(mlflow, lake, run.digest)
+        paths = RunPaths(run.run_dir)
+        mlflow.log_artifact(str(paths.config))
+        mlflow.log_artifact(str(paths.history))
+        mlflow.log_artifact(str(paths.best), "model")
+        paths.mlflow_link.write_text(json.dumps({"run_id": active.info.run_id}))
+    return run
+
+
+def tracked_evaluate(
+    settings: Settings,
+    run_dir: Path,
+    selection: str,
+    placement_seed: int | None = None,
+    digest: str | None = None,
+    protocol: OutageProtocol | None = None,
+) -> dict:
+    """model.experiment.evaluate_run, logged to the run's MLflow run: every estimator's
+    metrics (``gnss_vel_mae_60s`` for the model, ``constant_speed_gnss_...``,
+    ``true_pose_gnss_...``; prefixed by the selection unless it is ``test``), the window
+    counts of the protocol, a Markdown table, the plots and the per-window errors."""
+    import math
+
+    from model.evaluate import result_columns
+    from model.experiment import evaluate_run, selection_slug
+    from pipeline.lake import Lake
+
+    ws = settings.workspace.ensure()
+    results = evaluate_run(
+        Lake(ws.lake).init(), ws.shards, run_dir, selection, placement_seed, digest, protocol
+    )
+    selection = results["selection"]
+    mlflow = connect_mlflow(settings)
+    logged = logged_run(mlflow, run_dir)
+    if logged is not None:
+        with logged:
+            tag = "" if selection == "test" else selection_slug(selection) + "_"
+            values = {
+                f"{tag}{prefix}_{k}": v
+                for _, prefix, ms in result_columns(results)
+                for k, v in ms.items()
+            }
+            values |= {
+                f"{tag}protocol_{k}": float(v)
+                for k, v in results["protocol"].items()
+                if k.startswith(("windows_", "no_fix_", "short_trajectories_"))
+            }
+            mlflow.log_metrics({k: v for k, v in values.items() if math.isfinite(v)})
+            name = selection_slug(selection)
+            mlflow.log_text(
+                results_markdown(run_dir.name, selection, results), f"results/{name}.md"
+            )
+            paths = RunPaths(run_dir)
+            mlflow.log_artifact(str(paths.window_errors(selection)), f"results/{name}")
+            plots = paths.plots(selection)
+            if plots.is_dir():
+                mlflow.log_artifacts(str(plots), f"plots/{name}")
+    return results
+
+
+def tracked_export(settings: Settings, run_dir: Path) -> ExportedRun:
+    """ONNX export of a run, checked on random inputs and on 30 s of its test data; for a
+    model that streams per second (DVSE), also its step (model.export_step), checked
+    closed loop over a whole test trajectory. Written to the run's ``export.json``."""
+    import numpy as np
+
+    from model.dataset import Shards
+    from model.experiment import load_model, selected_trajectories
+    from model.export import export, peak_memory_mb
+    from model.export_step import export_step, streams_per_second, trajectory_inputs
+    from pipeline.lake import Lake
+
+    ws = settings.workspace.ensure()
+    model, meta = load_model(run_dir)
+    lake = Lake(ws.lake).init()
+    real = v_r = raw = shard = None
+    tids = selected_trajectories(lake, meta["dataset_digest"], "test")
+    if tids:
+        shard = Shards(ws.shards).get(tids[0])
+        n = min(30, shard["features"].shape[0])
+        real = np.asarray(shard["features"][:n])[None]
+        raw = np.asarray(shard["raw"][:n])[None]
+        v_r = np.nan_to_num(np.asarray(shard["labels"][:1, 0]), nan=0.0).reshape(1, 1)
+    paths = RunPaths(run_dir)
+    exported = ExportedRun(export(model, paths.onnx, real, v_r, real_raw=raw))
+    if shard is not None and streams_per_second(model):
+        features, v0 = trajectory_inputs(model, shard)
+        step = export_step(model, paths.onnx_step, features, v0)
+        exported = ExportedRun(exported.onnx, step, peak_memory_mb(paths.onnx_step))
+    report = exported.to_dict()
+    paths.export_report.write_text(json.dumps(report, indent=2))
+    mlflow = connect_mlflow(settings)
+    logged = logged_run(mlflow, run_dir)
+    if logged is not None:
+        with logged:
+            mlflow.log_artifact(str(paths.onnx), "onnx")
+            step = report.get("step", {})
+            if step:
+                mlflow.log_artifact(str(paths.onnx_step), "onnx")
+            mlflow.log_metrics(
+                {
+                    **{f"onnx_{k}": float(v) for k, v in report.items() if _number(v)},
+                    **{f"onnx_step_{k}": float(v) for k, v in step.items() if _number(v)},
+                }
+            )
+    return exported
+
+
+def _number(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _deployment_rows(run: TrainedRun, model: str, split: str, d: dict) -> dict[str, list]:
+    """The network table's deployment figures as rows of the lake's results table."""
+    import datetime as dt
+
+    metrics = ["parameters", "file_bytes", "peak_memory_mb", "latency_ms"]
+    values = [
+        float(d["parameters"]),
+        float(d["file_bytes"]),
+        float(d["peak_memory_mb"] or float("nan")),
+        float(d["latency_ms_per_window"]),
+    ]
+    n = len(metrics)
+    return {
+        "run_id": [run.name] * n,
+        "model": [model] * n,
+        "selection": ["deployment"] * n,
+        "dataset_digest": [run.digest] * n,
+        "reference": ["onnxruntime_cpu"] * n,
+        "metric": metrics,
+        "value": values,
+        "split_kind": [split] * n,
+        "breakdown": ["all"] * n,
+        "group_value": [""] * n,
+        "evaluated_at": [dt.datetime.now(dt.UTC)] * n,
+    }
+
+
+def tracked_benchmark(
+    settings: Settings,
+    cfg: BenchmarkConfig,
+    on_entry: Callable[[str], None] | None = None,
+    execute=None,
+) -> BenchmarkReport:
+    """Every selected entry of model.benchmark trained with each seed and evaluated on
+    every data block the lake has (model.benchmark.BLOCKS; for the network table also
+    exported), as nested MLflow runs under one parent in the ``benchmark`` experiment;
+    the report (model.report: tables as Markdown and Parquet, findings, bar charts) in
+    ``<workdir>/benchmarks/<id>/`` and logged to the parent."""
+    import pyarrow.parquet as pq
+
+    from model import benchmark, report
+    from model.experiment import new_run_id, selected_trajectories
+    from model.export import peak_memory_mb
+    from pipeline.errors import DvseError
+    from pipeline.lake import Lake
+    from pipeline.splits import assign, write
+
+    mlflow = connect_mlflow(settings)
+    ws = settings.workspace.ensure()
+    lake = Lake(ws.lake).init()
+    bench_id = new_run_id()
+    out_dir = ws.benchmarks / bench_id
+    out_dir.mkdir(parents=True, exist_ok=True)
+    digests: dict[str, str] = {}
+    # evaluation-only blocks take part where the lake holds such data
+    blocks = [
+        b
+        for b in benchmark.BLOCKS
+        if b.selection == "test" or selected_trajectories(lake, "", b.selection)
+    ]
+
+    def digest_for(kind: str) -> str:
+        if kind not in digests:
+            digests[kind] = write(lake, assign(lake, kind, cfg.split_seed))
+        return digests[kind]
+
+    def evaluate_block(run_dir: Path, block) -> benchmark.Scored | str:
+        try:
+            results = tracked_evaluate(settings, run_dir, block.selection, block.placement_seed)
+        except DvseError as exc:
+            return str(exc)
+        windows = pq.read_table(RunPaths(run_dir).window_errors(results["selection"]))
+        return benchmark.Scored(results, windows.to_pydict())
+
+    def runner(entry, train_cfg, digest):
+        if on_entry:
+            on_entry(f"{entry.suite}/{entry.name} seed {train_cfg.seed} ({entry.split} split)")
+        run = tracked_train(
+            settings,
+            train_cfg,
+            digest,
+            experiment=BENCHMARK,
+            max_train_windows=entry.max_train_windows(cfg),
+            parent_run_id=parent_id,
+        )
+        scored = {b.name: evaluate_block(run.run_dir, b) for b in blocks}
+        deployment = None
+        if entry.suite == "networks" and train_cfg.seed == cfg.seed:
+            deployment = tracked_export(settings, run.run_dir).to_dict()
+            deployment["peak_memory_mb"] = peak_memory_mb(RunPaths(run.run_dir).onnx)
+            rows = _deployment_rows(run, entry.name, entry.split, deployment)
+            lake.write_results(run.name, "deployment", rows)
+        return benchmark.SeedRun(train_cfg.seed, run.name, scored, deployment)
+
+    with mlflow.start_run(
+        experiment_id=experiment_id(mlflow, settings, BENCHMARK), run_name=f"benchmark-{bench_id}"
+    ) as parent:
+        parent_id = parent.info.run_id
+        mlflow.log_params(flatten(cfg.model_dump(mode="json")))
+        mlflow.set_tags({"git_commit": git_commit(), "benchmark": bench_id})
+        outcomes = benchmark.run(cfg, digest_for, runner, execute or benchmark.sequential)
+        text = report.document(outcomes, cfg, bench_id)
+        report.save(out_dir, outcomes, text)
+        mlflow.log_artifacts(str(out_dir))
+        means = {}
+        for o in outcomes:
+            for b in blocks:
+                for m in ("vel_mae_60s", "dist_mae_60s", "skill_60s"):
+                    v = report.seed_values(o.scored(b.name), None, "gnss", m)
+                    if v:
+                        key = f"{o.entry.suite}.{o.entry.name}.{b.name}.{m}"
+                        means[key.replace("@", "_at_")] = sum(v) / len(v)
+        mlflow.log_metrics(means)
+    return BenchmarkReport(bench_id, out_dir, outcomes, text)

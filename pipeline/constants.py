@@ -1,0 +1,15 @@
+"""Names and numbers every layer shares: the click choices of the CLI, the models, the
+dataset's rate. No imports beyond the standard library, so ``dvse --help`` stays fast;
+one owner for each (the layers import from here, never copy).
+"""
+
+from __future__ import annotations
+
+RATE = 50  # Hz: the per-second inputs resample the IMU to this (model.features)
+WINDOW_S = 10  # seconds per training window
+
+SIM_FORMATS = ("canonical", "gnsslogger", "sensorlogger", "mixed")  # dvse simulate --format
+SPLIT_KINDS = ("trajectory", "traditional", "device", "driver")  # dvse splits --kind
+MODEL_NAMES = ("dvse", "physics", "deeptrack", "vetorch", "aiimu", "deepvip")  # dvse train
+SUITES = ("accuracy", "networks", "ablations", "generalization", "mix")  # dvse benchmark
+FLOW_NAMES = ("ingest", "build-dataset", "train", "evaluate", "benchmark", "nightly")

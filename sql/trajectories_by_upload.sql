@@ -1,0 +1,6 @@
+-- Every committed trajectory with what building its dataset shard needs (model.dataset.build):
+-- its upload (the lake's data files are per upload and day) and its length in seconds,
+-- grouped by upload, in segment order. Parameters: none.
+SELECT trajectory_id, upload_hash, day, n_seconds
+FROM trajectories
+ORDER BY upload_hash, segment_index;

@@ -1,0 +1,60 @@
+"""Importing the platform's modules does nothing: no environment variable set, no
+settings resolved (a broken settings file must not break an import), no heavy library
+pulled in by `dvse --help`."""
+
+import json
+import os
+import subprocess
+import sys
+
+from tests.conftest import ROOT
+
+MODULES = [
+    "flows.cli",
+    "flows.tracking",
+    "flows.orchestration",
+    "flows.registry",
+    "flows.environment",
+    "pipeline.settings",
+    "pipeline.constants",
+    "model.experiment",
+]
+
+
+def _child(code: str, env: dict) -> dict:
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, env=env, check=True
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_imports_leave_the_environment_and_settings_alone(tmp_path):
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if not k.startswith(("DVSE_", "DO_NOT_TRACK", "MLFLOW_", "PREFECT_"))
+    }
+    env["DVSE_SIMULATE__HOURS"] = "-1"  # invalid: resolving settings would raise
+    env["DVSE_SETTINGS"] = str(tmp_path / "missing.toml")  # and so would reading this
+    code = (
+        "import json, os\n"
+        "before = dict(os.environ)\n"
+        f"for m in {MODULES!r}: __import__(m)\n"
+        "changed = sorted(k for k in set(before) | set(os.environ)"
+        " if before.get(k) != os.environ.get(k))\n"
+        "print(json.dumps({'changed': changed}))\n"
+    )
+    assert _child(code, env) == {"changed": []}
+
+
+def test_the_cli_group_imports_no_heavy_library():
+    code = (
+        "import json, sys\n"
+        "import flows.cli\n"
+        "heavy = ('torch', 'mlflow', 'prefect', 'duckdb', 'pyarrow', 'pandas', 'numpy')\n"
+        "print(json.dumps(sorted(m for m in heavy if m in sys.modules)))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True
+    )
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == []
