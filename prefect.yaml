@@ -1,4 +1,5 @@
-# Prefect deployments of the DVSE Platform (flows/orchestration.py).
+# Prefect deployments of the DVSE Platform: the flows of flows/orchestration.py, through
+# flows/deployments.py (which gives them the task runner of the worker's settings).
 #
 # Production: the `worker` service of docker-compose.yml registers these with
 # `prefect deploy --all` and runs them from the `dvse-process` work pool.

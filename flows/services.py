@@ -31,7 +31,7 @@ from flows.tracking import (
 from model.experiment import RunPaths, TrainedRun
 
 if TYPE_CHECKING:
-    from model.benchmark import BenchmarkConfig, Outcome
+    from model.benchmark import BenchmarkConfig, Deployment, Outcome
     from model.export import ExportReport
     from model.export_step import StepReport
     from model.outage import OutageProtocol
@@ -230,16 +230,16 @@ def _number(v) -> bool:
     return isinstance(v, int | float) and not isinstance(v, bool)
 
 
-def _deployment_rows(run: TrainedRun, model: str, split: str, d: dict) -> dict[str, list]:
+def _deployment_rows(run: TrainedRun, model: str, split: str, d: Deployment) -> dict[str, list]:
     """The network table's deployment figures as rows of the lake's results table."""
     import datetime as dt
 
     metrics = ["parameters", "file_bytes", "peak_memory_mb", "latency_ms"]
     values = [
-        float(d["parameters"]),
-        float(d["file_bytes"]),
-        float(d["peak_memory_mb"] or float("nan")),
-        float(d["latency_ms_per_window"]),
+        float(d.parameters),
+        float(d.file_bytes),
+        float(d.peak_memory_mb or float("nan")),
+        float(d.latency_ms_per_window),
     ]
     n = len(metrics)
     return {
@@ -318,8 +318,13 @@ def tracked_benchmark(
         scored = {b.name: evaluate_block(run.run_dir, b) for b in blocks}
         deployment = None
         if entry.suite == "networks" and train_cfg.seed == cfg.seed:
-            deployment = tracked_export(settings, run.run_dir).to_dict()
-            deployment["peak_memory_mb"] = peak_memory_mb(RunPaths(run.run_dir).onnx)
+            onnx = tracked_export(settings, run.run_dir).onnx
+            deployment = benchmark.Deployment(
+                onnx.parameters,
+                onnx.file_bytes,
+                peak_memory_mb(RunPaths(run.run_dir).onnx),
+                onnx.latency_ms_per_window,
+            )
             rows = _deployment_rows(run, entry.name, entry.split, deployment)
             lake.write_results(run.name, "deployment", rows)
         return benchmark.SeedRun(train_cfg.seed, run.name, scored, deployment)

@@ -165,7 +165,17 @@ class SeedRun:
     seed: int
     run_id: str
     blocks: dict[str, Scored | str]  # a str says why the block has no numbers
-    deployment: dict | None = None
+    deployment: Deployment | None = None
+
+
+@dataclass(frozen=True)
+class Deployment:
+    """What the network table says of an exported model (ONNX Runtime on the CPU)."""
+
+    parameters: int
+    file_bytes: int
+    peak_memory_mb: float | None  # None where it could not be measured
+    latency_ms_per_window: float
 
 
 @dataclass

@@ -111,12 +111,13 @@ def markdown(outcomes: list[Outcome], reference: str = "gnss") -> str:
                 for m in TABLE_METRICS
             ]
             if extra:
-                d = o.runs[0].deployment or {}
+                d = o.runs[0].deployment
+                nan = float("nan")
                 cells += [
-                    f"{d.get('parameters', float('nan')):.0f}",
-                    f"{d.get('file_bytes', float('nan')) / 1024:.1f}",
-                    f"{d.get('peak_memory_mb') or float('nan'):.1f}",
-                    f"{d.get('latency_ms_per_window', float('nan')):.3f}",
+                    f"{d.parameters if d else nan:.0f}",
+                    f"{(d.file_bytes if d else nan) / 1024:.1f}",
+                    f"{(d.peak_memory_mb if d else None) or nan:.1f}",
+                    f"{d.latency_ms_per_window if d else nan:.3f}",
                 ]
             parts.append(
                 f"| {o.entry.name} | {o.entry.split} | {len(o.runs)} | " + " | ".join(cells) + " |"

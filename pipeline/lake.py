@@ -31,6 +31,7 @@ import pyarrow.parquet as pq
 from pipeline import atomic
 
 SCHEMA_VERSION = 1
+SQL_PACKAGE = "dvse_sql"  # the repository's sql/ folder, as installed (pyproject.toml)
 f32, i32, i64, s = pa.float32(), pa.int32(), pa.int64(), pa.string()
 d = pa.dictionary(pa.int32(), pa.string())  # few distinct values over many rows
 
@@ -153,10 +154,11 @@ DICTIONARY = {
 
 
 def sql_text(name: str) -> str:
-    """The text of the query ``sql/NAME.sql``. The queries are package data of the ``sql``
-    package, read through :mod:`importlib.resources`, so an installed wheel finds its own
-    copies, never the source tree's (``tests/test_wheel.py``)."""
-    return (importlib.resources.files("sql") / f"{name}.sql").read_text(encoding="utf-8")
+    """The text of the query ``sql/NAME.sql``. The folder is installed as the package
+    ``dvse_sql`` (pyproject.toml), its queries package data read through
+    :mod:`importlib.resources`, so an installed wheel finds its own copies, never the
+    source tree's (``tests/test_wheel.py``)."""
+    return (importlib.resources.files(SQL_PACKAGE) / f"{name}.sql").read_text(encoding="utf-8")
 
 
 def named_query(name: str) -> str | None:
@@ -166,7 +168,7 @@ def named_query(name: str) -> str | None:
 
     if not re.fullmatch(r"[a-z_][a-z0-9_]*", name):
         return None
-    queries = importlib.resources.files("sql")
+    queries = importlib.resources.files(SQL_PACKAGE)
     for candidate in (name, f"results_{name}"):
         if (queries / f"{candidate}.sql").is_file():
             return sql_text(candidate)

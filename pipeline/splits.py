@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import pyarrow as pa
 
+from pipeline.constants import WINDOW_S
 from pipeline.errors import DvseError
 from pipeline.lake import Lake, sql_parameters, sql_text
 
@@ -45,7 +46,7 @@ def _params(sql: str, available: dict) -> dict:
     return {k: v for k, v in available.items() if k in names}
 
 
-def assign(lake: Lake, kind: str, seed: int, window_s: int = 10) -> Split:
+def assign(lake: Lake, kind: str, seed: int, window_s: int = WINDOW_S) -> Split:
     """Assign every window of the lake's committed trajectories to a split."""
     if kind not in KINDS:
         raise DvseError(f"unknown split kind {kind!r}; expected one of {', '.join(KINDS)}")

@@ -58,3 +58,21 @@ def test_the_cli_group_imports_no_heavy_library():
         [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True
     )
     assert json.loads(out.stdout.strip().splitlines()[-1]) == []
+
+
+def test_the_shared_names_have_one_owner():
+    """The layers' own tables of splits, flows and models list exactly the names of
+    pipeline.constants (a name added in one place only fails here)."""
+    from flows.orchestration import FLOWS
+    from model.train import TrainConfig
+    from model.zoo import ARCHS
+    from pipeline import constants
+    from pipeline.settings import SimulateSettings
+    from pipeline.splits import KINDS
+
+    assert tuple(KINDS) == constants.SPLIT_KINDS
+    assert tuple(FLOWS) == constants.FLOW_NAMES
+    assert tuple(f.name for f in FLOWS.values()) == constants.FLOW_NAMES
+    assert ARCHS == constants.MODEL_NAMES
+    assert TrainConfig.model_fields["arch"].annotation.__args__ == constants.MODEL_NAMES
+    assert SimulateSettings.model_fields["format"].annotation.__args__ == constants.SIM_FORMATS

@@ -69,13 +69,20 @@ def _env(site: Path) -> dict[str, str]:
 @pytest.mark.slow
 def test_the_wheel_holds_every_query_of_sql(wheel):
     with zipfile.ZipFile(wheel) as zf:
-        shipped = {n: zf.read(n) for n in zf.namelist() if n.startswith("sql/")}
+        names = zf.namelist()
+        shipped = {n[len("dvse_sql/") :]: zf.read(n) for n in names if n.startswith("dvse_sql/")}
     queries = sorted((ROOT / "sql").glob("*.sql"))
     assert queries
-    missing = [p.name for p in queries if f"sql/{p.name}" not in shipped]
+    missing = [p.name for p in queries if p.name not in shipped]
     assert not missing, f"{wheel.name} lacks {len(missing)} of sql/*.sql: {missing[:5]}"
-    assert all(shipped[f"sql/{p.name}"] == p.read_bytes() for p in queries)
-    assert "sql/__init__.py" in shipped
+    assert all(shipped[p.name] == p.read_bytes() for p in queries)
+    assert "__init__.py" in shipped
+    assert not any(n.startswith("sql/") for n in names)  # no top-level `sql` (jupysql's)
+    # every package of the tree is in the wheel (pyproject.toml lists them by name)
+    for init in sorted(ROOT.glob("[pmf]*/**/__init__.py")):
+        rel = init.relative_to(ROOT).as_posix()
+        if rel.startswith(("pipeline/", "model/", "flows/")):
+            assert rel in names, f"{wheel.name} lacks the package {init.parent.name} ({rel})"
 
 
 @pytest.mark.slow
@@ -85,12 +92,12 @@ def test_the_installed_wheel_runs_from_its_own_copy(site, tmp_path):
         [
             sys.executable,
             "-c",
-            "import json, importlib.resources, flows, model, pipeline, sql\n"
+            "import json, importlib.resources, flows, model, pipeline, dvse_sql\n"
             "from pipeline.lake import named_query, sql_text\n"
             "assert sql_text('catalog') and named_query('leaderboard')\n"
             "print(json.dumps({'pipeline': pipeline.__file__, 'model': model.__file__,\n"
-            "    'flows': flows.__file__, 'sql': str(importlib.resources.files('sql')),\n"
-            "    'catalog': str(importlib.resources.files('sql') / 'catalog.sql')}))",
+            "    'flows': flows.__file__, 'sql': str(importlib.resources.files('dvse_sql')),\n"
+            "    'catalog': str(importlib.resources.files('dvse_sql') / 'catalog.sql')}))",
         ],
         cwd=tmp_path,
         env=env,

@@ -1,7 +1,7 @@
 """The ``dvse`` command line: one entry point to every stage of the platform.
 
 Each command is a thin shell over functions in ``pipeline/``, ``model/`` and
-``flows/tracking.py``; heavy imports happen inside the commands so that ``dvse --help``
+``flows/services.py``; heavy imports happen inside the commands so that ``dvse --help``
 stays instant. The commands live by group: data.py (simulate, ingest, splits, dataset),
 query.py, models.py (train, evaluate, promote, export, benchmark), ops.py (config, flow,
 serve), demo.py; render.py prints, options.py holds what they share.
@@ -9,6 +9,7 @@ serve), demo.py; render.py prints, options.py holds what they share.
 
 from __future__ import annotations
 
+import logging
 import sys
 from pathlib import Path
 
@@ -34,14 +35,28 @@ from pipeline.errors import DvseError
     help="Settings file, TOML [env DVSE_SETTINGS; default ./dvse.toml if present] "
     "(not a training config: that is `dvse train --config`).",
 )
+@click.option(
+    "--config",
+    "old_config",
+    hidden=True,
+    default=None,
+    help="Renamed --settings.",
+)
 @click.version_option(package_name="dvse-platform", prog_name="dvse")
 @click.pass_context
-def cli(ctx: click.Context, workdir: Path | None, settings_file: Path | None) -> None:
+def cli(
+    ctx: click.Context, workdir: Path | None, settings_file: Path | None, old_config: str | None
+) -> None:
     """DVSE Platform: smartphone drives in, a vehicle-speed model and benchmarks out.
 
     Settings resolve from flags, then DVSE_* environment variables, then dvse.toml,
     then defaults; `dvse config show` prints the result.
     """
+    if old_config is not None:
+        raise click.UsageError(
+            "the settings file is `dvse --settings FILE` now (`--config` belongs to "
+            "`dvse train`: a training config)"
+        )
     ctx.obj = State(workdir, settings_file)
 
 
@@ -64,9 +79,21 @@ for command in (
     cli.add_command(command)
 
 
+def _log_warnings_to_stderr() -> None:
+    """The platform's warnings (``logging``) as the CLI prints them: ``dvse: warning: ...``."""
+    log = logging.getLogger("flows")
+    if not any(getattr(h, "dvse", False) for h in log.handlers):
+        handler = logging.StreamHandler()
+        handler.setFormatter(logging.Formatter("dvse: warning: %(message)s"))
+        handler.dvse = True
+        handler.setLevel(logging.WARNING)
+        log.addHandler(handler)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point: user errors print one line and exit non-zero, without a traceback."""
     args = sys.argv[1:] if argv is None else argv
+    _log_warnings_to_stderr()
     try:
         rv = cli.main(args=args, prog_name="dvse", standalone_mode=False)
     except click.exceptions.NoArgsIsHelpError as exc:

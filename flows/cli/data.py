@@ -10,7 +10,7 @@ import click
 
 from flows.cli.options import CONTEXT, State, json_option, progress, quiet_option
 from flows.cli.render import print_ingest, print_simulation
-from pipeline.constants import SIM_FORMATS, SPLIT_KINDS
+from pipeline.constants import SIM_FORMATS, SPLIT_KINDS, WINDOW_S
 from pipeline.errors import DvseError
 
 
@@ -225,7 +225,7 @@ def ingest(
     "--window",
     "window_s",
     type=click.IntRange(min=1),
-    default=10,
+    default=WINDOW_S,
     show_default=True,
     help="Window length, seconds (1 s stride).",
 )

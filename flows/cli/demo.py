@@ -8,6 +8,15 @@ from flows.cli.data import run_ingest, run_simulation
 from flows.cli.options import CONTEXT, State, quiet_option
 from flows.cli.render import print_ingest, print_query, print_results, print_simulation
 
+LEADERBOARD_COLUMNS = (
+    "model",
+    "vel_mae_30s",
+    "vel_mae_60s",
+    "constant_speed_vel_mae_60s",
+    "skill_60s",
+    "dist_mae_60s",
+)
+
 
 @click.command(context_settings=CONTEXT)
 @click.option("--drivers", type=click.IntRange(min=1), default=3, show_default=True)
@@ -98,7 +107,7 @@ def demo(state: State, drivers: int, hours: float, seed: int, epochs: int, quiet
         "leaderboard",
         "leaderboard: latest run per model, test split, against GNSS (m/s, m)",
         settings,
-        "model, vel_mae_30s, vel_mae_60s, constant_speed_vel_mae_60s, skill_60s, dist_mae_60s",
+        LEADERBOARD_COLUMNS,
     )
     click.echo("demo: done (simulate, ingest, dataset, train DVSE and physics, evaluate, export).")
     click.echo("try: dvse query leaderboard | dvse query by_speed_band | dvse benchmark --quick")

@@ -12,7 +12,22 @@ from flows.cli.render import print_table
 from pipeline.errors import DvseError
 
 
-@click.command(context_settings={**CONTEXT, "ignore_unknown_options": True})
+class _SqlCommand(click.Command):
+    """Takes SQL that starts with a ``--`` comment as the argument it is: such a token
+    (``--`` then a space or a line end) goes behind a ``--``, so click reads it as SQL;
+    any other unknown ``--option`` is still "No such option"."""
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        for i, arg in enumerate(args):
+            if arg == "--":
+                break
+            if len(arg) > 2 and arg.startswith("--") and arg[2].isspace():
+                args = [*args[:i], *args[i + 1 :], "--", arg]
+                break
+        return super().parse_args(ctx, args)
+
+
+@click.command(cls=_SqlCommand, context_settings=CONTEXT)
 @click.argument("sql", required=False)
 @click.option(
     "--file",

@@ -184,12 +184,14 @@ def print_table(cols: list[str], rows: list, limit: int = 50, title: str | None 
         click.echo(f"({len(rows) - limit} more rows; use --format csv for all)")
 
 
-def print_query(name: str, title: str, settings, columns: str = "*") -> None:
-    """Some ``columns`` of a named query of sql/ against the workspace's lake, as a table."""
+def print_query(name: str, title: str, settings, columns: tuple[str, ...] = ()) -> None:
+    """A named query of sql/ against the workspace's lake, as a table: ``columns`` of it
+    (all when empty), picked from its result, so no SQL is written here."""
     from pipeline import query_sandbox
     from pipeline.lake import Lake, named_query
 
-    sql = named_query(name).strip().rstrip(";")
     con = query_sandbox.connect(Lake(settings.workspace.lake))
-    rel = con.sql(f"SELECT {columns} FROM ({sql})")
-    print_table(rel.columns, rel.fetchall(), title=title)
+    rel = con.sql(named_query(name))
+    keep = [rel.columns.index(c) for c in columns] if columns else range(len(rel.columns))
+    rows = [[r[i] for i in keep] for r in rel.fetchall()]
+    print_table([rel.columns[i] for i in keep], rows, title=title)

@@ -138,7 +138,8 @@ def test_the_settings_file_and_a_training_config_are_two_options(tmp_path, monke
     assert "--settings=missing.toml: no such file" in capsys.readouterr().err
     train = cli.commands["train"]
     assert "--config" in {o for p in train.params for o in p.opts}
-    assert "--config" not in {o for p in cli.params for o in p.opts}
+    assert main(["--config", "a.toml", "config", "show"]) == 2  # the old name says the new
+    assert "`dvse --settings FILE` now" in capsys.readouterr().err
 
 
 def test_query_takes_sql_with_leading_comments_or_a_file(tmp_path, capsys):
@@ -149,6 +150,8 @@ def test_query_takes_sql_with_leading_comments_or_a_file(tmp_path, capsys):
     q.write_text("-- from a file\nSELECT 'x' AS k\n")
     assert main([*ws, "query", "--file", str(q), "--format", "json"]) == 0
     assert json.loads(capsys.readouterr().out) == [{"k": "x"}]
+    assert main([*ws, "query", "--limt", "5", "SELECT 1"]) == 2  # a typo is still a typo
+    assert "No such option '--limt'" in capsys.readouterr().err
     assert main([*ws, "query"]) == 2  # neither
     assert main([*ws, "query", "SELECT 1", "--file", str(q)]) == 2  # both
     assert "one of them" in capsys.readouterr().err

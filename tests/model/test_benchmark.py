@@ -146,3 +146,14 @@ def test_markdown_shows_constant_speed_seeds_and_deployment_columns():
     row = next(x for x in accuracy.splitlines() if x.startswith("| dvse |"))
     assert "| 3 |" in row and " ± " in row
     assert "latency_ms" in md.split("### networks")[1].split("###")[0]
+
+
+def test_the_network_table_shows_each_entrys_deployment():
+    outcomes = benchmark.run(BenchmarkConfig(epochs=1, seeds=1), lambda k: k, _fake_runner([]))
+    gru = next(o for o in outcomes if o.entry.suite == "networks" and o.entry.name == "gru")
+    gru.runs[0].deployment = benchmark.Deployment(1234, 2048, 3.5, 0.25)
+    networks = report.markdown(outcomes).split("### networks")[1].split("###")[0]
+    row = next(x for x in networks.splitlines() if x.startswith("| gru |"))
+    assert row.rstrip(" |").endswith("| 1234 | 2.0 | 3.5 | 0.250")
+    lstm = next(x for x in networks.splitlines() if x.startswith("| lstm |"))
+    assert lstm.rstrip(" |").endswith("| nan | nan | nan | nan")  # none measured: said so
