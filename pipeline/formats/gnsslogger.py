@@ -78,8 +78,10 @@ class _Log:
         self.kinds = {k: i for i, k in enumerate(encoded.dictionary.to_pylist())}
 
     def rows(self, kind: str) -> pa.Array:
+        """The lines of one record type, in new buffers: a piece kept after its log is
+        gone holds nothing of it (an empty slice would keep the whole piece alive)."""
         if kind not in self.kinds:
-            return self.lines.slice(0, 0)
+            return pa.array([], self.lines.type)
         return self.lines.filter(pc.equal(self.index, self.kinds[kind]))
 
 

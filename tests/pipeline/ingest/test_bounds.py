@@ -176,3 +176,15 @@ def test_a_gnsslogger_log_is_read_in_bounded_pieces(sim_inboxes, bytes_read, mon
     assert len(rec.acc) > 1000
     assert len(asked) > 10 and max(asked) <= 2 * (1 << 16)
     assert sum(asked) == log.stat().st_size
+
+
+def test_the_records_kept_from_a_piece_hold_none_of_its_text():
+    """What a piece of the log leaves behind (its Fix rows, possibly none) owns its own
+    bytes: pieces without a Fix record must not keep their 16 MiB alive until the end."""
+    from pipeline.formats.tables import lines
+
+    text = b"".join(b"Accel,%d,1,2,3\n" % i for i in range(5000))
+    log = gnsslogger._Log(lines(text, "log.txt"))
+    none = log.rows("Fix")
+    assert len(none) == 0 and sum(b.size for b in none.buffers() if b is not None) <= 64
+    assert len(log.rows("Accel")) == 5000
