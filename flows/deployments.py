@@ -13,17 +13,23 @@ from pipeline.errors import ConfigError
 from pipeline.settings import load_settings
 
 
-def _with_settings_runner(name: str):
+def _settings_runner():
     try:
-        runner = task_runner(load_settings())
+        return task_runner(load_settings())
     except ConfigError:
-        return FLOWS[name]
-    return FLOWS[name].with_options(task_runner=runner)
+        return None
 
 
-ingest_flow = _with_settings_runner("ingest")
+_runner = _settings_runner()  # resolved once, for both flows that fan out tasks
+
+
+def _with_runner(name: str):
+    return FLOWS[name] if _runner is None else FLOWS[name].with_options(task_runner=_runner)
+
+
+ingest_flow = _with_runner("ingest")
 build_dataset_flow = FLOWS["build-dataset"]
 train_flow = FLOWS["train"]
 evaluate_flow = FLOWS["evaluate"]
-benchmark_flow = _with_settings_runner("benchmark")
+benchmark_flow = _with_runner("benchmark")
 nightly_flow = FLOWS["nightly"]

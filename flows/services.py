@@ -202,11 +202,13 @@ def tracked_export(settings: Settings, run_dir: Path) -> ExportedRun:
         raw = np.asarray(shard["raw"][:n])[None]
         v_r = np.nan_to_num(np.asarray(shard["labels"][:1, 0]), nan=0.0).reshape(1, 1)
     paths = RunPaths(run_dir)
-    exported = ExportedRun(export(model, paths.onnx, real, v_r, real_raw=raw))
+    onnx = export(model, paths.onnx, real, v_r, real_raw=raw)
+    step = step_peak = None
     if shard is not None and streams_per_second(model):
         features, v0 = trajectory_inputs(model, shard)
         step = export_step(model, paths.onnx_step, features, v0)
-        exported = ExportedRun(exported.onnx, step, peak_memory_mb(paths.onnx_step))
+        step_peak = peak_memory_mb(paths.onnx_step)
+    exported = ExportedRun(onnx, step, step_peak)
     report = exported.to_dict()
     paths.export_report.write_text(json.dumps(report, indent=2))
     mlflow = connect_mlflow(settings)

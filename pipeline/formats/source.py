@@ -186,7 +186,7 @@ class Upload:
         it is opened). Separate from :meth:`open`, so an oversize folder is still known
         as one upload, not taken for an inbox of its files."""
         if self.kind != "zip":
-            _refuse_large(self.path.name, {n: self.size(n) for n in self._names}, "too_large")
+            _refuse_large(self.path.name, {n: self.size(n) for n in self._names})
 
     def names(self) -> list[str]:
         return list(self._names)
@@ -264,20 +264,20 @@ class Upload:
             self._zip.close()
 
 
-def _refuse_large(upload: str, sizes: dict[str, int], code: str) -> None:
-    """Sizes beyond the caps: one file over ``MAX_MEMBER_BYTES``, all over
-    ``MAX_UPLOAD_BYTES``."""
+def _refuse_large(upload: str, sizes: dict[str, int]) -> None:
+    """``too_large`` for sizes beyond the caps: one file over ``MAX_MEMBER_BYTES``, all
+    over ``MAX_UPLOAD_BYTES``."""
     for name, size in sizes.items():
         if size > MAX_MEMBER_BYTES:
             raise Rejected(
-                code,
+                "too_large",
                 f"{upload}: {name!r} is {size} bytes (at most {MAX_MEMBER_BYTES} expected "
                 "per file)",
             )
     total = sum(sizes.values())
     if total > MAX_UPLOAD_BYTES:
         raise Rejected(
-            code, f"{upload}: {total} bytes in all (at most {MAX_UPLOAD_BYTES} expected)"
+            "too_large", f"{upload}: {total} bytes in all (at most {MAX_UPLOAD_BYTES} expected)"
         )
 
 
