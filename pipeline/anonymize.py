@@ -24,11 +24,14 @@ def key_fingerprint(secret: bytes) -> str:
     return hmac.new(secret, b"dvse key fingerprint v1", hashlib.sha256).hexdigest()[:16]
 
 
-def _check_strength(value: bytes, where: str) -> None:
+def _check_strength(value: bytes, where: str, fix: str | None = None) -> None:
+    """Long enough and not one repeated character; ``fix`` says how to mend a short one."""
     if len(value) < MIN_SECRET_BYTES:
+        fix = fix or (
+            "a random string, e.g. `python -c 'import secrets; print(secrets.token_hex(32))'`"
+        )
         raise ConfigError(
-            f"{where}: {len(value)} bytes, at least {MIN_SECRET_BYTES} expected "
-            "(a random string, e.g. `python -c 'import secrets; print(secrets.token_hex(32))'`)"
+            f"{where}: {len(value)} bytes, at least {MIN_SECRET_BYTES} expected ({fix})"
         )
     if len(set(value)) == 1:
         raise ConfigError(f"{where}: one character repeated; expected a random string")
@@ -74,14 +77,13 @@ def load_secret(explicit: str | None, profile: str, secret_file: Path) -> bytes:
             f"{secret_file}: readable by group or others (mode {mode:o}); the key must be "
             f"private: chmod 600 {secret_file}"
         )
-    value = secret_file.read_text().strip()
-    if len(value) < MIN_SECRET_BYTES:
-        raise ConfigError(
-            f"{secret_file}: secret too short or empty (delete it to regenerate "
-            "only if the lake is new: pseudonyms would change)"
-        )
-    _check_strength(value.encode(), str(secret_file))
-    return value.encode()
+    value = secret_file.read_text().strip().encode()
+    _check_strength(
+        value,
+        str(secret_file),
+        "delete it to regenerate only if the lake is new: pseudonyms would change",
+    )
+    return value
 
 
 def device_class(frame: str, rate_hz: float) -> str:

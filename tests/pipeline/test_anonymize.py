@@ -79,3 +79,17 @@ def test_processes_starting_at_once_agree_on_one_whole_secret(tmp_path):
 
 def _load_key(f):
     return load_secret(None, "embedded", f)
+
+
+def test_a_short_key_file_is_refused_with_how_to_mend_it(tmp_path):
+    f = tmp_path / "secret.key"
+    fd = os.open(f, os.O_WRONLY | os.O_CREAT, 0o600)
+    os.write(fd, b"abc123\n")
+    os.close(fd)
+    with pytest.raises(ConfigError) as err:
+        load_secret(None, "embedded", f)
+    assert str(f) in str(err.value) and "6 bytes, at least 32 expected" in str(err.value)
+    assert "regenerate only if the lake is new" in str(err.value)
+    f.write_text("")
+    with pytest.raises(ConfigError, match="0 bytes, at least 32"):
+        load_secret(None, "embedded", f)
