@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from model.baselines.alignment import align_raw, calibration
+from model.baselines.alignment import CALIBRATED, align_raw, calibration
 from model.dataset import Shards
 from model.experiment import load_model, selected_trajectories
 from model.features import per_second
@@ -54,9 +54,9 @@ def axis_errors(model, lake: Lake, root: Path, digest: str, horizon: int = 60):
             c = min(start, p.max_context_s)
             speeds = labels[start - c : start + 1, 0]
             feats = np.asarray(s["features"][start - c : start, PREINT], dtype=np.float64)
-            R_cal, _, _ = calibration(feats, speeds, c)
+            R_cal, _, _ = calibration(feats, speeds, c, CALIBRATED[model.alignment])
             raw = np.asarray(s["raw"][start - c : start + horizon], dtype=np.float64)
-            x = torch.from_numpy(per_second(align_raw(raw, speeds, kind="calibrated", init_s=c)))
+            x = torch.from_numpy(per_second(align_raw(raw, speeds, kind=model.alignment, init_s=c)))
             with torch.no_grad():
                 R_mtn = model.mtn(x[None].float())[0, c:].double().numpy()
             true = quat_to_matrix(np.concatenate([[np.sqrt(max(0.0, 1 - q @ q))], q]))[1]
@@ -77,7 +77,7 @@ def main() -> None:
     model, meta = load_model(args.workdir / "runs" / args.run_id)
     pos, n = per_position(model, lake, root, meta["dataset_digest"])
     print(f"|dv error| by position in {n} test windows (m/s): " + " ".join(f"{e:.3f}" for e in pos))
-    if getattr(model, "mtn", None) is None or model.alignment != "calibrated":
+    if getattr(model, "mtn", None) is None or model.alignment not in CALIBRATED:
         return
     cal, net = axis_errors(model, lake, root, meta["dataset_digest"])
     if not len(cal):

@@ -207,6 +207,7 @@ def benchmark_entry(runner, entry, train_cfg, digest):
 def benchmark_flow(
     quick: bool = True,
     suites: list[str] | None = None,
+    entries: list[str] | None = None,
     epochs: int | None = None,
     seeds: int | None = None,
     workdir: str | None = None,
@@ -221,6 +222,8 @@ def benchmark_flow(
     kw = {"suites": tuple(suites or SUITES), **({"epochs": epochs} if epochs else {})}
     if seeds:
         kw["seeds"] = seeds
+    if entries:
+        kw["entries"] = tuple(entries)
     cfg = BenchmarkConfig.quick(**kw) if quick else BenchmarkConfig(**kw)
 
     def parallel(runner, jobs):

@@ -9,10 +9,12 @@ Tables (``SUITES``):
   TCN (128 kernels, receptive field 10) and attention (4 heads, width 64), with parameter
   count, ONNX size, peak memory and per-window latency (ONNX Runtime, one CPU thread);
 * ``ablations``: DVSE without the noise network, without MTN, without loss matching,
-  without both networks (the pre-outage calibration alone, nothing learned), and without
-  the calibration: the paper's DVSE on the phone's axes, with and without its random
-  rotation augmentation (which a calibrated frame makes moot: calibrating rotated inputs
-  finds the same frame);
+  without both networks (the pre-outage calibration alone, nothing learned), with a
+  calibration that takes GNSS as on time (no delay fit), weighs every context second's
+  offset alike (no recent offset) or both (the calibration before 2026-12-15), and without
+  the calibration: the
+  paper's DVSE on the phone's axes, with and without its random rotation augmentation
+  (which a calibrated frame makes moot: calibrating rotated inputs finds the same frame);
 * ``generalization``: DVSE and DeepTrack on the traditional split against the trajectory
   split, and DVSE on the device-grouped split;
 * ``mix``: DVSE trained on the simulated fleet plus the real labelled drives ingested
@@ -83,6 +85,13 @@ ENTRIES: tuple[Entry, ...] = (
         {"model": {"use_noise": False, "use_mtn": False}},
         seeded=False,
     ),
+    Entry("gnss_on_time", "ablations", {"model": {"gnss_delay": False}}),
+    Entry("flat_offset", "ablations", {"model": {"recent_offset": False}}),
+    Entry(
+        "gnss_on_time_flat_offset",
+        "ablations",
+        {"model": {"gnss_delay": False, "recent_offset": False}},
+    ),
     Entry("uncalibrated", "ablations", {"model": {"calibrate": False}}),
     Entry(
         "uncalibrated_no_augment", "ablations", {"model": {"calibrate": False}, "augment": False}
@@ -119,6 +128,9 @@ class BenchmarkConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     suites: tuple[str, ...] = Field(SUITES, description="which tables to build")
+    entries: tuple[str, ...] | None = Field(
+        None, description="only these entries of those tables (None: every entry)"
+    )
     epochs: int = Field(30, ge=1)
     max_train_windows: int | None = Field(
         None, ge=1, description="seeded subsample of each split's training windows"
@@ -137,7 +149,17 @@ def selected(cfg: BenchmarkConfig) -> list[Entry]:
     unknown = set(cfg.suites) - set(SUITES)
     if unknown:
         raise ValueError(f"unknown suites {sorted(unknown)}; expected some of {list(SUITES)}")
-    return [e for e in ENTRIES if e.suite in cfg.suites]
+    chosen = [e for e in ENTRIES if e.suite in cfg.suites]
+    if cfg.entries is not None:
+        offered = {e.name for e in chosen}
+        missing = [n for n in cfg.entries if n not in offered]
+        if missing:
+            raise ValueError(
+                f"entries {missing} are not in the tables {list(cfg.suites)}; "
+                f"those hold {sorted(offered)}"
+            )
+        chosen = [e for e in chosen if e.name in cfg.entries]
+    return chosen
 
 
 def train_config(entry: Entry, cfg: BenchmarkConfig, seed: int | None = None):

@@ -217,6 +217,11 @@ def load_model(run_dir: Path) -> tuple[torch.nn.Module, dict]:
     if train.get("arch", "dvse") == "dvse" and "calibrate" not in train.get("model", {}):
         # a run from before the pre-outage calibration: the paper's DVSE
         train = {**train, "model": {**train.get("model", {}), "calibrate": False}}
+    elif train.get("arch", "dvse") == "dvse":
+        # calibrated before the calibration fitted the GNSS delay and weighted its offset
+        # toward the outage start (2026-12-15): GNSS on time, every second alike
+        since = {"gnss_delay": False, "recent_offset": False}
+        train = {**train, "model": {**since, **train["model"]}}
     model = build_model(TrainConfig(**train))
     state = torch.load(paths.best, map_location="cpu", weights_only=False)
     missing, unexpected = model.load_state_dict(state["model"], strict=False)

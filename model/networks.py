@@ -79,6 +79,27 @@ class DVSEConfig(_Config):
         "the MTN and the noise network then estimate what the calibration leaves; off: the "
         "paper's DVSE on the phone's own axes",
     )
+    gnss_delay: bool = Field(
+        True,
+        description="the calibration fits how late the GNSS speed is behind the IMU "
+        "(model.baselines.alignment.DELAYS_S); off: GNSS taken as on time",
+    )
+    recent_offset: bool = Field(
+        True,
+        description="the calibration's offset weighted toward the outage start "
+        "(model.baselines.alignment.OFFSET_TAU_S); off: every context second alike",
+    )
+
+    @property
+    def alignment(self) -> str | None:
+        """The kind of model.baselines.alignment the inputs go through (None: none)."""
+        if not self.calibrate:
+            return None
+        return (
+            "calibrated"
+            + ("" if self.gnss_delay else "_on_time")
+            + ("" if self.recent_offset else "_flat_offset")
+        )
 
 
 class Recurrent(nn.Module):
@@ -306,7 +327,7 @@ class DVSE(nn.Module):
         super().__init__()
         self.cfg = cfg or DVSEConfig()
         # calibrated: from the context, as model.outage gives it; else the MTN finds the pose
-        self.alignment = "calibrated" if self.cfg.calibrate else None
+        self.alignment = self.cfg.alignment
         self.noise = NoiseNet(self.cfg.noise) if self.cfg.use_noise else None
         self.mtn = MTN(self.cfg.mtn, gyro=self.cfg.calibrate) if self.cfg.use_mtn else None
         # residual start: R = identity and N = 0, so an untrained DVSE integrates its

@@ -28,7 +28,7 @@ import torch
 from torch.utils.data import Dataset
 
 from model.augment import rotate_raw
-from model.baselines.alignment import calibrate_raw, calibration, rotations
+from model.baselines.alignment import CALIBRATED, calibrate_raw, calibration, rotations
 from model.dataset import Shards
 from model.features import per_second, per_second_torch
 from model.networks import PREINT
@@ -101,7 +101,7 @@ class WindowDataset(Dataset):
         tid, start = self.windows[i]
         w = self.shards.window(tid, start, self.window_s)
         item = {k: torch.from_numpy(v.astype("float32", copy=True)) for k, v in w.items()}
-        if self.alignment == "calibrated":
+        if self.alignment in CALIBRATED:
             item["raw"] = calibrate_raw(
                 item["raw"].to(torch.float64), *self._calibration_of(tid, start)
             )
@@ -126,6 +126,7 @@ class WindowDataset(Dataset):
                 np.asarray(s["features"][lo:hi, PREINT], dtype=np.float64),
                 np.asarray(s["labels"][lo : hi + 1, 0], dtype=np.float64),
                 hi - lo,
+                CALIBRATED[self.alignment],
             )
             self._calibrations[key] = (torch.from_numpy(R), a, b)
         return self._calibrations[key]

@@ -46,6 +46,11 @@ def model_name(cfg) -> str:
     tags = []
     if not cfg.model.calibrate:
         tags.append("uncalibrated")
+    else:
+        if not cfg.model.gnss_delay:
+            tags.append("gnss_on_time")
+        if not cfg.model.recent_offset:
+            tags.append("flat_offset")
     if cfg.model.noise.kind != "gru":
         tags.append(cfg.model.noise.kind)
     if not cfg.model.use_noise:

@@ -262,6 +262,14 @@ def export_cmd(state: State, run: str) -> None:
     type=click.Choice(SUITES),
     help="Build only these tables (repeatable) [default: all].",
 )
+@click.option(
+    "--entry",
+    "entries",
+    multiple=True,
+    metavar="NAME",
+    help="Only these entries of the tables (repeatable), e.g. --suite ablations "
+    "--entry dvse --entry no_mtn [default: every entry].",
+)
 @click.option("--epochs", type=click.IntRange(min=1), default=None, help="Epochs per entry.")
 @click.option(
     "--max-train-windows",
@@ -281,7 +289,7 @@ def export_cmd(state: State, run: str) -> None:
 @click.option("--split-seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.pass_obj
 def benchmark(
-    state: State, quick, suites, epochs, max_train_windows, seed, seeds, split_seed
+    state: State, quick, suites, entries, epochs, max_train_windows, seed, seeds, split_seed
 ) -> None:
     """The paper's tables from one command: baselines, network variants, ablations,
     generalization (model.benchmark), each beside constant_speed.
@@ -295,7 +303,7 @@ def benchmark(
     <workdir>/benchmarks/ID/.
     """
     from flows.services import tracked_benchmark
-    from model.benchmark import BenchmarkConfig
+    from model.benchmark import BenchmarkConfig, selected
 
     kw = {
         k: v
@@ -306,10 +314,15 @@ def benchmark(
             "seeds": seeds,
             "split_seed": split_seed,
             "suites": tuple(suites) or SUITES,
+            "entries": tuple(entries) or None,
         }.items()
         if v is not None
     }
     cfg = BenchmarkConfig.quick(**kw) if quick else BenchmarkConfig(**kw)
+    try:
+        selected(cfg)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--entry") from None
     out = tracked_benchmark(
         state.settings(), cfg, on_entry=lambda what: click.echo(f"benchmark: {what}", err=True)
     )

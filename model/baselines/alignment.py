@@ -42,6 +42,24 @@ The samples are rotated into that frame and the forward axis mapped to ``a y + b
 that a car at constant speed integrates to zero. (The prior's weight was chosen on the
 validation split's outage windows, among 0.3, 1, 3 and 10.)
 
+GNSS delay: a phone's GNSS speed is late (the receiver filters it): the iPhone of
+``../shared/data/real/phyphox`` is 1.25-1.5 s behind its IMU, the simulator's phones 0-1 s.
+A second's speed change then matches the specific force of a second ``d`` earlier, and a
+fit that takes it as on time shrinks the scale ``a`` (0.4-0.5 instead of ~0.9 on that
+iPhone, so an outage integrates half of every speed change). The fit is made with the
+force delayed by each of :data:`DELAYS_S` (:func:`delayed`) and the delay with the smallest
+residual kept (:func:`fit_forward`), as the paper's matching loss picks a 0 or 1 s shift.
+The outage's integration itself is not shifted: it starts from the GNSS speed of the
+outage start, and the delay costs at most ``a d`` at either end, not a drift.
+
+Recent offset: the offset is not one constant of the drive. Its largest part is the road's
+grade (``g`` sin of it: 0.1 m/s² per 0.6°), which changes along the road, and the
+accelerometer's bias walks; what the outage inherits is the offset of its start. So ``b``
+is the mean residual of the fit weighted toward the context's end, ``exp(-age /``
+:data:`OFFSET_TAU_S` ``)`` (a steady-state filter of an offset that walks); axis and scale,
+which belong to the mount, come from the whole context. (The time constant was chosen on
+the validation split's 60 s outage windows among 10, 20, 30 and 60 s, and the whole context.)
+
 World alignment (DeepVIP's per-second coordinate transformation): for every second ``k``,
 up from the mean specific force of the last ``GRAVITY_S`` seconds (a phone's gravity
 sensor is such a low-pass filter), east = magnetometer x up, north = up x east; rows
@@ -51,13 +69,35 @@ horizontal: the heading is then arbitrary but fixed in the phone.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 INIT_S = 100
 STATIONARY_MPS = 0.5
 GRAVITY_S = 5
 CALIBRATION_PRIOR = 1.0
-KINDS = ("pca", "calibrated", "world")
+DELAYS_S = (0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0)  # GNSS speed behind the IMU
+OFFSET_TAU_S = 30.0  # the offset's weight halves every 21 s back from the outage start
+
+
+class Fit(NamedTuple):
+    """How a calibration fits: the GNSS delays it considers, and the time constant of its
+    offset's weights (None: every context second alike)."""
+
+    delays: tuple[float, ...] = DELAYS_S
+    offset_tau_s: float | None = OFFSET_TAU_S
+
+
+DEFAULT_FIT = Fit()
+# the calibrated kinds (DVSEConfig.gnss_delay and .recent_offset pick one)
+CALIBRATED = {
+    "calibrated": DEFAULT_FIT,
+    "calibrated_on_time": Fit(delays=(0.0,)),
+    "calibrated_flat_offset": Fit(offset_tau_s=None),
+    "calibrated_on_time_flat_offset": Fit((0.0,), None),  # runs of before 2026-12-15
+}
+KINDS = ("pca", *CALIBRATED, "world")
 
 
 def pca_alignment(preint: np.ndarray, speed: np.ndarray, init_s: int = INIT_S) -> np.ndarray:
@@ -84,30 +124,74 @@ def pca_alignment(preint: np.ndarray, speed: np.ndarray, init_s: int = INIT_S) -
     return np.stack([right, forward, up])
 
 
+def delayed(h: np.ndarray, delay_s: float) -> np.ndarray:
+    """Per-second values ``h`` (n, ...) as a signal ``delay_s`` seconds late: row ``k`` is
+    the mean of ``h`` over ``[k - delay_s, k + 1 - delay_s]`` (linear in the fraction); the
+    first rows, which would need seconds before the start, are NaN."""
+    i, frac = int(np.floor(delay_s)), float(delay_s - np.floor(delay_s))
+    out = np.full(h.shape, np.nan)
+    if i < len(h):
+        out[i:] = (1.0 - frac) * h[: len(h) - i]
+    if frac > 0:
+        out[: i + 1] = np.nan
+        out[i + 1 :] += frac * h[: len(h) - i - 1]
+    return out
+
+
 def calibration(
-    preint: np.ndarray, speed: np.ndarray, init_s: int = INIT_S
+    preint: np.ndarray, speed: np.ndarray, init_s: int = INIT_S, fit: Fit = DEFAULT_FIT
 ) -> tuple[np.ndarray, float, float]:
     """The calibrated frame's rotation (rows right, forward, up in phone coordinates), the
     forward scale ``a`` and offset ``b`` (m/s per second, as ``I``) from the first
-    ``init_s`` seconds (``speed`` as :func:`pca_alignment`)."""
+    ``init_s`` seconds (``speed`` as :func:`pca_alignment`), fitted as ``fit`` says
+    (:func:`fit_forward`)."""
     R = pca_alignment(preint, speed, init_s)
     speed = np.asarray(speed, dtype=np.float64)
     m = min(init_s, len(preint), len(speed) - 1)
     dv = np.diff(speed[: m + 1])
-    ok = np.isfinite(dv)
-    if not ok.any():
+    h = np.asarray(preint, dtype=np.float64)[:m] @ R[:2].T  # (right, forward)
+    found = fit_forward(h, dv, fit)
+    if found is None:
         return R, 1.0, 0.0
-    h = (np.asarray(preint, dtype=np.float64)[:m] @ R[:2].T)[ok]  # (right, forward)
-    d = dv[ok]
-    hc = h - h.mean(axis=0)
-    prior = CALIBRATION_PRIOR * np.eye(2)
-    u = np.linalg.solve(hc.T @ hc + prior, hc.T @ (d - d.mean()) + prior @ [0.0, 1.0])
-    b = float(d.mean() - h.mean(axis=0) @ u)
+    u, b, _ = found
     a = float(np.linalg.norm(u))
     if a < 1e-9:  # GNSS says the horizontal specific force tells nothing: keep PCA's axes
         return R, 0.0, b
     forward = (u[0] * R[0] + u[1] * R[1]) / a
     return np.stack([np.cross(forward, R[2]), forward, R[2]]), a, b
+
+
+def fit_forward(h: np.ndarray, dv: np.ndarray, fit: Fit = DEFAULT_FIT):
+    """The ridge fit ``dv_k = h_k(d) . u + b`` of the GNSS speed changes ``dv`` (n,) on the
+    horizontal specific force ``h`` (n, 2) seen ``d`` seconds late (:func:`delayed`), for
+    the delay ``d`` of ``fit.delays`` with the smallest residual over the seconds every
+    delay can fit: ``(u, b, d)``, or None without a speed change to fit. With
+    ``fit.offset_tau_s``, ``b`` is then the residual's mean weighted toward the last
+    seconds (``exp(-age / tau)``)."""
+    lead = int(np.ceil(max(fit.delays)))
+    best = None
+    for d in fit.delays:
+        hd = delayed(h, d)
+        ok = np.isfinite(dv) & np.isfinite(hd).all(axis=1)
+        ok[:lead] = False
+        if not ok.any():
+            continue
+        x, y = hd[ok], dv[ok]
+        xc = x - x.mean(axis=0)
+        prior = CALIBRATION_PRIOR * np.eye(2)
+        u = np.linalg.solve(xc.T @ xc + prior, xc.T @ (y - y.mean()) + prior @ [0.0, 1.0])
+        b = float(y.mean() - x.mean(axis=0) @ u)
+        rss = float(((x @ u + b - y) ** 2).sum())
+        if best is None or rss < best[0]:
+            best = (rss, u, b, float(d), ok, x, y)
+    if best is None:
+        return None
+    _, u, b, d, ok, x, y = best
+    if fit.offset_tau_s is not None:
+        age = (len(dv) - 1 - np.flatnonzero(ok)).astype(np.float64)
+        w = np.exp(-age / fit.offset_tau_s)
+        b = float(w @ (y - x @ u) / w.sum())
+    return u, b, d
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -144,8 +228,8 @@ def rotations(
         return np.broadcast_to(R, (len(preint), 3, 3)).copy()
     if kind == "world":
         return world_rotations(preint, mag)
-    if kind == "calibrated":  # also rescales the forward axis: not a rotation alone
-        raise ValueError("alignment 'calibrated': use calibration() and calibrate_raw()")
+    if kind in CALIBRATED:  # also rescales the forward axis: not a rotation alone
+        raise ValueError(f"alignment {kind!r}: use calibration() and calibrate_raw()")
     raise ValueError(f"alignment {kind!r}: expected one of {', '.join(KINDS)}")
 
 
@@ -166,8 +250,8 @@ def align_raw(
 
     t = torch.from_numpy(np.asarray(raw, dtype=np.float64))
     n = t.shape[0]
-    if kind == "calibrated":
-        R, a, b = calibration(preintegrate(t[..., :3]).numpy(), speed, init_s)
+    if kind in CALIBRATED:
+        R, a, b = calibration(preintegrate(t[..., :3]).numpy(), speed, init_s, CALIBRATED[kind])
         return calibrate_raw(t, torch.from_numpy(R), a, b).numpy()
     mag = np.full((n, 3), np.nan) if mag is None else mag
     R = rotations(kind, preintegrate(t[..., :3]).numpy(), speed, mag, init_s)

@@ -32,6 +32,7 @@ def test_help_everywhere(path, capsys):
         ["simulate", "--format", "csv"],
         ["no-such-command"],
         ["config", "show", "--what"],
+        ["benchmark", "--suite", "ablations", "--entry", "vetorch"],
     ],
 )
 def test_bad_input_is_one_line_and_nonzero(argv, capsys):

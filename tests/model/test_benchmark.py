@@ -135,6 +135,17 @@ def test_unknown_suites_are_refused():
         benchmark.selected(BenchmarkConfig(suites=("speed",)))
 
 
+def test_entries_pick_from_the_chosen_tables_and_unknown_ones_are_named():
+    cfg = BenchmarkConfig(suites=("ablations",), entries=("dvse", "no_mtn", "calibration_only"))
+    assert [(e.name, e.suite) for e in benchmark.selected(cfg)] == [
+        ("dvse", "ablations"),
+        ("no_mtn", "ablations"),
+        ("calibration_only", "ablations"),
+    ]
+    with pytest.raises(ValueError, match=r"\['vetorch'\] are not in the tables \['ablations'\]"):
+        benchmark.selected(BenchmarkConfig(suites=("ablations",), entries=("vetorch",)))
+
+
 def test_markdown_shows_constant_speed_seeds_and_deployment_columns():
     outcomes = benchmark.run(BenchmarkConfig(epochs=1, seeds=3), lambda k: k, _fake_runner([]))
     md = report.markdown(outcomes)

@@ -1,5 +1,6 @@
 """Run folders: a run trained before the pre-outage calibration still loads, as the
-paper's DVSE it was, and weights that do not fit their model are a clear error."""
+paper's DVSE it was, one calibrated before the GNSS delay fit with its on-time calibration,
+and weights that do not fit their model are a clear error."""
 
 import json
 
@@ -37,6 +38,18 @@ def test_a_run_from_before_the_calibration_loads_as_the_papers_dvse(tmp_path):
     assert model.alignment is None and not model.cfg.calibrate
     x, v = torch.randn(2, 12, 39), torch.full((2, 1), 9.0)
     torch.testing.assert_close(model(x, v)["dv"], old(x, v)["dv"])
+
+
+def test_a_calibrated_run_from_before_the_delay_fit_keeps_its_on_time_calibration(tmp_path):
+    model = DVSE()
+    train = TrainConfig().model_dump(mode="json")
+    assert load_model(_run(tmp_path / "now", train, model.state_dict()))[0].alignment == (
+        "calibrated"
+    )
+    del train["model"]["gnss_delay"], train["model"]["recent_offset"]  # as runs were before
+    loaded, _ = load_model(_run(tmp_path / "before", train, model.state_dict()))
+    assert loaded.alignment == "calibrated_on_time_flat_offset"
+    assert not (loaded.cfg.gnss_delay or loaded.cfg.recent_offset)
 
 
 def test_weights_that_do_not_fit_are_a_clear_error(tmp_path):

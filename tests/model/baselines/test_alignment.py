@@ -4,7 +4,14 @@ import numpy as np
 import pytest
 import torch
 
-from model.baselines.alignment import align_raw, calibration, pca_alignment
+from model.baselines.alignment import (
+    Fit,
+    align_raw,
+    calibration,
+    delayed,
+    fit_forward,
+    pca_alignment,
+)
 from model.features import preintegrate
 from pipeline.rotations import random_rotation
 
@@ -104,6 +111,61 @@ def test_the_calibration_finds_the_forward_axis_pca_misses_and_its_scale_and_off
     # in the calibrated frame the forward axis integrates to the GNSS speed
     forward = a * (preint @ R[1]) + b
     assert np.abs(speed[0] + np.cumsum(forward) - speed[1:]).max() < 0.5
+
+
+def test_delayed_shifts_per_second_means_by_a_fraction_of_a_second():
+    h = np.arange(6.0)[:, None]
+    assert np.array_equal(delayed(h, 0.0), h)
+    np.testing.assert_array_equal(delayed(h, 1.0)[:, 0], [np.nan, 0, 1, 2, 3, 4])
+    np.testing.assert_array_equal(delayed(h, 1.25)[:, 0], [np.nan, np.nan, 0.75, 1.75, 2.75, 3.75])
+
+
+def _late_gnss_drive(R_v_p, delay_s: float, n=120, seed=0):
+    """A drive whose GNSS speed is ``delay_s`` late (a receiver's filter, as on phones:
+    the iPhone of ../shared/data/real/ is 1.25-1.5 s late): speed at second ``k`` is the
+    car's at ``k - delay_s``; per-second specific force the exact mean over each second."""
+    rng = np.random.default_rng(seed)
+    T, A, v0 = 3.0, 1.2, 12.0  # forward acceleration A sin(t / T): the car's speed swings
+    speed_at = lambda t: v0 + A * T * (1.0 - np.cos(t / T))  # noqa: E731
+    k = np.arange(n)
+    a_fwd = speed_at(k + 1.0) - speed_at(k * 1.0)  # mean acceleration over each second
+    a_lat = rng.normal(0, 0.3, n)
+    f_vehicle = np.stack([a_lat, a_fwd, np.full(n, 9.81)], axis=1)
+    return f_vehicle @ R_v_p, speed_at(np.arange(n + 1) - delay_s)
+
+
+@pytest.mark.parametrize("delay_s", [0.0, 0.75, 1.5])
+def test_the_calibration_fits_the_gnss_delay_so_the_scale_stays_right(delay_s):
+    R_true = random_rotation(np.random.default_rng(3))
+    preint, speed = _late_gnss_drive(R_true, delay_s)
+    R, a, b = calibration(preint, speed)
+    assert abs(a - 1.0) < 0.03
+    assert np.degrees(np.arccos(R[1] @ R_true[1])) < 2
+    # the calibrated forward axis, seen as late as GNSS, gives each second's speed change
+    late = delayed((a * (preint @ R[1]) + b)[:, None], delay_s)[:, 0]
+    assert np.nanmax(np.abs(late - np.diff(speed))) < 0.1
+    h = preint @ R_true[:2].T
+    assert fit_forward(h, np.diff(speed))[2] == pytest.approx(delay_s)
+    if delay_s >= 1.0:  # taken as on time, GNSS explains ~cos(d / T) of the force
+        _, a_on_time, _ = calibration(preint, speed, fit=Fit(delays=(0.0,)))
+        assert a_on_time < 0.9
+
+
+def test_the_offset_is_the_one_of_the_outage_start_when_the_grade_changes():
+    """Uphill for the last minute of a two-minute context: the specific force leaks
+    g sin(1.2°) = 0.2 m/s² forward that GNSS does not see. The outage starts on the hill,
+    so what matters is the calibrated forward force's error there."""
+    R_true = random_rotation(np.random.default_rng(5))
+    preint, speed = _drive(R_true, n=120, seed=5)
+    hill = preint + np.outer(np.where(np.arange(120) >= 60, 0.2, 0.0), R_true[1])
+    errors = {}
+    for name, fit in (("flat", Fit(offset_tau_s=None)), ("recent", Fit())):
+        R, a, b = calibration(hill, speed, fit=fit)
+        errors[name] = ((a * (hill @ R[1]) + b) - np.diff(speed))[-20:].mean()
+    assert errors["flat"] > 0.09  # every second alike: about half the hill is left
+    assert abs(errors["recent"]) < 0.06  # weighted toward the end: mostly taken out
+    R, a, b = calibration(preint, speed)  # no hill: nothing to take out
+    assert abs(((a * (preint @ R[1]) + b) - np.diff(speed))[-20:].mean()) < 0.03
 
 
 def test_a_context_without_acceleration_keeps_the_pca_axis_and_scale():

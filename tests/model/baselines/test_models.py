@@ -7,6 +7,7 @@ import torch
 from model.baselines.physics import Physics
 from model.export import export
 from model.features import per_second_torch
+from model.networks import DVSE
 from model.train import TrainConfig, train
 from model.zoo import ARCHS, build_model, model_name
 from tests.model.test_train import SMALL, Windows
@@ -75,6 +76,8 @@ def test_result_names_tell_variants_and_ablations_apart():
         model_name(_cfg("dvse:lstm")),
         model_name(_cfg("dvse", model=paper)),
         model_name(_cfg("dvse", model=paper, augment=False)),
+        model_name(_cfg("dvse", model=SMALL.model_copy(update={"gnss_delay": False}))),
+        model_name(_cfg("dvse", model=SMALL.model_copy(update={"recent_offset": False}))),
         model_name(_cfg("deeptrack")),
     ]
     assert names == [
@@ -84,8 +87,20 @@ def test_result_names_tell_variants_and_ablations_apart():
         "dvse[lstm]",
         "dvse[uncalibrated]",
         "dvse[uncalibrated][no_augment]",
+        "dvse[gnss_on_time]",
+        "dvse[flat_offset]",
         "deeptrack",
     ]
+
+
+@pytest.mark.parametrize("delay", [True, False])
+@pytest.mark.parametrize("recent", [True, False])
+def test_each_calibration_setting_has_its_alignment_kind(delay, recent):
+    from model.baselines.alignment import CALIBRATED
+
+    cfg = SMALL.model_copy(update={"gnss_delay": delay, "recent_offset": recent})
+    fit = CALIBRATED[DVSE(cfg).alignment]
+    assert (len(fit.delays) > 1, fit.offset_tau_s is not None) == (delay, recent)
 
 
 def test_the_cli_offers_every_model_of_the_zoo():
