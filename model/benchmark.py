@@ -12,9 +12,9 @@ Tables (``SUITES``):
   without both networks (the pre-outage calibration alone, nothing learned), with a
   calibration that takes GNSS as on time (no delay fit), weighs every context second's
   offset alike (no recent offset) or both (the calibration before 2026-12-15), and without
-  the calibration: the
-  paper's DVSE on the phone's axes, with and without its random rotation augmentation
-  (which a calibrated frame makes moot: calibrating rotated inputs finds the same frame);
+  the calibration: the paper's DVSE on the phone's axes, with and without its random
+  rotation augmentation (which a calibrated frame makes moot: calibrating rotated inputs
+  finds the same frame);
 * ``generalization``: DVSE and DeepTrack on the traditional split against the trajectory
   split, and DVSE on the device-grouped split;
 * ``mix``: DVSE trained on the simulated fleet plus the real labelled drives ingested
