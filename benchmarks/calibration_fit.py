@@ -41,6 +41,7 @@ from model.experiment import selected_trajectories
 from model.networks import PREINT
 from model.outage import outage_windows
 from model.perturb import random_placement
+from model.streaming import MAX_SPEED
 from pipeline.lake import Lake, sql_text
 from pipeline.settings import Workspace
 from pipeline.splits import resolve
@@ -83,7 +84,7 @@ def score(workdir: Path, name: str, horizon: int, fits: dict[str, Fit] = CALIBRA
         errs["constant_speed"].append(float(np.nanmean(np.abs(gnss - speeds[-1]))))
         for kind in kinds:
             R, a, b = calibration(pre[:c], speeds, c, fits[kind])
-            v = np.clip(speeds[-1] + np.cumsum(a * (pre[c:] @ R[1]) + b), 0.0, 70.0)
+            v = np.clip(speeds[-1] + np.cumsum(a * (pre[c:] @ R[1]) + b), 0.0, MAX_SPEED)
             errs[kind].append(float(np.nanmean(np.abs(gnss - v))))
             scales[kind].append(a)
         h = pre[:c] @ pca_alignment(pre[:c], speeds, c)[:2].T

@@ -35,6 +35,7 @@ from model.experiment import selected_trajectories
 from model.features import preintegrate
 from model.outage import outage_windows
 from model.perturb import random_placement
+from model.streaming import MAX_SPEED
 from pipeline.lake import Lake
 from pipeline.settings import Workspace
 from pipeline.splits import resolve
@@ -95,7 +96,7 @@ def score(workdir: Path, horizon: int, data: str, tau: float) -> dict[str, float
         a2, b2 = np.linalg.lstsq(A, dv[ok], rcond=None)[0]
         v0 = speeds[-1]
         for name, per_second in (("frozen", frozen[c:]), ("tracked", a2 * fwd[c:] + b2)):
-            v = np.clip(v0 + np.cumsum(per_second), 0.0, 70.0)
+            v = np.clip(v0 + np.cumsum(per_second), 0.0, MAX_SPEED)
             errs[name].append(float(np.nanmean(np.abs(gnss - v))))
         errs["constant_speed"].append(float(np.nanmean(np.abs(gnss - v0))))
     return {"windows": len(ws.trajectory), **{k: float(np.mean(v)) for k, v in errs.items()}}

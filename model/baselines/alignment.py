@@ -128,13 +128,13 @@ def delayed(h: np.ndarray, delay_s: float) -> np.ndarray:
     """Per-second values ``h`` (n, ...) as a signal ``delay_s`` seconds late: row ``k`` is
     the mean of ``h`` over ``[k - delay_s, k + 1 - delay_s]`` (linear in the fraction); the
     first rows, which would need seconds before the start, are NaN."""
-    i, frac = int(np.floor(delay_s)), float(delay_s - np.floor(delay_s))
+    i = int(np.floor(delay_s))
+    frac, n = float(delay_s - i), len(h)
     out = np.full(h.shape, np.nan)
-    if i < len(h):
-        out[i:] = (1.0 - frac) * h[: len(h) - i]
-    if frac > 0:
-        out[: i + 1] = np.nan
-        out[i + 1 :] += frac * h[: len(h) - i - 1]
+    if frac == 0:
+        out[i:] = h[: max(n - i, 0)]
+    else:
+        out[i + 1 :] = (1.0 - frac) * h[1 : max(n - i, 1)] + frac * h[: max(n - i - 1, 0)]
     return out
 
 

@@ -118,6 +118,8 @@ def test_delayed_shifts_per_second_means_by_a_fraction_of_a_second():
     assert np.array_equal(delayed(h, 0.0), h)
     np.testing.assert_array_equal(delayed(h, 1.0)[:, 0], [np.nan, 0, 1, 2, 3, 4])
     np.testing.assert_array_equal(delayed(h, 1.25)[:, 0], [np.nan, np.nan, 0.75, 1.75, 2.75, 3.75])
+    for n, d in ((3, 3.5), (3, 3.0), (2, 2.5), (1, 0.5)):  # longer than the values: all NaN
+        assert np.isnan(delayed(np.ones((n, 2)), d)).all()
 
 
 def _late_gnss_drive(R_v_p, delay_s: float, n=120, seed=0):
