@@ -33,7 +33,9 @@ class TripConfig(_Strict):
 
 
 class GnssConfig(_Strict):
-    delay_s: Range = Field((0.0, 1.0), description="GNSS speed delay behind the IMU, per trip")
+    delay_s: Range = Field(
+        (0.0, 1.5), description="GNSS speed delay behind the IMU, per trip (docs/simulator.md)"
+    )
     speed_noise_mps: Range = Field((0.1, 0.4), description="1-sigma speed noise, per trip")
     first_fix_s: Range = Field((2.0, 15.0), description="time to first fix after recording start")
     dropouts_per_hour: float = Field(10.0, ge=0, description="short dropouts (Poisson rate)")
