@@ -4,7 +4,12 @@
   position unsupervised shows as a spike there);
 * for a calibrated DVSE on the simulator (whose true pose the shards keep), the
   forward-axis error in degrees on the 60 s outage windows: of the pre-outage calibration
-  alone, and of calibration and MTN together (mean over each outage's seconds).
+  alone, and of calibration and MTN together (each a mean over the outage's seconds),
+  over all windows and split by whether the phone's pose moved inside the outage (where
+  the calibration goes stale and only the MTN can follow);
+* the velocity MAE at 30 s on each data block with each network's output switched off at
+  evaluation (the noise network's ``N = 0``, the MTN's ``R = I``, both: the calibration
+  alone), to see which network costs where (e.g. on real drives).
 
     python benchmarks/dvse_diagnostics.py WORKDIR RUN_ID
 """
@@ -22,11 +27,19 @@ from model.dataset import Shards
 from model.experiment import load_model, selected_trajectories
 from model.features import per_second
 from model.networks import PREINT
-from model.outage import OutageProtocol, window_starts
+from model.outage import (
+    OutageProtocol,
+    outage_windows,
+    rollout,
+    true_forward_turn,
+    window_starts,
+)
 from model.windows import WindowDataset
 from pipeline.lake import Lake
-from pipeline.rotations import quat_to_matrix
+from pipeline.rotations import quat_vector_to_matrix
 from pipeline.settings import Workspace
+
+MOVED_DEG = 5.0  # a pose change inside the outage the MTN would have to follow
 
 
 def per_position(model, lake: Lake, root: Path, digest: str) -> tuple[np.ndarray, int]:
@@ -41,14 +54,16 @@ def per_position(model, lake: Lake, root: Path, digest: str) -> tuple[np.ndarray
 
 
 def axis_errors(model, lake: Lake, root: Path, digest: str, horizon: int = 60):
-    """Degrees between the estimated and the true forward axis, per outage window."""
+    """Degrees between the estimated and the true forward axis, each a mean over the
+    outage's seconds, and how far the true axis moves in the outage (a slip or a
+    handling: the context's calibration goes stale), per outage window."""
     shards, p = Shards(root), OutageProtocol()
-    cal, net = [], []
+    cal, net, moved = [], [], []
     for tid in selected_trajectories(lake, digest, "test"):
         s = shards.get(tid)
         labels = np.asarray(s["labels"], dtype=np.float64)
         for start in window_starts(len(labels) - 1, horizon, p):
-            q = labels[start, 3:6]
+            q = labels[start : start + horizon, 3:6]
             if not (np.isfinite(q).all() and np.isfinite(labels[start, 0])):
                 continue
             c = min(start, p.max_context_s)
@@ -59,12 +74,50 @@ def axis_errors(model, lake: Lake, root: Path, digest: str, horizon: int = 60):
             x = torch.from_numpy(per_second(align_raw(raw, speeds, kind=model.alignment, init_s=c)))
             with torch.no_grad():
                 R_mtn = model.mtn(x[None].float())[0, c:].double().numpy()
-            true = quat_to_matrix(np.concatenate([[np.sqrt(max(0.0, 1 - q @ q))], q]))[1]
-            cal.append(np.degrees(np.arccos(np.clip(R_cal[1] @ true, -1, 1))))
+            true = quat_vector_to_matrix(q)[:, 1]  # the true forward axis, per second
+            cal.append(_degrees(true @ R_cal[1]).mean())
             fwd = R_mtn[:, 1, :] @ R_cal  # each second's forward axis, phone coordinates
             fwd /= np.linalg.norm(fwd, axis=1, keepdims=True)
-            net.append(np.degrees(np.arccos(np.clip(fwd @ true, -1, 1))).mean())
-    return np.asarray(cal), np.asarray(net)
+            net.append(_degrees((fwd * true).sum(axis=1)).mean())
+            moved.append(true_forward_turn(q))
+    return np.asarray(cal), np.asarray(net), np.asarray(moved)
+
+
+def _degrees(cos: np.ndarray) -> np.ndarray:
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def switched_off(model, lake: Lake, root: Path, digest: str, horizon: int = 30) -> dict:
+    """Velocity MAE against GNSS on each data block of the benchmark (model.benchmark
+    .BLOCKS) with the trained networks as they are and with each switched off at
+    evaluation (``N = 0``; ``R = I``, the calibrated frame; both: the calibration alone):
+    ``{block: (windows, {variant: mae})}``. Which network's output costs where."""
+    from model.benchmark import BLOCKS
+    from model.perturb import random_placement
+
+    shards, out = Shards(root), {}
+    for b in BLOCKS:
+        tids = selected_trajectories(lake, digest, b.selection)
+        perturb = None if b.placement_seed is None else random_placement(b.placement_seed)
+        w = outage_windows(shards, tids, horizon, perturb=perturb, alignment=model.alignment)
+        ok = np.isfinite(w.gnss).all(axis=1) if len(w) else np.zeros(0, dtype=bool)
+        if not ok.any():
+            continue
+        nets, maes = (model.noise, model.mtn), {}
+        try:
+            for name, (noise, mtn) in {
+                "trained": nets,
+                "N = 0": (None, nets[1]),
+                "R = I": (nets[0], None),
+                "both off": (None, None),
+            }.items():
+                model.noise, model.mtn = noise, mtn
+                v = rollout(model, w)
+                maes[name] = float(np.abs(v[ok] - w.gnss[ok]).mean())
+        finally:
+            model.noise, model.mtn = nets
+        out[b.name] = (int(ok.sum()), maes)
+    return out
 
 
 def main() -> None:
@@ -77,17 +130,29 @@ def main() -> None:
     model, meta = load_model(args.workdir / "runs" / args.run_id)
     pos, n = per_position(model, lake, root, meta["dataset_digest"])
     print(f"|dv error| by position in {n} test windows (m/s): " + " ".join(f"{e:.3f}" for e in pos))
+    if hasattr(model, "noise") and hasattr(model, "mtn"):
+        print("velocity MAE against GNSS, 30 s outages, networks switched off at evaluation:")
+        for block, (n, maes) in switched_off(model, lake, root, meta["dataset_digest"]).items():
+            cells = ", ".join(f"{k} {v:.3f}" for k, v in maes.items())
+            print(f"  {block} ({n} windows): {cells}")
     if getattr(model, "mtn", None) is None or model.alignment not in CALIBRATED:
         return
-    cal, net = axis_errors(model, lake, root, meta["dataset_digest"])
+    cal, net, moved = axis_errors(model, lake, root, meta["dataset_digest"])
     if not len(cal):
         print("forward axis: no test window with a known true pose")
         return
-    for name, a in (("calibration", cal), ("calibration + MTN", net)):
-        print(
-            f"forward-axis error, {name}: median {np.median(a):.2f}°, 90th percentile "
-            f"{np.percentile(a, 90):.2f}° over {len(a)} windows of 60 s"
-        )
+    groups = (
+        ("", np.ones(len(cal), dtype=bool)),
+        (f", pose moved > {MOVED_DEG:g}° in the outage", moved > MOVED_DEG),
+        (f", pose held (≤ {MOVED_DEG:g}°)", moved <= MOVED_DEG),
+    )
+    for label, keep in groups:
+        for name, a in (("calibration", cal[keep]), ("calibration + MTN", net[keep])):
+            if len(a):
+                print(
+                    f"forward-axis error{label}, {name}: median {np.median(a):.2f}°, 90th "
+                    f"percentile {np.percentile(a, 90):.2f}° over {len(a)} windows of 60 s"
+                )
 
 
 if __name__ == "__main__":

@@ -16,22 +16,10 @@ comma-separated run-id prefixes.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from model import report
-from model.benchmark import ENTRIES, Outcome, seed_run_from
-
-
-def _runs(workdir: Path, which: str) -> list[Path]:
-    runs = sorted(d for d in (workdir / "runs").iterdir() if (d / "config.json").exists())
-    by_model = [d for d in runs if json.loads((d / "config.json").read_text())["model"] == which]
-    if by_model:
-        return by_model
-    picked = [d for d in runs if any(d.name.startswith(p) for p in which.split(","))]
-    if not picked:
-        raise SystemExit(f"{workdir}/runs: no run of model {which!r} and none starting so")
-    return picked
+from model.benchmark import ENTRIES, Outcome, runs_of, seed_run_from
 
 
 def main() -> None:
@@ -49,21 +37,16 @@ def main() -> None:
         )
         if entry is None or not which:
             raise SystemExit(f"--entry {spec!r}: expected NAME=WORKDIR:WHICH, NAME an entry")
-        runs = [seed_run_from(d) for d in _runs(Path(workdir), which)]
+        try:
+            runs = [seed_run_from(d) for d in runs_of(Path(workdir), which)]
+        except LookupError as e:
+            raise SystemExit(str(e)) from None
         outcomes.append(Outcome(entry, runs))
         print(f"{name}: {', '.join(r.run_id for r in runs)}")
-    found = report.findings(outcomes)
-    text = (
-        "## Findings (velocity MAE against GNSS; 95 % paired bootstrap intervals over "
-        "drives, seeds resampled)\n\n"
-        + "\n".join(f"- {line}" for line in found)
-        + "\n\n## Against GNSS\n\n"
-        + report.markdown(outcomes, "gnss")
-        + "\n## Against ground truth\n\n"
-        + report.markdown(outcomes, "truth")
-    )
+    text = report.body(outcomes)
     args.out.write_text(text)
-    print(f"{args.out}: {len(found)} findings")
+    found = sum(line.startswith("- ") for line in text.splitlines())
+    print(f"{args.out}: {found} findings")
 
 
 if __name__ == "__main__":

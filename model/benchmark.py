@@ -33,6 +33,7 @@ from __future__ import annotations
 import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -208,6 +209,20 @@ class Outcome:
 
     def scored(self, block: str) -> list[Scored]:
         return [r.blocks[block] for r in self.runs if isinstance(r.blocks.get(block), Scored)]
+
+
+def runs_of(workdir: Path, which: str) -> list[Path]:
+    """Run folders of ``workdir/runs`` (finished: with a config), oldest first: every run
+    of the model ``which`` as results call it (``dvse``, ``dvse[no_mtn]``), else those
+    whose id starts with one of the comma-separated prefixes of ``which``."""
+    runs = sorted(d for d in (workdir / "runs").iterdir() if (d / "config.json").exists())
+    by_model = [d for d in runs if json.loads((d / "config.json").read_text())["model"] == which]
+    if by_model:
+        return by_model
+    picked = [d for d in runs if any(d.name.startswith(p) for p in which.split(","))]
+    if not picked:
+        raise LookupError(f"{workdir}/runs: no run of model {which!r} and none starting so")
+    return picked
 
 
 def seed_run_from(run_dir) -> SeedRun:

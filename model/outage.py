@@ -186,15 +186,28 @@ def _aligned(raw, speeds, mag, kind: str, context: int) -> np.ndarray:
         ) from None
 
 
+def true_forward_turn(q_vec: np.ndarray) -> float:
+    """Degrees, at most, between the simulator's true forward axis (phone coordinates) in
+    each second of ``q_vec`` ``(h, 3)`` (true pose, quaternion vector part) and in the
+    first: how far the phone turned in the car (a slip, a handling); NaN where the pose is
+    unknown (real recordings)."""
+    from pipeline.rotations import quat_vector_to_matrix
+
+    q_vec = np.asarray(q_vec, dtype=np.float64)
+    if not len(q_vec) or not np.isfinite(q_vec).all():
+        return float("nan")
+    forward = quat_vector_to_matrix(q_vec)[:, 1]
+    return float(np.degrees(np.arccos(np.clip(forward @ forward[0], -1.0, 1.0))).max())
+
+
 def _true_pose_dv(features: np.ndarray, q_vec: np.ndarray) -> np.ndarray:
     """``(R_v_p I_k) . [0, 1, 0]`` per second with the simulator's true pose ``(h, 3)``
     (quaternion vector part, ``w >= 0``); NaN where the pose is unknown."""
-    from pipeline.rotations import quat_to_matrix
+    from pipeline.rotations import quat_vector_to_matrix
 
     if not np.isfinite(q_vec).all():
         return np.full(len(q_vec), np.nan)
-    q_w = np.sqrt(np.clip(1.0 - (q_vec**2).sum(-1, keepdims=True), 0.0, 1.0))
-    R = quat_to_matrix(np.concatenate([q_w, q_vec], axis=-1))  # (h, 3, 3)
+    R = quat_vector_to_matrix(q_vec)  # (h, 3, 3)
     return np.einsum("hj,hj->h", R[:, 1, :], features[:, 36:39].astype(np.float64))
 
 

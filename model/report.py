@@ -152,15 +152,18 @@ def compare(
     metric: str = "vel_mae_60s",
     reference: str = "gnss",
     b_estimator: str | None = None,
+    windows: set | None = None,
 ) -> dict | None:
-    """Mean over seeds of ``metric`` for A and B on their common windows, and the 95 %
-    interval of A − B (paired bootstrap over drives, seeds resampled); B is
-    ``b_estimator`` of B's runs (e.g. ``constant_speed``) or their model."""
+    """Mean over seeds of ``metric`` for A and B on their common windows (those of
+    ``windows`` only, ``(trajectory, start)`` pairs, where given), and the 95 % interval of
+    A − B (paired bootstrap over drives, seeds resampled); B is ``b_estimator`` of B's runs
+    (e.g. ``constant_speed``) or their model."""
     per_a = [_window_values(s, s.results["model"], reference, metric) for s in a]
     per_b = [_window_values(s, b_estimator or s.results["model"], reference, metric) for s in b]
     if not per_a or not per_b:
         return None
-    keys = sorted(set.intersection(*(set(d) for d in per_a + per_b)))
+    keys = set.intersection(*(set(d) for d in per_a + per_b))
+    keys = sorted(keys if windows is None else keys & windows)
     if not keys:
         return None
     boot = DriveBootstrap(np.asarray([per_a[0][k][1] for k in keys]))
@@ -296,20 +299,34 @@ def bars(outcomes: list[Outcome], suite: str, metric: str = "vel_mae_60s") -> di
     return out
 
 
+REFERENCES = {"gnss": "GNSS", "truth": "ground truth"}
+
+
+def body(outcomes: list[Outcome]) -> str:
+    """The findings against GNSS and against ground truth (where the data have it: the
+    simulator's true speed, KITTI's INS), then the tables against each, as Markdown."""
+    parts = []
+    for ref, label in REFERENCES.items():
+        found = findings(outcomes, reference=ref)
+        if found or ref == "gnss":
+            parts.append(
+                f"## Findings (velocity MAE against {label} at 60 s and 30 s; 95 % paired "
+                "bootstrap intervals over drives, seeds resampled)\n\n"
+                + "\n".join(f"- {line}" for line in found)
+                + "\n"
+            )
+    for ref, label in REFERENCES.items():
+        parts.append(f"## Against {label}\n\n" + markdown(outcomes, ref))
+    return "\n".join(parts)
+
+
 def document(outcomes: list[Outcome], cfg, bench_id: str) -> str:
-    """The benchmark's report as Markdown (``tables.md``): the setting, the findings, the
-    tables against GNSS and against ground truth. Pure: the same outcomes, the same text."""
+    """The benchmark's report as Markdown (``tables.md``): the setting, then :func:`body`.
+    Pure: the same outcomes, the same text."""
     return (
         f"# Benchmark {bench_id}\n\n"
         f"{cfg.seeds} training seeds per entry (from {cfg.seed}), {cfg.epochs} epochs, "
-        f"split seed {cfg.split_seed}; outage protocol of docs/metrics.md.\n\n"
-        "## Findings (velocity MAE against GNSS at 60 s and 30 s; 95 % paired bootstrap "
-        "intervals over drives, seeds resampled)\n\n"
-        + "\n".join(f"- {line}" for line in findings(outcomes))
-        + "\n\n## Against GNSS\n\n"
-        + markdown(outcomes, "gnss")
-        + "\n## Against ground truth\n\n"
-        + markdown(outcomes, "truth")
+        f"split seed {cfg.split_seed}; outage protocol of docs/metrics.md.\n\n" + body(outcomes)
     )
 
 

@@ -113,6 +113,15 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     )
 
 
+def quat_vector_to_matrix(q_vec: np.ndarray) -> np.ndarray:
+    """The rotation of a unit quaternion given by its vector part ``(x, y, z)`` with
+    ``w >= 0`` (as the lake stores the true pose: ``truth_qx`` ...), ``(..., 3)`` to
+    ``(..., 3, 3)``."""
+    q_vec = np.asarray(q_vec, dtype=float)
+    w = np.sqrt(np.clip(1.0 - (q_vec * q_vec).sum(axis=-1, keepdims=True), 0.0, None))
+    return quat_to_matrix(np.concatenate([w, q_vec], axis=-1))
+
+
 def matrix_to_quat(R: np.ndarray) -> np.ndarray:
     """Rotation matrix to unit quaternion ``(w, x, y, z)`` with ``w >= 0``.
 

@@ -43,7 +43,7 @@ that a car at constant speed integrates to zero. (The prior's weight was chosen 
 validation split's outage windows, among 0.3, 1, 3 and 10.)
 
 GNSS delay: a phone's GNSS speed is late (the receiver filters it): the iPhone of
-``../shared/data/real/phyphox`` is 1.25-1.5 s behind its IMU, the simulator's phones 0-1 s.
+``../shared/data/real/phyphox`` is 1.25-1.5 s behind its IMU, the simulator's phones 0-1.5 s.
 A second's speed change then matches the specific force of a second ``d`` earlier, and a
 fit that takes it as on time shrinks the scale ``a`` (0.4-0.5 instead of ~0.9 on that
 iPhone, so an outage integrates half of every speed change). The fit is made with the

@@ -111,12 +111,52 @@ def test_findings_state_an_ordering_only_where_the_interval_excludes_zero():
     assert "3/1 seeds, 32 windows, 8 trajectories" in line
 
 
+def test_findings_against_ground_truth_appear_where_the_windows_have_it():
+    outcomes = benchmark.run(
+        BenchmarkConfig(epochs=1, seeds=2, suites=("ablations",)), lambda k: k, _fake_runner([])
+    )
+    assert "against ground truth at 60 s" not in report.body(outcomes)  # GNSS only
+    for s in {
+        id(r.blocks["test_split"]): r.blocks["test_split"] for o in outcomes for r in o.runs
+    }.values():
+        w = s.windows
+        n = len(w["estimator"])
+        for k in w:  # the same errors against the true speed, as on simulated data
+            w[k] += ["truth"] * n if k == "reference" else w[k][:n]
+    text = report.body(outcomes)
+    head = "## Findings (velocity MAE against ground truth at 60 s and 30 s"
+    assert head in text
+    truth = text.split(head)[1].split("## Against GNSS")[0]
+    assert "test_split: no_noise is worse than full dvse" in truth
+    assert text.index("## Against GNSS") < text.index("## Against ground truth")
+
+
 def test_paired_comparison_of_identical_runs_finds_no_difference():
     s = [_scored("dvse", 3.0, seed) for seed in range(3)]
     c = report.compare(s, s)
     assert c["diff"] == pytest.approx(0.0) and c["lo"] < 0 < c["hi"]
     one = report.compare(s[:1], s[:1])  # one seed each: only the trajectories vary, paired
     assert one["lo"] == pytest.approx(0.0, abs=1e-12) and one["hi"] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_a_comparison_restricted_to_some_windows_scores_only_those():
+    """benchmarks/pose_change.py compares on the windows where the pose moved: the
+    restriction reaches the means, the counts and the drives."""
+    a = [_scored("dvse", 3.0, seed) for seed in range(2)]
+    b = [_scored("no_mtn", 4.0, seed) for seed in range(2)]
+    keep = {(t, 90) for t in TRAJ[:3]}
+    c = report.compare(a, b, windows=keep)
+    assert (c["windows"], c["trajectories"], c["drives"]) == (3, 3, 3)
+    errs = [
+        [
+            w["abs_err_sum"][i] / 60
+            for i in range(len(w["estimator"]))
+            if w["estimator"][i] == "dvse" and (w["trajectory_id"][i], w["start_sec"][i]) in keep
+        ]
+        for w in (s.windows for s in a)
+    ]
+    assert c["a"] == pytest.approx(np.mean([np.mean(e) for e in errs]))
+    assert report.compare(a, b, windows=set()) is None
 
 
 def test_entry_overrides_and_seeds_reach_the_training_config():

@@ -84,3 +84,13 @@ def test_euler_angles_drawn_uniformly_are_not_uniform_rotations(rng):
 def test_is_rotation_rejects_reflections():
     assert not rot.is_rotation(np.diag([1.0, 1.0, -1.0]))
     assert not rot.is_rotation(2 * np.eye(3))
+
+
+def test_a_quaternion_from_its_vector_part_is_the_rotation(rng):
+    """The lake keeps the true pose as the quaternion's vector part with w >= 0: the
+    rotation comes back from it, a half turn (w = 0) included."""
+    R = rot.random_rotation(rng, 50)
+    q = rot.matrix_to_quat(R)
+    np.testing.assert_allclose(rot.quat_vector_to_matrix(q[:, 1:]), R, atol=1e-9)
+    half_turn = rot.axis_angle_to_matrix(np.array([0.0, 0.0, 1.0]), np.pi)  # w = 0
+    np.testing.assert_allclose(rot.quat_vector_to_matrix([0.0, 0.0, 1.0]), half_turn, atol=1e-12)

@@ -177,8 +177,7 @@ def test_slips_change_the_pose_inside_a_trajectory_without_a_cut(tmp_path, ws):
     )
     q = np.array([r[1:] for r in rows], dtype=float)
     tid = np.array([r[0] for r in rows])
-    w = np.sqrt(np.clip(1.0 - (q**2).sum(axis=1), 0.0, None))
-    R = rot.quat_to_matrix(np.column_stack([w, q]))
+    R = rot.quat_vector_to_matrix(q)
     changed = [
         float(np.degrees(rot.geodesic_angle(R[tid == t][0], R[tid == t][-1]))) for t in set(tid)
     ]
