@@ -10,6 +10,10 @@ shifted one pairs each output with the label one second later.)
 The minimum is taken per window (each window comes from one trip, with its own delay);
 ``reduction="batch"`` takes it over the batch means instead, as a literal reading of the
 paper's formula.
+
+With ``pose_prior`` (default 0, docs/dvse.md) the loss adds that weight times the MTN's
+mean ``3 - tr R`` over the batch: the calibrated frame as the prior of a phone that holds
+its pose but for rare slips.
 """
 
 from __future__ import annotations
@@ -25,6 +29,13 @@ class LossConfig(BaseModel):
     lam: float = Field(0.7, ge=0, le=1, description="weight of the dv term")
     matching: bool = Field(True, description="ablation: without loss matching")
     reduction: str = Field("window", pattern="^(window|batch)$")
+    pose_prior: float = Field(
+        0.0,
+        ge=0,
+        description="weight of the MTN's turn away from the calibrated frame, the window's "
+        "mean of 3 - tr R (the squared angle in rad² for small ones): a phone holds its pose "
+        "but for rare slips, so the frame the context calibrated is the prior",
+    )
 
 
 def _per_window(x: torch.Tensor, y: torch.Tensor, lam: float) -> torch.Tensor:
@@ -34,11 +45,23 @@ def _per_window(x: torch.Tensor, y: torch.Tensor, lam: float) -> torch.Tensor:
 
 
 def dvse_loss(
-    dv_hat: torch.Tensor, dv: torch.Tensor, cfg: LossConfig | None = None
+    dv_hat: torch.Tensor,
+    dv: torch.Tensor,
+    cfg: LossConfig | None = None,
+    turn: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Loss of ``(B, T)`` predictions against labels; also returns the chosen shift per
-    window (0: aligned, 1: the label lags the IMU by one second)."""
+    """Loss of ``(B, T)`` predictions against labels, plus ``cfg.pose_prior`` times the
+    mean of ``turn`` (B,), the MTN's turn per window where the model has one
+    (model.networks.DVSE); also returns the chosen shift per window (0: aligned, 1: the
+    label lags the IMU by one second)."""
     cfg = cfg or LossConfig()
+    loss, shift = _matched(dv_hat, dv, cfg)
+    if turn is not None and cfg.pose_prior > 0:
+        loss = loss + cfg.pose_prior * turn.mean()
+    return loss, shift
+
+
+def _matched(dv_hat: torch.Tensor, dv: torch.Tensor, cfg: LossConfig):
     if not cfg.matching:
         return _per_window(dv_hat, dv, cfg.lam).mean(), torch.zeros(dv.shape[0])
     aligned = _per_window(dv_hat, dv, cfg.lam)

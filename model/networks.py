@@ -345,23 +345,34 @@ class DVSE(nn.Module):
             self.mtn.scale.fit(self.mtn.channels(features))
 
     def forward(self, features: torch.Tensor, v_r: torch.Tensor, raw=None) -> dict:
-        """``features`` (B, T, 39), ``v_r`` (B, 1) to per-second ``dv``, ``v`` (B, T)."""
-        _, (forward, x) = self.encode(None, Block(features))
+        """``features`` (B, T, 39), ``v_r`` (B, 1) to per-second ``dv``, ``v`` (B, T),
+        the noise term and, with the MTN, its ``turn`` (B,): the window's mean of
+        ``3 - tr R``, the squared angle of its rotations for small ones (the loss's
+        ``pose_prior``)."""
+        rotations = []
+        _, (forward, x) = self.encode(None, Block(features), rotations)
         n = (
             self.noise.decode(x, v_r.reshape(-1, 1).expand_as(forward))
             if x is not None
             else torch.zeros_like(forward)
         )
         dv = forward + n
-        return {"dv": dv, "v": integrate(dv, v_r), "noise": n}
+        out = {"dv": dv, "v": integrate(dv, v_r), "noise": n}
+        if rotations:
+            trace = torch.diagonal(rotations[0], dim1=-2, dim2=-1).sum(-1)
+            out["turn"] = (3.0 - trace).mean(dim=1)
+        return out
 
-    def encode(self, state: dict | None, block: Block):
+    def encode(self, state: dict | None, block: Block, rotations: list | None = None):
         """The rotated forward term ``(R I) . [0, 1, 0]`` and the noise network's core
-        outputs of every second (model.streaming): neither depends on ``V_r``."""
+        outputs of every second (model.streaming): neither depends on ``V_r``. The MTN's
+        rotations ``(B, T, 3, 3)`` are appended to ``rotations`` where given."""
         state = dict(state or {})
         preint = block.features[..., PREINT]
         if self.mtn is not None:
             R, state["mtn"] = self.mtn.stream(block.features, state.get("mtn"))
+            if rotations is not None:
+                rotations.append(R)
             if self.cfg.calibrate:  # gravity off before projection (paper: a - R g)
                 preint = preint - self.mtn.g_ref.to(preint.dtype)
             forward = (R[..., 1, :] * preint).sum(-1)

@@ -159,7 +159,7 @@ def _evaluate(
         for batch in loader:
             inputs, dv = _batch_inputs(batch, cfg, None, False, device, model.uses_raw)
             out = model(**inputs)
-            loss, _ = dvse_loss(out["dv"], dv, cfg.loss)
+            loss, _ = dvse_loss(out["dv"], dv, cfg.loss, out.get("turn"))
             total += float(loss) * dv.shape[0]
             mae += float((out["dv"].cumsum(1) - dv.cumsum(1)).abs().mean()) * dv.shape[0]
             n += dv.shape[0]
@@ -218,7 +218,7 @@ def train(
             inputs, dv = _batch_inputs(batch, cfg, aug_gen, True, device, model.uses_raw)
             with torch.autocast(device_type=device.type, dtype=torch.float16, enabled=use_amp):
                 out = model(**inputs)
-                loss, _ = dvse_loss(out["dv"].float(), dv, cfg.loss)
+                loss, _ = dvse_loss(out["dv"].float(), dv, cfg.loss, out.get("turn"))
             if not torch.isfinite(loss.detach()):
                 raise TrainingDiverged(
                     f"epoch {state['epoch'] + 1} step {step}: loss is "

@@ -180,3 +180,22 @@ def test_the_loss_supervises_every_output():
         loss.backward()
         assert (shift == 0).all()
         assert (dv_hat.grad.abs() > 0).all(), cfg
+
+
+def test_the_mtns_turn_is_the_squared_angle_of_its_rotation_and_the_loss_weighs_it():
+    """``turn`` (the pose prior's term) is 3 - tr R = 2 - 2 cos θ, about θ² for small
+    angles; zero for an untrained DVSE (R = I); absent without the MTN."""
+    x, v_r = torch.randn(3, 10, 39), torch.rand(3, 1) * 20
+    model = DVSE()
+    assert torch.equal(model(x, v_r)["turn"], torch.zeros(3))
+    assert "turn" not in DVSE(DVSEConfig(use_mtn=False))(x, v_r)
+    theta = 0.1
+    with torch.no_grad():
+        model.mtn.fc[-1].bias.copy_(torch.tensor([theta, 0.0, 0.0]))  # Euler xyz: about x
+    out = model(x, v_r)
+    torch.testing.assert_close(out["turn"], torch.full((3,), 2 - 2 * np.cos(theta)))
+    assert abs(float(out["turn"][0].detach()) - theta**2) < 1e-4
+    labels = torch.randn(3, 10)
+    plain, _ = dvse_loss(out["dv"], labels, LossConfig(), out["turn"])
+    weighed, _ = dvse_loss(out["dv"], labels, LossConfig(pose_prior=0.5), out["turn"])
+    torch.testing.assert_close(weighed - plain, 0.5 * out["turn"].mean())

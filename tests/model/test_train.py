@@ -83,3 +83,17 @@ def test_early_stopping(tmp_path):
         _cfg(epochs=50, patience=2, lr=1e-9), Windows(64, 6), Windows(32, 7), tmp_path / "ck"
     )
     assert res.stopped_early and res.epochs_run < 50
+
+
+def test_the_pose_prior_keeps_the_mtn_near_the_calibrated_frame(tmp_path):
+    """These windows want a 90° turn (forward is the phone's x, the MTN starts at y): the
+    prior's weight is what the turn costs, so with it the trained MTN turns less."""
+    val = Windows(64, 1)
+    batch = {"features": val.features, "v_r": val.v_r}
+    turns = []
+    for prior in (0.0, 1.0):
+        cfg = _cfg(epochs=6, batch_size=16, loss={"pose_prior": prior})
+        res = train(cfg, Windows(256, 0), val, tmp_path / f"ck{prior}")
+        with torch.no_grad():
+            turns.append(float(res.model(**batch)["turn"].mean()))
+    assert turns[1] < 0.5 * turns[0], turns
