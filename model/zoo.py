@@ -61,6 +61,8 @@ def model_name(cfg) -> str:
         tags.append("augment" if cfg.augments else "no_augment")
     if not cfg.loss.matching:
         tags.append("no_matching")
+    if cfg.loss.pose_prior > 0 and cfg.model.use_mtn:
+        tags.append(f"pose_prior={cfg.loss.pose_prior:g}")
     if cfg.real_repeat == 0:
         tags.append("sim_only")
     return "dvse" + "".join(f"[{t}]" for t in tags)

@@ -78,6 +78,7 @@ def test_result_names_tell_variants_and_ablations_apart():
         model_name(_cfg("dvse", model=paper, augment=False)),
         model_name(_cfg("dvse", model=SMALL.model_copy(update={"gnss_delay": False}))),
         model_name(_cfg("dvse", model=SMALL.model_copy(update={"recent_offset": False}))),
+        model_name(_cfg("dvse", loss={"pose_prior": 2.5})),
         model_name(_cfg("deeptrack")),
     ]
     assert names == [
@@ -89,6 +90,7 @@ def test_result_names_tell_variants_and_ablations_apart():
         "dvse[uncalibrated][no_augment]",
         "dvse[gnss_on_time]",
         "dvse[flat_offset]",
+        "dvse[pose_prior=2.5]",
         "deeptrack",
     ]
 
