@@ -28,6 +28,7 @@ from model.experiment import load_model, selected_trajectories
 from model.features import per_second
 from model.networks import PREINT
 from model.outage import (
+    POSE_MOVED_DEG,
     OutageProtocol,
     outage_windows,
     rollout,
@@ -38,8 +39,6 @@ from model.windows import WindowDataset
 from pipeline.lake import Lake
 from pipeline.rotations import quat_vector_to_matrix
 from pipeline.settings import Workspace
-
-MOVED_DEG = 5.0  # a pose change inside the outage the MTN would have to follow
 
 
 def per_position(model, lake: Lake, root: Path, digest: str) -> tuple[np.ndarray, int]:
@@ -143,8 +142,8 @@ def main() -> None:
         return
     groups = (
         ("", np.ones(len(cal), dtype=bool)),
-        (f", pose moved > {MOVED_DEG:g}° in the outage", moved > MOVED_DEG),
-        (f", pose held (≤ {MOVED_DEG:g}°)", moved <= MOVED_DEG),
+        (f", pose moved > {POSE_MOVED_DEG:g}° in the outage", moved > POSE_MOVED_DEG),
+        (f", pose held (≤ {POSE_MOVED_DEG:g}°)", moved <= POSE_MOVED_DEG),
     )
     for label, keep in groups:
         for name, a in (("calibration", cal[keep]), ("calibration + MTN", net[keep])):

@@ -25,11 +25,9 @@ import numpy as np
 
 from model.benchmark import runs_of, seed_run_from
 from model.dataset import Shards
-from model.outage import true_forward_turn
+from model.outage import POSE_MOVED_DEG, true_forward_turn
 from model.report import compare
 from pipeline.settings import Workspace
-
-MOVED_DEG = 5.0
 
 
 def turns(workdir: Path, keys, horizon: int) -> dict:
@@ -48,7 +46,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("workdir", type=Path)
     ap.add_argument("--entry", action="append", required=True, metavar="NAME=WHICH")
     ap.add_argument("--horizon", type=int, default=60, choices=(30, 60))
-    ap.add_argument("--moved-deg", type=float, default=MOVED_DEG)
+    ap.add_argument("--moved-deg", type=float, default=POSE_MOVED_DEG)
     args = ap.parse_args(argv)
     entries = []
     for spec in args.entry:

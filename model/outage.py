@@ -186,6 +186,9 @@ def _aligned(raw, speeds, mag, kind: str, context: int) -> np.ndarray:
         ) from None
 
 
+POSE_MOVED_DEG = 5.0  # a turn inside an outage that the context's calibration cannot know
+
+
 def true_forward_turn(q_vec: np.ndarray) -> float:
     """Degrees, at most, between the simulator's true forward axis (phone coordinates) in
     each second of ``q_vec`` ``(h, 3)`` (true pose, quaternion vector part) and in the
