@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from model.baselines.alignment import CALIBRATED, Fit, calibration, fit_forward, pca_alignment
+from model.baselines.alignment import CALIBRATED, Fit, calibration, calibration_and_delay
 from model.confidence import DriveBootstrap, interval
 from model.dataset import Shards
 from model.experiment import selected_trajectories
@@ -83,13 +83,12 @@ def score(workdir: Path, name: str, horizon: int, fits: dict[str, Fit] = CALIBRA
         pre = ws.features[i][:, PREINT].astype(np.float64)  # the phone's own axes
         errs["constant_speed"].append(float(np.nanmean(np.abs(gnss - speeds[-1]))))
         for kind in kinds:
-            R, a, b = calibration(pre[:c], speeds, c, fits[kind])
+            R, a, b, d = calibration_and_delay(pre[:c], speeds, c, fits[kind])
             v = np.clip(speeds[-1] + np.cumsum(a * (pre[c:] @ R[1]) + b), 0.0, MAX_SPEED)
             errs[kind].append(float(np.nanmean(np.abs(gnss - v))))
             scales[kind].append(a)
-        h = pre[:c] @ pca_alignment(pre[:c], speeds, c)[:2].T
-        found = fit_forward(h, np.diff(speeds))
-        delays.append(np.nan if found is None else found[2])
+            if kind == kinds[0]:  # the default, whose fit tries every delay
+                delays.append(d)
     e = {k: np.asarray(v) for k, v in errs.items()}
     boot = DriveBootstrap(np.asarray([drive[t] for t in ws.trajectory]))
     ok, ones = np.ones(len(ws), dtype=bool), np.ones(len(ws))

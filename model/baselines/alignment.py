@@ -145,6 +145,14 @@ def calibration(
     forward scale ``a`` and offset ``b`` (m/s per second, as ``I``) from the first
     ``init_s`` seconds (``speed`` as :func:`pca_alignment`), fitted as ``fit`` says
     (:func:`fit_forward`)."""
+    return calibration_and_delay(preint, speed, init_s, fit)[:3]
+
+
+def calibration_and_delay(
+    preint: np.ndarray, speed: np.ndarray, init_s: int = INIT_S, fit: Fit = DEFAULT_FIT
+) -> tuple[np.ndarray, float, float, float]:
+    """:func:`calibration`'s ``(R, a, b)`` and the GNSS delay its fit chose (s; NaN
+    without a speed change to fit)."""
     R = pca_alignment(preint, speed, init_s)
     speed = np.asarray(speed, dtype=np.float64)
     m = min(init_s, len(preint), len(speed) - 1)
@@ -152,13 +160,13 @@ def calibration(
     h = np.asarray(preint, dtype=np.float64)[:m] @ R[:2].T  # (right, forward)
     found = fit_forward(h, dv, fit)
     if found is None:
-        return R, 1.0, 0.0
-    u, b, _ = found
+        return R, 1.0, 0.0, float("nan")
+    u, b, d = found
     a = float(np.linalg.norm(u))
     if a < 1e-9:  # GNSS says the horizontal specific force tells nothing: keep PCA's axes
-        return R, 0.0, b
+        return R, 0.0, b, d
     forward = (u[0] * R[0] + u[1] * R[1]) / a
-    return np.stack([np.cross(forward, R[2]), forward, R[2]]), a, b
+    return np.stack([np.cross(forward, R[2]), forward, R[2]]), a, b, d
 
 
 def fit_forward(h: np.ndarray, dv: np.ndarray, fit: Fit = DEFAULT_FIT):

@@ -8,6 +8,7 @@ from model.baselines.alignment import (
     Fit,
     align_raw,
     calibration,
+    calibration_and_delay,
     delayed,
     fit_forward,
     pca_alignment,
@@ -148,6 +149,10 @@ def test_the_calibration_fits_the_gnss_delay_so_the_scale_stays_right(delay_s):
     assert np.nanmax(np.abs(late - np.diff(speed))) < 0.1
     h = preint @ R_true[:2].T
     assert fit_forward(h, np.diff(speed))[2] == pytest.approx(delay_s)
+    *same, d = calibration_and_delay(preint, speed)  # the calibration says its delay
+    assert d == pytest.approx(delay_s)
+    np.testing.assert_array_equal(same[0], R)
+    assert same[1:] == [a, b]
     if delay_s >= 1.0:  # taken as on time, GNSS explains ~cos(d / T) of the force
         _, a_on_time, _ = calibration(preint, speed, fit=Fit(delays=(0.0,)))
         assert a_on_time < 0.9
