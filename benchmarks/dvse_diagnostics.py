@@ -9,7 +9,8 @@
   the calibration goes stale and only the MTN can follow);
 * the velocity MAE at 30 s on each data block with each network's output switched off at
   evaluation (the noise network's ``N = 0``, the MTN's ``R = I``, both: the calibration
-  alone), to see which network costs where (e.g. on real drives).
+  and the turn observer), the turn observer off (model.turns), and all three off (the
+  calibration alone), to see which part costs where (e.g. on real drives).
 
     python benchmarks/dvse_diagnostics.py WORKDIR RUN_ID
 """
@@ -89,7 +90,8 @@ def _degrees(cos: np.ndarray) -> np.ndarray:
 def switched_off(model, lake: Lake, root: Path, digest: str, horizon: int = 30) -> dict:
     """Velocity MAE against GNSS on each data block of the benchmark (model.benchmark
     .BLOCKS) with the trained networks as they are and with each switched off at
-    evaluation (``N = 0``; ``R = I``, the calibrated frame; both: the calibration alone):
+    evaluation (``N = 0``; ``R = I``, the calibrated frame; both; the turn observer;
+    all three: the calibration alone):
     ``{block: (windows, {variant: mae})}``. Which network's output costs where."""
     from model.benchmark import BLOCKS
     from model.perturb import random_placement
@@ -102,19 +104,23 @@ def switched_off(model, lake: Lake, root: Path, digest: str, horizon: int = 30) 
         ok = np.isfinite(w.gnss).all(axis=1) if len(w) else np.zeros(0, dtype=bool)
         if not ok.any():
             continue
-        nets, maes = (model.noise, model.mtn), {}
+        nets, maes = (model.noise, model.mtn, model.turns), {}
         try:
-            for name, (noise, mtn) in {
+            for name, (noise, mtn, turns) in {
                 "trained": nets,
-                "N = 0": (None, nets[1]),
-                "R = I": (nets[0], None),
-                "both off": (None, None),
+                "N = 0": (None, *nets[1:]),
+                "R = I": (nets[0], None, nets[2]),
+                "both off": (None, None, nets[2]),
+                "turns off": (*nets[:2], None),
+                "all off": (None, None, None),
             }.items():
-                model.noise, model.mtn = noise, mtn
+                if name in ("turns off", "all off") and nets[2] is None:
+                    continue  # no observer to switch off
+                model.noise, model.mtn, model.turns = noise, mtn, turns
                 v = rollout(model, w)
                 maes[name] = float(np.abs(v[ok] - w.gnss[ok]).mean())
         finally:
-            model.noise, model.mtn = nets
+            model.noise, model.mtn, model.turns = nets
         out[b.name] = (int(ok.sum()), maes)
     return out
 

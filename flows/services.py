@@ -205,8 +205,8 @@ def tracked_export(settings: Settings, run_dir: Path) -> ExportedRun:
     onnx = export(model, paths.onnx, real, v_r, real_raw=raw)
     step = step_peak = None
     if shard is not None and streams_per_second(model):
-        features, v0 = trajectory_inputs(model, shard)
-        step = export_step(model, paths.onnx_step, features, v0)
+        features, context = trajectory_inputs(model, shard)
+        step = export_step(model, paths.onnx_step, features, context)
         step_peak = peak_memory_mb(paths.onnx_step)
     exported = ExportedRun(onnx, step, step_peak)
     report = exported.to_dict()

@@ -80,6 +80,7 @@ ENTRIES: tuple[Entry, ...] = (
     Entry("no_noise", "ablations", {"model": {"use_noise": False}}),
     Entry("no_mtn", "ablations", {"model": {"use_mtn": False}}),
     Entry("no_matching", "ablations", {"loss": {"matching": False}}),
+    Entry("no_turns", "ablations", {"model": {"turns": {"use": False}}}),
     Entry(
         "calibration_only",
         "ablations",

@@ -222,6 +222,9 @@ def load_model(run_dir: Path) -> tuple[torch.nn.Module, dict]:
         # toward the outage start (2026-12-15): GNSS on time, every second alike
         since = {"gnss_delay": False, "recent_offset": False}
         train = {**train, "model": {**since, **train["model"]}}
+    if train.get("arch", "dvse") == "dvse" and "turns" not in train["model"]:
+        # trained before the turn observer (model.turns, 2026-12-15): evaluated without it
+        train = {**train, "model": {**train["model"], "turns": {"use": False}}}
     model = build_model(TrainConfig(**train))
     state = torch.load(paths.best, map_location="cpu", weights_only=False)
     missing, unexpected = model.load_state_dict(state["model"], strict=False)

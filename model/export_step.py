@@ -1,17 +1,20 @@
 """ONNX export of a model as its streaming step: one second in, the state carried out.
 
-    step(features (1, 1, 39), v (1,), first (1,), state...) -> (dv (1,), state...)
+    step(features (1, 1, 39), v (1,), first (1,), gnss (1,), state...) -> (dv (1,), state...)
 
 This is how the model runs in a car (model.streaming): once per second, on that second's
 per-second inputs (model.features; for DVSE in the calibrated frame of its pre-outage
 calibration, model.baselines.alignment) and ``v``, the speed at the second's start (GNSS
-while there is a fix, the model's own estimate in an outage). ``first`` is 1 at the first
-second of a stream (the state inputs are then ignored: the graph starts from a fresh state,
-as :func:`model.streaming.stream` does) and 0 after. The state tensors (recurrent states,
-causal-convolution histories) come out and go back in the next second, named
-``state_0 ...`` in and ``next_0 ...`` out, shapes fixed. Checked against PyTorch's
-:func:`model.streaming.stream` over a whole trajectory, closed loop (each second fed the
-speed the graph itself gave); latency per second and peak memory measured.
+while there is a fix, the model's own estimate in an outage). ``gnss`` is the GNSS speed
+at the second's end where there is a fix (NaN where not: in an outage), which DVSE's turn
+observer calibrates on (model.turns). ``first`` is 1 at the first second of a stream
+(the state inputs are then ignored: the graph starts from a fresh state, as
+:func:`model.streaming.stream` does) and 0 after. The state tensors (recurrent states,
+causal-convolution histories, the turn observer's sums and variance) come out and go
+back in the next second, named ``state_0 ...`` in and ``next_0 ...`` out, shapes fixed.
+Checked against PyTorch's :func:`model.streaming.stream` over a whole trajectory, closed
+loop (each second fed the speed the graph itself gave, GNSS in the trajectory's first
+seconds as a context, none after); latency per second and peak memory measured.
 
 A model whose state grows with the stream (the attention core) has no fixed-shape step and
 is refused.
@@ -51,8 +54,8 @@ class _Step(torch.nn.Module):
         self.spec = spec
         self.template = template
 
-    def forward(self, features, v, first, *tensors):
-        block = Block(features)
+    def forward(self, features, v, first, gnss, *tensors):
+        block = Block(features, gnss=gnss.reshape(1, 1))
         fresh_state, fresh = self.model.encode(None, block)
         state, cont = self.model.encode(_rebuild(self.spec, self.template, tensors), block)
         dv = first * self.model.decode(fresh, 0, v) + (1 - first) * self.model.decode(cont, 0, v)
@@ -85,27 +88,29 @@ def streams_per_second(model: torch.nn.Module) -> bool:
     )
 
 
-def trajectory_inputs(model: torch.nn.Module, shard: dict) -> tuple[np.ndarray, float]:
+def trajectory_inputs(model: torch.nn.Module, shard: dict) -> tuple[np.ndarray, np.ndarray]:
     """A whole trajectory's per-second inputs as ``model`` reads them (in the calibrated
-    frame from its first ``max_context_s`` seconds, if the model is calibrated) and the
-    GNSS speed it starts at (0 if unknown)."""
+    frame from its first ``max_context_s`` seconds, at most half of it, if the model is
+    calibrated) and the GNSS speeds of those seconds, a context: at the start of each and
+    at the end of the last (NaN where unknown)."""
     from model.baselines.alignment import align_raw
     from model.features import per_second
     from model.outage import OutageProtocol
 
     speed = np.asarray(shard["labels"][:, 0], dtype=np.float64)
     features = np.asarray(shard["features"])
+    c = min(OutageProtocol().max_context_s, len(features) // 2)  # an outage after it
     if model.alignment is not None:
-        c = min(OutageProtocol().max_context_s, len(features))
         raw = align_raw(np.asarray(shard["raw"]), speed[: c + 1], kind=model.alignment, init_s=c)
         features = per_second(raw)
-    return features, float(np.nan_to_num(speed[0], nan=0.0))
+    return features, speed[: c + 1]
 
 
 def _state_spec(model: torch.nn.Module, features: torch.Tensor):
     """The state after ``features``' seconds: its tensors, structure and places."""
+    gnss = torch.full(features.shape[:2], float("nan"))
     with torch.no_grad():
-        state, _ = model.encode(None, Block(features))
+        state, _ = model.encode(None, Block(features, gnss=gnss))
     template, spec = pytree.tree_flatten(state)
     if any(x is not None and not isinstance(x, torch.Tensor) for x in template):
         raise DvseError(f"{type(model).__name__}: its streaming state is not all tensors")
@@ -113,10 +118,17 @@ def _state_spec(model: torch.nn.Module, features: torch.Tensor):
 
 
 def export_step(
-    model: torch.nn.Module, path: Path, features: np.ndarray, v0: float, opset: int = 17
+    model: torch.nn.Module,
+    path: Path,
+    features: np.ndarray,
+    speeds: np.ndarray | float,
+    opset: int = 17,
 ) -> StepReport:
     """Write the step graph to ``path`` and check it closed loop over ``features``
-    ``(T, 39)`` (a whole trajectory's per-second inputs) from speed ``v0``."""
+    ``(T, 39)`` (a whole trajectory's per-second inputs). ``speeds`` (c + 1,) is a
+    context of ``c`` seconds (GNSS at the start of each and at the end of the last, NaN
+    where unknown; :func:`trajectory_inputs`), or one speed, the start of an outage of
+    the whole trajectory."""
     import onnxruntime as ort
 
     if getattr(model, "uses_raw", False):
@@ -130,7 +142,20 @@ def export_step(
     step = _Step(model, spec, template)
     names_in = [f"state_{i}" for i in range(len(leaves))]
     names_out = [f"next_{i}" for i in range(len(leaves))]
-    example = (feats[:, :1], torch.tensor([v0], dtype=torch.float32), torch.ones(1), *leaves)
+    speeds = np.atleast_1d(np.asarray(speeds, dtype=np.float64))
+    c = len(speeds) - 1
+    if not 0 <= c < feats.shape[1]:
+        raise DvseError(f"a context of {c} s needs more than {feats.shape[1]} s of inputs")
+    gnss = np.full(feats.shape[1], np.nan)
+    gnss[:c] = speeds[1:]  # at the end of each context second
+    v0 = float(np.nan_to_num(speeds[0], nan=0.0))
+    example = (
+        feats[:, :1],
+        torch.tensor([v0], dtype=torch.float32),
+        torch.ones(1),
+        torch.tensor([float("nan")]),
+        *leaves,
+    )
     with atomic.file(path) as tmp, warnings.catch_warnings():
         warnings.simplefilter("ignore", torch.jit.TracerWarning)
         warnings.simplefilter("ignore", UserWarning)
@@ -139,7 +164,7 @@ def export_step(
             step,
             example,
             str(tmp),
-            input_names=["features", "v", "first", *names_in],
+            input_names=["features", "v", "first", "gnss", *names_in],
             output_names=["dv", *names_out],
             opset_version=opset,
             dynamo=False,
@@ -154,6 +179,7 @@ def export_step(
             "features": feats[:, t : t + 1].numpy(),
             "v": np.array([v], np.float32),
             "first": np.array([1.0 if first else 0.0], np.float32),
+            "gnss": np.array([gnss[t]], np.float32),
             **dict(zip(names_in, state, strict=True)),
         }
         out = session.run(None, {k: x for k, x in feed.items() if k in graph_inputs})
@@ -165,9 +191,11 @@ def export_step(
         t0 = time.perf_counter()
         dv, state = run(t, v, state, t == 0)
         latencies.append(time.perf_counter() - t0)
-        v = min(max(v + dv, 0.0), MAX_SPEED)
-        onnx_speeds.append(v)
-    torch_speeds = stream(model, feats, torch.tensor([[v0]]), 0)[0].numpy()
+        v = float(gnss[t]) if np.isfinite(gnss[t]) else min(max(v + dv, 0.0), MAX_SPEED)
+        if t >= c:  # the outage: what the stream returns
+            onnx_speeds.append(v)
+    context = torch.from_numpy(speeds.astype(np.float32))[None]
+    torch_speeds = stream(model, feats, context, c)[0].numpy()
     return StepReport(
         str(path),
         len(leaves),

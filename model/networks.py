@@ -12,7 +12,9 @@ pre-outage calibration (model.baselines.alignment: rotation, forward scale and o
 the context's GNSS), the MTN estimates what that rotation misses from ``[I_t, w_t]`` (the
 gyroscope), gravity is taken off before the projection (``(R_t (I_t - g)) . [0, 1, 0]``:
 a residual tilt of the MTN leaks no gravity forward), and both networks start from
-``R = I``, ``N = 0``: an untrained DVSE integrates the calibrated forward axis.
+``R = I``, ``N = 0``: an untrained DVSE integrates the calibrated forward axis. In an
+outage, the speed each turn tells (model.turns: lateral specific force over yaw rate)
+is fused with that integration (``DVSEConfig.turns``).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from torch import nn
 from model.features import AXES, GRAVITY_REF, STATS
 from model.rotation import euler_xyz_to_matrix
 from model.streaming import Block, stream_sequential
+from model.turns import TurnConfig, TurnObserver, fuse
 
 N_STATS = len(STATS) * len(AXES)  # 18 per sensor
 PREINT = slice(36, 39)
@@ -88,6 +91,11 @@ class DVSEConfig(_Config):
         True,
         description="the calibration's offset weighted toward the outage start "
         "(model.baselines.alignment.OFFSET_TAU_S); off: every context second alike",
+    )
+    turns: TurnConfig = Field(
+        default_factory=TurnConfig,
+        description="with calibrate: the outage's speed fused with the speed its turns "
+        "tell (model.turns)",
     )
 
     @property
@@ -330,6 +338,9 @@ class DVSE(nn.Module):
         self.alignment = self.cfg.alignment
         self.noise = NoiseNet(self.cfg.noise) if self.cfg.use_noise else None
         self.mtn = MTN(self.cfg.mtn, gyro=self.cfg.calibrate) if self.cfg.use_mtn else None
+        # the lateral axis the turns are read on is the calibrated frame's
+        use_turns = self.cfg.calibrate and self.cfg.turns.use
+        self.turns = TurnObserver(self.cfg.turns) if use_turns else None
         # residual start: R = identity and N = 0, so an untrained DVSE integrates its
         # (calibrated) forward axis, and training learns what that misses
         for last in (self.mtn and self.mtn.fc[-1], self.noise and self.noise.head[-1]):
@@ -350,7 +361,7 @@ class DVSE(nn.Module):
         ``3 - tr R``, the squared angle of its rotations for small ones (the loss's
         ``pose_prior``)."""
         rotations = []
-        _, (forward, x) = self.encode(None, Block(features), rotations)
+        _, (forward, x, _) = self.encode(None, Block(features), rotations, observe=False)
         n = (
             self.noise.decode(x, v_r.reshape(-1, 1).expand_as(forward))
             if x is not None
@@ -363,10 +374,18 @@ class DVSE(nn.Module):
             out["turn"] = (3.0 - trace).mean(dim=1)
         return out
 
-    def encode(self, state: dict | None, block: Block, rotations: list | None = None):
-        """The rotated forward term ``(R I) . [0, 1, 0]`` and the noise network's core
-        outputs of every second (model.streaming): neither depends on ``V_r``. The MTN's
-        rotations ``(B, T, 3, 3)`` are appended to ``rotations`` where given."""
+    def encode(
+        self,
+        state: dict | None,
+        block: Block,
+        rotations: list | None = None,
+        observe: bool = True,
+    ):
+        """The rotated forward term ``(R I) . [0, 1, 0]``, the noise network's core
+        outputs and the turn observer's gain and measurement of every second
+        (model.streaming): none depends on ``V_r``. The MTN's rotations ``(B, T, 3, 3)``
+        are appended to ``rotations`` where given; ``observe=False`` skips the observer
+        (training windows have no GNSS for it, its gain is 0 there)."""
         state = dict(state or {})
         preint = block.features[..., PREINT]
         if self.mtn is not None:
@@ -381,12 +400,16 @@ class DVSE(nn.Module):
         x = None
         if self.noise is not None:
             x, state["noise"] = self.noise.encode(block.features, state.get("noise"))
-        return state, (forward, x)
+        turn = None
+        if self.turns is not None and observe:
+            state["turns"], turn = self.turns.encode(state.get("turns"), block.features, block.gnss)
+        return state, (forward, x, turn)
 
     def decode(self, enc, j: int, v: torch.Tensor) -> torch.Tensor:
         """Second ``j``'s ``dv`` with ``V_r = v``, the speed at its start."""
-        forward, x = enc
-        return forward[:, j] if x is None else forward[:, j] + self.noise.decode(x[:, j], v)
+        forward, x, turn = enc
+        dv = forward[:, j] if x is None else forward[:, j] + self.noise.decode(x[:, j], v)
+        return dv if turn is None else fuse(dv, v, turn[0][:, j], turn[1][:, j])
 
 
 def n_parameters(model: nn.Module) -> int:

@@ -51,6 +51,8 @@ def model_name(cfg) -> str:
             tags.append("gnss_on_time")
         if not cfg.model.recent_offset:
             tags.append("flat_offset")
+        if not cfg.model.turns.use:
+            tags.append("no_turns")
     if cfg.model.noise.kind != "gru":
         tags.append(cfg.model.noise.kind)
     if not cfg.model.use_noise:

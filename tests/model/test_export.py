@@ -9,7 +9,10 @@ from model.export import export
 from model.export_step import export_step
 from model.features import per_second
 from model.networks import DVSE, DVSEConfig, NoiseNetConfig
+from model.streaming import stream
+from model.turns import TurnConfig
 from pipeline.errors import DvseError
+from tests.model.test_turns import _turning
 
 
 def _perturbed(model: torch.nn.Module, seed: int = 0) -> torch.nn.Module:
@@ -61,7 +64,23 @@ def test_the_streaming_step_matches_pytorch_over_a_trajectory(tmp_path, kind):
     graph = onnx.load(tmp_path / "step.onnx")
     onnx.checker.check_model(graph)
     names = [i.name for i in graph.graph.input]
-    assert names[:3] == ["features", "v", "first"] and names[3] == "state_0"
+    assert names[:4] == ["features", "v", "first", "gnss"] and names[4] == "state_0"
+
+
+def test_the_step_carries_the_turn_observer_through_a_context(tmp_path):
+    """With GNSS in the trajectory's first 100 s, the turn observer calibrates there and
+    fuses in the outage after it: the graph gives the stream's speeds, which the observer
+    changed."""
+    feats = _turning(200, bias=0.1)
+    context = np.full(101, 10.0)
+    torch.manual_seed(0)
+    model = _perturbed(DVSE())
+    report = export_step(model, tmp_path / "step.onnx", feats, context)
+    assert report.seconds_checked == 200 and report.max_abs_diff_speed <= 1e-4
+    off = DVSE(model.cfg.model_copy(update={"turns": TurnConfig(use=False)}))
+    off.load_state_dict(model.state_dict())
+    args = (torch.from_numpy(feats)[None], torch.from_numpy(context.astype(np.float32))[None], 100)
+    assert (stream(off.eval(), *args) - stream(model.eval(), *args)).abs().max() > 0.1
 
 
 def test_a_state_that_grows_has_no_step(tmp_path):

@@ -1,6 +1,7 @@
 """Run folders: a run trained before the pre-outage calibration still loads, as the
 paper's DVSE it was, one calibrated before the GNSS delay fit with its on-time calibration,
-and weights that do not fit their model are a clear error."""
+one from before the turn observer without it, and weights that do not fit their model are
+a clear error."""
 
 import json
 
@@ -50,6 +51,15 @@ def test_a_calibrated_run_from_before_the_delay_fit_keeps_its_on_time_calibratio
     loaded, _ = load_model(_run(tmp_path / "before", train, model.state_dict()))
     assert loaded.alignment == "calibrated_on_time_flat_offset"
     assert not (loaded.cfg.gnss_delay or loaded.cfg.recent_offset)
+
+
+def test_a_run_from_before_the_turn_observer_is_evaluated_without_it(tmp_path):
+    model = DVSE()
+    train = TrainConfig().model_dump(mode="json")
+    assert load_model(_run(tmp_path / "now", train, model.state_dict()))[0].turns is not None
+    del train["model"]["turns"]  # as runs were before 2026-12-15
+    loaded, _ = load_model(_run(tmp_path / "before", train, model.state_dict()))
+    assert loaded.turns is None and not loaded.cfg.turns.use
 
 
 def test_weights_that_do_not_fit_are_a_clear_error(tmp_path):

@@ -9,6 +9,7 @@ from model.export import export
 from model.features import per_second_torch
 from model.networks import DVSE
 from model.train import TrainConfig, train
+from model.turns import TurnConfig
 from model.zoo import ARCHS, build_model, model_name
 from tests.model.test_train import SMALL, Windows
 
@@ -79,6 +80,7 @@ def test_result_names_tell_variants_and_ablations_apart():
         model_name(_cfg("dvse", model=SMALL.model_copy(update={"gnss_delay": False}))),
         model_name(_cfg("dvse", model=SMALL.model_copy(update={"recent_offset": False}))),
         model_name(_cfg("dvse", loss={"pose_prior": 2.5})),
+        model_name(_cfg("dvse", model=SMALL.model_copy(update={"turns": TurnConfig(use=False)}))),
         model_name(_cfg("deeptrack")),
     ]
     assert names == [
@@ -91,6 +93,7 @@ def test_result_names_tell_variants_and_ablations_apart():
         "dvse[gnss_on_time]",
         "dvse[flat_offset]",
         "dvse[pose_prior=2.5]",
+        "dvse[no_turns]",
         "deeptrack",
     ]
 
