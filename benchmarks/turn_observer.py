@@ -1,0 +1,133 @@
+"""How the turn observer's constants were chosen (model.turns), and what it buys a run.
+
+    python benchmarks/turn_observer.py WORKDIR RUN_ID [--drift 0.02 0.05] [--noise 0.3 0.5]
+        [--leak 0 0.1 0.2 0.4] [--data val:60 --data phone:30 ...]
+
+The trained DVSE of ``RUN_ID`` (its networks as trained) is streamed over the outage
+windows of each data block with the observer off and with each combination of the given
+constants (the others at their defaults), and scored against GNSS: velocity MAE (m/s,
+mean over windows), beside ``constant_speed``, and the paired difference to the observer
+off with its 95 % bootstrap interval over drives (model.confidence).
+
+Data (``NAME:HORIZON``): ``val`` (the run's validation trajectories, where the constants
+are chosen), ``test`` (its test split: for the final table only), ``kitti`` (the
+evaluation-only KITTI drives in the benchmark's seeded random phone pose), ``phone`` (the
+evaluation-only real phone recordings).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+from pathlib import Path
+
+import numpy as np
+
+from model.confidence import DriveBootstrap, interval
+from model.dataset import Shards
+from model.experiment import load_model, selected_trajectories
+from model.outage import outage_windows, rollout
+from model.perturb import random_placement
+from model.turns import TurnConfig, TurnObserver
+from pipeline.lake import Lake, sql_text
+from pipeline.settings import Workspace
+
+DATA = {  # name: (selection, KITTI placement seed as the benchmark's block)
+    "val": ("val", None),
+    "test": ("test", None),
+    "kitti": ("evaluation,format=kitti", 1),
+    "phone": ("evaluation,frame=phone", None),
+}
+DEFAULT_DATA = ("val:60", "val:30", "phone:30", "phone:60", "kitti:30")
+
+
+def trajectories(lake: Lake, digest: str, name: str) -> list[str]:
+    if name == "val":
+        params = {"digest": digest, "split": "val"}
+        rows = lake.connect().sql(sql_text("split_windows"), params=params).fetchall()
+        return sorted({r[0] for r in rows})
+    return selected_trajectories(lake, digest, DATA[name][0])
+
+
+def per_window_mae(v: np.ndarray, gnss: np.ndarray) -> np.ndarray:
+    ok = np.isfinite(gnss)
+    return np.array([np.abs(v[i][ok[i]] - gnss[i][ok[i]]).mean() for i in range(len(v))])
+
+
+def score(model, workdir: Path, digest: str, name: str, horizon: int, configs: list) -> dict:
+    """``{"windows", "drives", "constant_speed", "off", "configs": [(cfg, mae, diff, lo,
+    hi)]}`` for one data block."""
+    lake = Lake(workdir / "lake")
+    drive = {t: u for t, _, u in lake.connect().sql(sql_text("trajectory_groups")).fetchall()}
+    seed = DATA[name][1]
+    w = outage_windows(
+        Shards(Workspace(workdir).shards),
+        trajectories(lake, digest, name),
+        horizon,
+        perturb=None if seed is None else random_placement(seed),
+        alignment=model.alignment,
+    )
+    out = {"windows": len(w), "drives": len({drive[t] for t in w.trajectory}), "configs": []}
+    if not len(w):
+        return out
+    keep = model.turns
+    try:
+        model.turns = None
+        off = per_window_mae(rollout(model, w), w.gnss)
+        boot = DriveBootstrap(np.asarray([drive[t] for t in w.trajectory]))
+        ones, ok = np.ones(len(w)), np.ones(len(w), dtype=bool)
+        for cfg in configs:
+            model.turns = TurnObserver(cfg)
+            e = per_window_mae(rollout(model, w), w.gnss)
+            diff, reps = boot.ratio(e - off, ones, ok)
+            out["configs"].append((cfg, float(e.mean()), diff, *interval(reps)))
+    finally:
+        model.turns = keep
+    const = per_window_mae(np.repeat(w.v0[:, None], horizon, axis=1), w.gnss)
+    out["constant_speed"], out["off"] = float(const.mean()), float(off.mean())
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("workdir", type=Path)
+    ap.add_argument("run_id")
+    d = TurnConfig()
+    ap.add_argument("--drift", type=float, nargs="+", default=[d.drift], help="(m/s)^2 a second")
+    ap.add_argument("--noise", type=float, nargs="+", default=[d.lateral_noise], help="m/s^2")
+    ap.add_argument("--leak", type=float, nargs="+", default=[d.leak])
+    ap.add_argument("--data", action="append", metavar="NAME:HORIZON", help=f"of {list(DATA)}")
+    args = ap.parse_args(argv)
+    model, meta = load_model(args.workdir / "runs" / args.run_id)
+    if not hasattr(model, "turns") or model.alignment is None:
+        ap.error(f"run {args.run_id}: not a calibrated DVSE, no turn observer to measure")
+    configs = [
+        TurnConfig(drift=q, lateral_noise=s, leak=k)
+        for q, s, k in itertools.product(args.drift, args.noise, args.leak)
+    ]
+    print("Velocity MAE against GNSS (m/s); the observer on minus off, 95 % interval over drives\n")
+    cols = ("data", "windows", "drives", "constant_speed", "observer off", "drift", "noise")
+    print("| " + " | ".join((*cols, "leak", "on", "on - off")) + " |")
+    print("|---" * 10 + "|")
+    for item in args.data or DEFAULT_DATA:
+        name, _, h = item.partition(":")
+        if name not in DATA or not h.isdigit():
+            ap.error(f"--data {item!r}: expected NAME:HORIZON with NAME one of {list(DATA)}")
+        r = score(model, args.workdir, meta["dataset_digest"], name, int(h), configs)
+        if not r["windows"]:
+            print(f"| {name} {h} s | 0 | | | | | | | | |")
+            continue
+        head = (
+            f"| {name} {h} s | {r['windows']} | {r['drives']} "
+            f"| {r['constant_speed']:.3f} | {r['off']:.3f}"
+        )
+        for cfg, mae, diff, lo, hi in r["configs"]:
+            print(
+                f"{head} | {cfg.drift:g} | {cfg.lateral_noise:g} | {cfg.leak:g} | {mae:.3f} "
+                f"| {diff:+.3f} [{lo:+.3f}, {hi:+.3f}] |"
+            )
+            head = "| | | | |"
+
+
+if __name__ == "__main__":
+    main()
