@@ -181,7 +181,8 @@ def tracked_evaluate(
 def tracked_export(settings: Settings, run_dir: Path) -> ExportedRun:
     """ONNX export of a run, checked on random inputs and on 30 s of its test data; for a
     model that streams per second (DVSE), also its step (model.export_step), checked
-    closed loop over a whole test trajectory. Written to the run's ``export.json``."""
+    closed loop over a whole test trajectory (GNSS in its first half, at most 120 s).
+    Written to the run's ``export.json``."""
     import numpy as np
 
     from model.dataset import Shards
