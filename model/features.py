@@ -32,6 +32,9 @@ def feature_names(sensor: str) -> list[str]:
 
 
 FEATURES = [*feature_names("acc"), *feature_names("gyro"), "preint_x", "preint_y", "preint_z"]
+PREINT = slice(FEATURES.index("preint_x"), FEATURES.index("preint_z") + 1)  # 36:39
+GYRO_MAX = slice(FEATURES.index("gyro_max_x"), FEATURES.index("gyro_max_z") + 1)
+GYRO_MIN = slice(FEATURES.index("gyro_min_x"), FEATURES.index("gyro_min_z") + 1)
 
 
 def resample(t_ns: np.ndarray, xyz: np.ndarray, n_seconds: int, rate: int) -> np.ndarray:
@@ -71,6 +74,12 @@ def per_second_torch(raw: torch.Tensor) -> torch.Tensor:
     """``(..., rate, 6)`` to the 39 per-second inputs: acc stats, gyro stats, I."""
     acc, gyro = raw[..., :3], raw[..., 3:]
     return torch.cat([second_stats(acc), second_stats(gyro), preintegrate(acc)], dim=-1)
+
+
+def gyro_midrange(features: torch.Tensor) -> torch.Tensor:
+    """``(..., 39)`` per-second inputs to each second's rotation rate ``(..., 3)`` (rad/s):
+    the midrange of its gyroscope samples, what the inputs keep of their mean."""
+    return (features[..., GYRO_MAX] + features[..., GYRO_MIN]) / 2
 
 
 def per_second(raw: np.ndarray) -> np.ndarray:

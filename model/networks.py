@@ -26,14 +26,12 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from model.features import AXES, GRAVITY_REF, STATS
+from model.features import AXES, GRAVITY_REF, PREINT, STATS, gyro_midrange
 from model.rotation import euler_xyz_to_matrix
 from model.streaming import Block, stream_sequential
 from model.turns import TurnConfig, TurnObserver, fuse
 
 N_STATS = len(STATS) * len(AXES)  # 18 per sensor
-PREINT = slice(36, 39)
-GYRO_MAX, GYRO_MIN = slice(21, 24), slice(24, 27)  # model.features.FEATURES
 
 
 class _Config(BaseModel):
@@ -313,7 +311,7 @@ class MTN(nn.Module):
         """The six input channels of every second ``(B, T, 6)``, before scaling."""
         preint = features[..., PREINT]
         if self.gyro:
-            second = (features[..., GYRO_MAX] + features[..., GYRO_MIN]) / 2
+            second = gyro_midrange(features)
         else:
             second = self.g_ref.to(preint.dtype).expand(*preint.shape[:-1], 3)
         return torch.cat([preint, second], dim=-1)

@@ -42,8 +42,7 @@ from __future__ import annotations
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
-PREINT = slice(36, 39)  # model.features.FEATURES: the second's velocity increment
-GYRO_MAX_UP, GYRO_MIN_UP = 23, 26  # the up axis's maximum and minimum
+from model.features import PREINT, gyro_midrange
 
 
 class TurnConfig(BaseModel):
@@ -70,7 +69,7 @@ def lateral_and_yaw(features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]
     """``(..., 39)`` per-second inputs in the calibrated frame to the second's lateral
     specific force (m/s², rightward) and yaw rate (rad/s, counter-clockwise about up)."""
     lat = features[..., PREINT][..., 0]
-    yaw = (features[..., GYRO_MAX_UP] + features[..., GYRO_MIN_UP]) / 2
+    yaw = gyro_midrange(features)[..., 2]
     return lat, yaw
 
 
