@@ -17,7 +17,8 @@ it as the forward axis is calibrated: while GNSS is there, the least-squares fit
 speeds at the second's ends), its scale ``c`` ridge-regularised toward 1 with weight
 :attr:`TurnConfig.prior`. Without :attr:`TurnConfig.min_seconds` seconds to fit, or with a
 scale below :attr:`TurnConfig.min_scale` (the right axis says nothing of the turn), the
-observer stays off.
+observer stays off; a context without a turn keeps the scale at its prior, 1, and fits the
+offset alone.
 
 In the outage the speed is fused by a one-state Kalman filter: the model's ``v + dv`` is
 the prediction, its variance growing by :attr:`TurnConfig.drift` (m/s)² a second (0 at
@@ -31,7 +32,8 @@ disagree, the frame is not the car's (a context without motion calibrates nothin
 Neither the gain nor the variance depends on the speed, so the observer streams as the
 networks do (model.streaming): :meth:`TurnObserver.encode` gives every second's gain ``K``
 and measurement ``z`` from the IMU and the context's GNSS, and :func:`fuse` applies
-them to the model's ``dv`` given the speed fed back: ``dv + K (z - v - dv)``.
+them to the model's ``dv`` given the speed fed back: ``dv + K (z - v - dv / 2)`` (``z``
+measures the second's mean speed, the prediction's ``v + dv / 2``).
 
 The constants were chosen on the validation split's outage windows and the real phone
 recordings (docs/dvse.md); the test split was not looked at.
@@ -113,7 +115,7 @@ class TurnObserver:
         b, t = lat.shape
         s = dict(state) if state is not None else self.fresh(lat.new_zeros(b))
         if gnss is None:
-            gnss = torch.full((b, t), float("nan"), dtype=lat.dtype)
+            gnss = torch.full((b, t), float("nan"), dtype=lat.dtype, device=lat.device)
         gains, zs = [], []
         for k in range(t):
             g = gnss[:, k].to(lat.dtype)
@@ -149,6 +151,7 @@ class TurnObserver:
 
 
 def fuse(dv: torch.Tensor, v: torch.Tensor, gain: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-    """The speed change after the measurement: the prediction ``v + dv`` moved toward
-    ``z`` by ``gain``."""
-    return dv + gain * (z - v - dv)
+    """The speed change after the measurement: the prediction ``v + dv`` of the second's
+    end moved by ``gain`` times the innovation. ``z`` measures the second's mean speed
+    (its mean force over its mean yaw rate), predicted as ``v + dv / 2``."""
+    return dv + gain * (z - v - dv / 2)

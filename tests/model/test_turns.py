@@ -100,3 +100,24 @@ def test_a_turn_that_says_the_speed_is_below_zero_is_dropped():
     _, (gain_ok, _) = obs.encode(None, torch.from_numpy(feats)[None], gnss)
     assert (gain_ok[:, 40:] > 0).sum() >= 20
     assert (gain[:, 40:] == 0).all() and (z[:, 40:] == 0).all()
+
+
+def test_dvse_with_the_observer_on_streams_alike_in_any_blocks_and_never_looks_ahead():
+    """model.streaming's guarantees with the observer active (a 40 s context, above its
+    min_seconds): blocks of 1, 7 or all seconds give the same outage speeds, the speed at
+    second t does not depend on later inputs, and the observer did change them."""
+    torch.manual_seed(0)
+    model = DVSE().eval()
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(torch.randn(p.shape) * 0.05)
+    feats = torch.from_numpy(_turning(80, bias=0.1))[None]
+    speeds = torch.full((1, 41), 10.0)
+    runs = [stream(model, feats, speeds, 40, block_s=b) for b in (1, 7, 80)]
+    assert all(torch.allclose(r, runs[0], atol=1e-5) for r in runs[1:])
+    later = feats.clone()
+    later[:, 60:] += torch.randn(later[:, 60:].shape)
+    changed = stream(model, later, speeds, 40)
+    assert torch.allclose(changed[:, :20], runs[0][:, :20], atol=1e-6)
+    model.turns = None
+    assert (stream(model, feats, speeds, 40) - runs[0]).abs().max() > 0.1
