@@ -9,6 +9,11 @@ constants (the others at their defaults), and scored against GNSS: velocity MAE 
 mean over windows), beside ``constant_speed``, and the paired difference to the observer
 off with its 95 % bootstrap interval over drives (model.confidence).
 
+With ``--recordings NAME``, the evidence that a turn tells the speed, per whole trajectory
+of ``NAME`` (hindsight, nothing held out): in the calibrated frame fitted on the whole
+trajectory, the least-squares fit ``lat = c (-vbar w) + e`` over its seconds turning
+faster than :attr:`model.turns.TurnConfig.min_yaw_rate`, with its R².
+
 Data (``NAME:HORIZON``): ``val`` (the run's validation trajectories, where the constants
 are chosen), ``test`` (its test split: for the final table only), ``kitti`` (the
 evaluation-only KITTI drives in the benchmark's seeded random phone pose), ``phone`` (the
@@ -88,6 +93,34 @@ def score(model, workdir: Path, digest: str, name: str, horizon: int, configs: l
     return out
 
 
+def recordings(workdir: Path, digest: str, name: str) -> list[tuple[str, int, float, float, float]]:
+    """Per trajectory of ``name``: id, turning seconds, ``c``, ``e`` and R² (see above)."""
+    import torch
+
+    from model.baselines.alignment import calibrate_raw, calibration
+    from model.features import per_second
+    from model.turns import lateral_and_yaw
+
+    lake, shards = Lake(workdir / "lake"), Shards(Workspace(workdir).shards)
+    out = []
+    for tid in trajectories(lake, digest, name):
+        s = shards.get(tid)
+        speed = np.asarray(s["labels"][:, 0], dtype=np.float64)
+        raw = np.asarray(s["raw"], dtype=np.float64)
+        n = min(len(raw), len(speed) - 1)
+        R, a, b = calibration(raw[:n, :, :3].mean(axis=1), speed, n)
+        feats = per_second(calibrate_raw(torch.from_numpy(raw[:n]), torch.from_numpy(R), a, b))
+        lat, yaw = (x.numpy() for x in lateral_and_yaw(torch.from_numpy(feats)))
+        x = -(speed[:n] + speed[1 : n + 1]) / 2 * yaw
+        ok = np.isfinite(x) & (np.abs(yaw) >= TurnConfig().min_yaw_rate)
+        if ok.sum() < 3:
+            continue
+        c, e = np.polyfit(x[ok], lat[ok], 1)
+        r2 = 1.0 - np.var(lat[ok] - (c * x[ok] + e)) / np.var(lat[ok])
+        out.append((tid, int(ok.sum()), float(c), float(e), float(r2)))
+    return out
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("workdir", type=Path)
@@ -97,8 +130,18 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--noise", type=float, nargs="+", default=[d.lateral_noise], help="m/s^2")
     ap.add_argument("--leak", type=float, nargs="+", default=[d.leak])
     ap.add_argument("--data", action="append", metavar="NAME:HORIZON", help=f"of {list(DATA)}")
+    ap.add_argument(
+        "--recordings",
+        choices=sorted(DATA),
+        help="instead: how well lat = c (-v w) + e fits each whole trajectory of this data",
+    )
     args = ap.parse_args(argv)
     model, meta = load_model(args.workdir / "runs" / args.run_id)
+    if args.recordings:
+        print("| trajectory | turning seconds | c | e (m/s²) | R² |\n|---|---|---|---|---|")
+        for tid, n, c, e, r2 in recordings(args.workdir, meta["dataset_digest"], args.recordings):
+            print(f"| {tid[:12]} | {n} | {c:.2f} | {e:+.2f} | {r2:.2f} |")
+        return
     if not hasattr(model, "turns") or model.alignment is None:
         ap.error(f"run {args.run_id}: not a calibrated DVSE, no turn observer to measure")
     configs = [
