@@ -5,7 +5,7 @@
 
 The trained DVSE of ``RUN_ID`` (its networks as trained) is streamed over the outage
 windows of each data block with the observer off and with each combination of the given
-constants (the others at their defaults), and scored against GNSS: velocity MAE (m/s,
+constants (the others as the run's), and scored against GNSS: velocity MAE (m/s,
 mean over windows), beside ``constant_speed``, and the paired difference to the observer
 off with its 95 % bootstrap interval over drives (model.confidence).
 
@@ -145,7 +145,7 @@ def main(argv: list[str] | None = None) -> None:
     if not hasattr(model, "turns") or model.alignment is None:
         ap.error(f"run {args.run_id}: not a calibrated DVSE, no turn observer to measure")
     configs = [
-        TurnConfig(drift=q, lateral_noise=s, leak=k)
+        model.cfg.turns.model_copy(update={"drift": q, "lateral_noise": s, "leak": k, "use": True})
         for q, s, k in itertools.product(args.drift, args.noise, args.leak)
     ]
     print("Velocity MAE against GNSS (m/s); the observer on minus off, 95 % interval over drives\n")
