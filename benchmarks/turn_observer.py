@@ -27,36 +27,24 @@ import itertools
 from pathlib import Path
 
 import numpy as np
+from calibration_fit import DATA, trajectories  # run as a script: benchmarks/ is on the path
 
 from model.confidence import DriveBootstrap, interval
 from model.dataset import Shards
-from model.experiment import load_model, selected_trajectories
+from model.evaluate import constant_speed
+from model.experiment import load_model
 from model.outage import outage_windows, rollout
 from model.perturb import random_placement
 from model.turns import TurnConfig, TurnObserver
 from pipeline.lake import Lake, sql_text
 from pipeline.settings import Workspace
 
-DATA = {  # name: (selection, KITTI placement seed as the benchmark's block)
-    "val": ("val", None),
-    "test": ("test", None),
-    "kitti": ("evaluation,format=kitti", 1),
-    "phone": ("evaluation,frame=phone", None),
-}
 DEFAULT_DATA = ("val:60", "val:30", "phone:30", "phone:60", "kitti:30")
 
 
-def trajectories(lake: Lake, digest: str, name: str) -> list[str]:
-    if name == "val":
-        params = {"digest": digest, "split": "val"}
-        rows = lake.connect().sql(sql_text("split_windows"), params=params).fetchall()
-        return sorted({r[0] for r in rows})
-    return selected_trajectories(lake, digest, DATA[name][0])
-
-
 def per_window_mae(v: np.ndarray, gnss: np.ndarray) -> np.ndarray:
-    ok = np.isfinite(gnss)
-    return np.array([np.abs(v[i][ok[i]] - gnss[i][ok[i]]).mean() for i in range(len(v))])
+    """Each window's mean |v - GNSS| over its outage seconds with a GNSS speed."""
+    return np.nanmean(np.abs(v - gnss), axis=1)
 
 
 def score(model, workdir: Path, digest: str, name: str, horizon: int, configs: list) -> dict:
@@ -64,12 +52,11 @@ def score(model, workdir: Path, digest: str, name: str, horizon: int, configs: l
     hi)]}`` for one data block."""
     lake = Lake(workdir / "lake")
     drive = {t: u for t, _, u in lake.connect().sql(sql_text("trajectory_groups")).fetchall()}
-    seed = DATA[name][1]
     w = outage_windows(
         Shards(Workspace(workdir).shards),
         trajectories(lake, digest, name),
         horizon,
-        perturb=None if seed is None else random_placement(seed),
+        perturb=random_placement(1) if name == "kitti" else None,  # as calibration_fit.py
         alignment=model.alignment,
     )
     out = {"windows": len(w), "drives": len({drive[t] for t in w.trajectory}), "configs": []}
@@ -88,7 +75,7 @@ def score(model, workdir: Path, digest: str, name: str, horizon: int, configs: l
             out["configs"].append((cfg, float(e.mean()), diff, *interval(reps)))
     finally:
         model.turns = keep
-    const = per_window_mae(np.repeat(w.v0[:, None], horizon, axis=1), w.gnss)
+    const = per_window_mae(constant_speed(w), w.gnss)
     out["constant_speed"], out["off"] = float(const.mean()), float(off.mean())
     return out
 

@@ -206,12 +206,13 @@ def true_forward_turn(q_vec: np.ndarray) -> float:
 def _true_pose_dv(features: np.ndarray, q_vec: np.ndarray) -> np.ndarray:
     """``(R_v_p I_k) . [0, 1, 0]`` per second with the simulator's true pose ``(h, 3)``
     (quaternion vector part, ``w >= 0``); NaN where the pose is unknown."""
+    from model.features import PREINT
     from pipeline.rotations import quat_vector_to_matrix
 
     if not np.isfinite(q_vec).all():
         return np.full(len(q_vec), np.nan)
     R = quat_vector_to_matrix(q_vec)  # (h, 3, 3)
-    return np.einsum("hj,hj->h", R[:, 1, :], features[:, 36:39].astype(np.float64))
+    return np.einsum("hj,hj->h", R[:, 1, :], features[:, PREINT].astype(np.float64))
 
 
 def rollout(
