@@ -1,10 +1,14 @@
 """KITTI raw OXTS drives (``data/*.txt`` and ``timestamps.txt``): a public benchmark.
 
 The OXTS RT3003 is rigidly mounted in the car (x forward, y left, z up); its axes are
-turned into the platform's vehicle frame (x right, y forward, z up). ``af al au`` are
-specific force (gravity included), ``wf wl wu`` angular rates. The GNSS-like speed is the
-horizontal speed ``|(vn, ve)|`` sampled at whole seconds; ``vf`` is kept apart as the
-ground-truth forward speed.
+turned into the platform's vehicle frame (x right, y forward, z up). The inertial fields
+read are the body-frame ones, ``ax ay az`` (specific force, gravity included) and ``wx
+wy wz`` (angular rates): what a sensor bolted to the car measures, as a phone in a mount
+does. ``af al au`` and ``wf wl wu`` are the same in the OXTS's *level* frame (heading-
+aligned, horizontal): attitude taken out by the INS, so no road grade or body pitch leaks
+gravity into them, which no phone can do (``ax = af - sin(pitch) au``). The GNSS-like
+speed is the horizontal speed ``|(vn, ve)|`` sampled at whole seconds; ``vf`` (parallel to
+the ground) is kept apart as the ground-truth forward speed.
 """
 
 from __future__ import annotations
@@ -20,7 +24,8 @@ from pipeline.recording import Fixes, Recording, Stream
 
 NAME = "kitti"
 N_FIELDS = 30
-VN, VE, VF, AF, AL, AU, WF, WL, WU = 6, 7, 8, 14, 15, 16, 20, 21, 22
+VN, VE, VF = 6, 7, 8
+AX, AY, AZ, WX, WY, WZ = 11, 12, 13, 17, 18, 19  # body frame (af al au: level frame)
 
 
 def _layout(up: Upload) -> tuple[str, list[str]] | None:
@@ -83,8 +88,8 @@ def read(up: Upload) -> Recording:
     t_ns = np.asarray(t, dtype=np.int64)
     v = np.asarray(rows)
     # vehicle frame: x right = -left, y forward, z up
-    acc = np.stack([-v[:, AL], v[:, AF], v[:, AU]], axis=-1)
-    gyro = np.stack([-v[:, WL], v[:, WF], v[:, WU]], axis=-1)
+    acc = np.stack([-v[:, AY], v[:, AX], v[:, AZ]], axis=-1)
+    gyro = np.stack([-v[:, WY], v[:, WX], v[:, WZ]], axis=-1)
     horiz = np.hypot(v[:, VN], v[:, VE])
     # GNSS-like epochs: the sample nearest each whole second
     sec = (t_ns - t_ns[0]) // 1_000_000_000

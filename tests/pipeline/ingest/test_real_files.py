@@ -97,3 +97,24 @@ def test_kitti_drives_import_as_vehicle_frame_benchmark_with_truth(kitti_drives,
     # the vehicle-frame accelerometer reads gravity on z (up)
     z = np.array(ws.sql("SELECT avg(z) FROM imu WHERE sensor = 'acc'"))[0, 0]
     assert z == pytest.approx(9.8, abs=0.3)
+
+
+def test_kitti_reads_the_body_frame_where_pitch_leaks_gravity_forward(kitti_drives):
+    """A sensor bolted to the car (a phone in its mount) measures in the body frame, where
+    road grade and body pitch put gravity on the forward axis: the adapter reads OXTS's
+    ``ax ay az``/``wx wy wz``, not its level-frame ``af al au``/``wf wl wu``, from which
+    the INS has taken the attitude out (``ax = af - sin(pitch) au``)."""
+    from pipeline.formats import kitti
+
+    drive = next(d for d in kitti_drives if "0009" in d.name)
+    rec = kitti.read(Upload.open(drive))
+    rows = np.array([np.loadtxt(f) for f in sorted((drive / "data").glob("*.txt"))])
+    pitch, af, au = rows[:, 4], rows[:, 14], rows[:, 16]
+    forward = rec.acc.xyz[:, 1]
+    leak = np.sin(pitch) * au  # the gravity the level frame has taken out
+    assert np.std(leak) > 0.02  # the drive pitches: the two frames differ
+    assert np.abs(forward - (af - leak)).max() < 0.05
+    assert np.abs(forward - af).mean() > 5 * np.abs(forward - (af - leak)).mean()
+    # rightward, forward, up: the body's -y, x, z, angular rates alike
+    np.testing.assert_allclose(rec.acc.xyz, rows[:, [12, 11, 13]] * [-1, 1, 1], atol=1e-9)
+    np.testing.assert_allclose(rec.gyro.xyz, rows[:, [18, 17, 19]] * [-1, 1, 1], atol=1e-9)
