@@ -10,17 +10,19 @@ INS's own pitch and roll). This scores DVSE's pre-outage calibration alone
 (model.baselines.alignment.calibration_and_delay: the context's GNSS speed changes fitted
 on the horizontal specific force, then the calibrated forward axis integrated from the
 outage start) on the drives as recorded, in the vehicle frame, with no phone pose and no
-added noise, three ways:
+added noise, four ways:
 
 - ``body``: the body-frame force, as a phone would see it;
 - ``level``: the level-frame force (what the KITTI reader took before 2026-12-15);
 - ``body, context pitch known``: the body-frame force, with the INS pitch's difference
-  from the outage start's taken out of the context seconds only: what a calibration fit
+  from its value at the outage start taken out of the context seconds only: what a calibration fit
   that no grade change in the context disturbs would buy;
 - ``body, outage pitch known``: the same taken out of the outage seconds only (the context
   as a phone sees it): what knowing the grade change inside the outage would buy.
 
-Windows: every ``--stride`` seconds, a context of up to 120 s (at least 30) and an outage of
+A "second" is 10 OXTS frames (the sync frames are ~0.103 s apart, so ~1.03 s: the fitted
+scale takes it up), its speed the horizontal speed of its first frame. Windows: every
+``--stride`` seconds, a context of up to 120 s (at least 30) and an outage of
 ``--horizon`` seconds; velocity MAE against the GNSS-like horizontal speed, mean over
 windows, beside ``constant_speed``, and each variant minus ``body`` with a 95 % bootstrap
 interval over drives (model.confidence).
@@ -41,7 +43,10 @@ from model.streaming import MAX_SPEED
 from pipeline.formats import kitti
 
 G = 9.80665
-TAR = Path("../shared/data/real/kitti_oxts/kitti_raw_oxts_sync_2011_09_26_28.tar.gz")
+TAR = (
+    Path(__file__).resolve().parents[2]
+    / "shared/data/real/kitti_oxts/kitti_raw_oxts_sync_2011_09_26_28.tar.gz"
+)
 RATE = 10  # OXTS frames per second
 PITCH = 4  # OXTS field: pitch, rad, positive nose down
 AF, AL, AU = 14, 15, 16  # level frame (forward, left, up)
@@ -66,14 +71,21 @@ def drives(tar_path: Path, min_frames: int) -> dict[str, np.ndarray]:
 
 
 def per_second(rows: np.ndarray) -> dict[str, np.ndarray]:
-    """Per-second mean forces ``(n, 3)`` (x right, y forward, z up) of each frame, the INS
-    pitch ``(n,)`` and the horizontal speed at each second's start ``(n + 1,)``."""
-    n = len(rows) // RATE - 1
+    """Per-second mean forces ``(n, 3)`` (x right, y forward, z up) of each frame, the mean
+    of ``sin(pitch)`` over each second ``(n,)`` and at each second's start ``(n + 1,)``,
+    and the horizontal speed at each second's start ``(n + 1,)``."""
+    n = (len(rows) - 1) // RATE  # every second and the first frame after it
     block = rows[: n * RATE].reshape(n, RATE, -1).mean(axis=1)
     body = np.stack([-block[:, kitti.AY], block[:, kitti.AX], block[:, kitti.AZ]], axis=-1)
     level = np.stack([-block[:, AL], block[:, AF], block[:, AU]], axis=-1)
-    speed = np.hypot(rows[::RATE, kitti.VN], rows[::RATE, kitti.VE])[: n + 1]
-    return {"body": body, "level": level, "sin_pitch": np.sin(block[:, PITCH]), "speed": speed}
+    starts = rows[::RATE][: n + 1]
+    return {
+        "body": body,
+        "level": level,
+        "sin_pitch": np.sin(rows[: n * RATE, PITCH]).reshape(n, RATE).mean(axis=1),
+        "sin_pitch_start": np.sin(starts[:, PITCH]),
+        "speed": np.hypot(starts[:, kitti.VN], starts[:, kitti.VE]),
+    }
 
 
 def outage_speeds(force: np.ndarray, speed: np.ndarray, c: int) -> np.ndarray:
@@ -94,7 +106,7 @@ def score(recs: dict[str, np.ndarray], horizon: int, stride: int) -> dict:
             c, end = c0 - lo, c0 + horizon
             truth = s["speed"][c0 + 1 : end + 1]
             # the pitch's change from the outage start, taken out where it is known
-            leak = G * (s["sin_pitch"][lo:end] - s["sin_pitch"][c0 - 1])
+            leak = G * (s["sin_pitch"][lo:end] - s["sin_pitch_start"][c0])
             forces = {"body": s["body"][lo:end], "level": s["level"][lo:end]}
             for k, part in (("context", slice(0, c)), ("outage", slice(c, None))):
                 f = forces["body"].copy()

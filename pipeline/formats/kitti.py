@@ -4,11 +4,11 @@ The OXTS RT3003 is rigidly mounted in the car (x forward, y left, z up); its axe
 turned into the platform's vehicle frame (x right, y forward, z up). The inertial fields
 read are the body-frame ones, ``ax ay az`` (specific force, gravity included) and ``wx
 wy wz`` (angular rates): what a sensor bolted to the car measures, as a phone in a mount
-does. ``af al au`` and ``wf wl wu`` are the same in the OXTS's *level* frame (heading-
-aligned, horizontal): attitude taken out by the INS, so no road grade or body pitch leaks
-gravity into them, which no phone can do (``ax = af - sin(pitch) au``). The GNSS-like
-speed is the horizontal speed ``|(vn, ve)|`` sampled at whole seconds; ``vf`` (parallel to
-the ground) is kept apart as the ground-truth forward speed.
+does. ``af al au`` and ``wf wl wu`` are the same in the OXTS's *level* frame
+(heading-aligned, horizontal): the INS has taken its attitude out, so no road grade or
+body pitch leaks gravity into them, which no phone can do (``ax ≈ af - sin(pitch) au``).
+The GNSS-like speed is the horizontal speed ``|(vn, ve)|`` sampled at whole seconds;
+``vf`` (horizontal) is kept apart as the ground-truth forward speed.
 """
 
 from __future__ import annotations
@@ -91,7 +91,7 @@ def read(up: Upload) -> Recording:
     acc = np.stack([-v[:, AY], v[:, AX], v[:, AZ]], axis=-1)
     gyro = np.stack([-v[:, WY], v[:, WX], v[:, WZ]], axis=-1)
     horiz = np.hypot(v[:, VN], v[:, VE])
-    # GNSS-like epochs: the sample nearest each whole second
+    # GNSS-like epochs: the first sample of each whole second
     sec = (t_ns - t_ns[0]) // 1_000_000_000
     first = np.flatnonzero(np.diff(sec, prepend=-1) > 0)
     nan = np.full(first.size, np.nan)

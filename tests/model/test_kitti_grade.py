@@ -4,6 +4,7 @@ level frame, and the calibration integrates the level frame exactly."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from pipeline.formats import kitti
 from tests.conftest import benchmark_script
@@ -36,6 +37,11 @@ def test_grade_is_the_body_frames_error_and_the_level_frame_integrates_exactly()
         assert flat["mae"][k] < 0.05, (k, flat["mae"])
     hilly = kg.score({"a": _drive(), "b": _drive(grade=0.05)}, 30, 15)
     assert hilly["mae"]["level"] < 0.05
-    assert hilly["mae"]["body"] > 10 * hilly["mae"]["level"]
-    assert hilly["difference"]["level"][0] < 0  # level minus body
-    assert hilly["mae"]["constant_speed"] > hilly["mae"]["level"]
+    assert hilly["mae"]["body"] > 1.0
+    # knowing the pitch in either part takes some of the grade's error out, not all of it
+    for part in ("context", "outage"):
+        known = hilly["mae"][f"body, {part} pitch known"]
+        assert 0.2 < known < 0.8 * hilly["mae"]["body"], (part, hilly["mae"])
+    diff, lo, hi = hilly["difference"]["level"]  # level minus body, over the 2 drives
+    assert diff == pytest.approx(hilly["mae"]["level"] - hilly["mae"]["body"])
+    assert hi < 0

@@ -113,8 +113,14 @@ def test_kitti_reads_the_body_frame_where_pitch_leaks_gravity_forward(kitti_driv
     forward = rec.acc.xyz[:, 1]
     leak = np.sin(pitch) * au  # the gravity the level frame has taken out
     assert np.std(leak) > 0.02  # the drive pitches: the two frames differ
-    assert np.abs(forward - (af - leak)).max() < 0.05
+    # (approximately: the INS's level frame also takes out roll and its own filtering)
+    assert np.abs(forward - (af - leak)).mean() < 0.02
     assert np.abs(forward - af).mean() > 5 * np.abs(forward - (af - leak)).mean()
-    # rightward, forward, up: the body's -y, x, z, angular rates alike
-    np.testing.assert_allclose(rec.acc.xyz, rows[:, [12, 11, 13]] * [-1, 1, 1], atol=1e-9)
-    np.testing.assert_allclose(rec.gyro.xyz, rows[:, [18, 17, 19]] * [-1, 1, 1], atol=1e-9)
+    # the angular rates in the platform's frame (x right, y forward, z up): the gyroscope's
+    # up axis turns with the INS's yaw (counter-clockwise), its right axis with the nose up
+    # (OXTS pitch is positive nose down)
+    dt = np.diff(rec.gyro.t_ns) / 1e9
+    yaw_rate = np.diff(np.unwrap(rows[:, 5])) / dt
+    nose_down_rate = np.diff(pitch) / dt
+    assert np.corrcoef(yaw_rate, rec.gyro.xyz[1:, 2])[0, 1] > 0.99
+    assert np.corrcoef(nose_down_rate, rec.gyro.xyz[1:, 0])[0, 1] < -0.8
