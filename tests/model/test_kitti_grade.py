@@ -42,6 +42,6 @@ def test_grade_is_the_body_frames_error_and_the_level_frame_integrates_exactly()
     for part in ("context", "outage"):
         known = hilly["mae"][f"body, {part} pitch known"]
         assert 0.2 < known < 0.8 * hilly["mae"]["body"], (part, hilly["mae"])
-    diff, lo, hi = hilly["difference"]["level"]  # level minus body, over the 2 drives
+    diff, _, hi = hilly["difference"]["level"]  # level minus body, over the 2 drives
     assert diff == pytest.approx(hilly["mae"]["level"] - hilly["mae"]["body"])
     assert hi < 0
