@@ -15,8 +15,8 @@ added noise, four ways:
 - ``body``: the body-frame force, as a phone would see it;
 - ``level``: the level-frame force (what the KITTI reader took before 2026-12-15);
 - ``body, context pitch known``: the body-frame force, with the INS pitch's difference
-  from its value at the outage start taken out of the context seconds only: what a calibration fit
-  that no grade change in the context disturbs would buy;
+  from its value at the outage start taken out of the context seconds only: what a
+  calibration fit that no grade change in the context disturbs would buy;
 - ``body, outage pitch known``: the same taken out of the outage seconds only (the context
   as a phone sees it): what knowing the grade change inside the outage would buy.
 

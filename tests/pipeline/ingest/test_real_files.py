@@ -103,7 +103,7 @@ def test_kitti_reads_the_body_frame_where_pitch_leaks_gravity_forward(kitti_driv
     """A sensor bolted to the car (a phone in its mount) measures in the body frame, where
     road grade and body pitch put gravity on the forward axis: the adapter reads OXTS's
     ``ax ay az``/``wx wy wz``, not its level-frame ``af al au``/``wf wl wu``, from which
-    the INS has taken the attitude out (``ax = af - sin(pitch) au``)."""
+    the INS has taken the attitude out (``ax ≈ af - sin(pitch) au``)."""
     from pipeline.formats import kitti
 
     drive = next(d for d in kitti_drives if "0009" in d.name)
@@ -113,7 +113,7 @@ def test_kitti_reads_the_body_frame_where_pitch_leaks_gravity_forward(kitti_driv
     forward = rec.acc.xyz[:, 1]
     leak = np.sin(pitch) * au  # the gravity the level frame has taken out
     assert np.std(leak) > 0.02  # the drive pitches: the two frames differ
-    # (approximately: the INS's level frame also takes out roll and its own filtering)
+    # (approximately: the level frame also takes the roll out)
     assert np.abs(forward - (af - leak)).mean() < 0.02
     assert np.abs(forward - af).mean() > 5 * np.abs(forward - (af - leak)).mean()
     # the angular rates in the platform's frame (x right, y forward, z up): the gyroscope's
