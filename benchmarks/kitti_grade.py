@@ -31,10 +31,10 @@ interval over drives (model.confidence).
 from __future__ import annotations
 
 import argparse
-import tarfile
 from pathlib import Path
 
 import numpy as np
+from sim_vs_real import oxts_records  # run as a script: benchmarks/ is on the path
 
 from model.baselines.alignment import calibration_and_delay
 from model.confidence import DriveBootstrap, interval
@@ -55,19 +55,14 @@ VARIANTS = ("body", "level", "body, context pitch known", "body, outage pitch kn
 
 def drives(tar_path: Path, min_frames: int) -> dict[str, np.ndarray]:
     """OXTS records ``(frames, 30)`` of each drive with at least ``min_frames``, by name."""
-    records: dict[str, dict[str, list[float]]] = {}
-    with tarfile.open(tar_path) as tar:
-        for m in tar:
-            parts = Path(m.name).parts
-            if m.isfile() and len(parts) >= 3 and parts[-2] == "data" and m.name.endswith(".txt"):
-                values = [float(x) for x in tar.extractfile(m).read().split()]  # type: ignore[union-attr]
-                if len(values) == kitti.N_FIELDS:
-                    records.setdefault(parts[-3], {})[parts[-1]] = values
-    return {
-        d: np.asarray([by_name[k] for k in sorted(by_name)])
-        for d, by_name in sorted(records.items())
-        if len(by_name) >= min_frames
-    }
+    frames, _ = oxts_records(tar_path)
+    out = {}
+    for d, by_name in sorted(frames.items()):
+        rows = [[float(x) for x in by_name[k]] for k in sorted(by_name)]
+        rows = [r for r in rows if len(r) == kitti.N_FIELDS]
+        if len(rows) >= min_frames:
+            out[d] = np.asarray(rows)
+    return out
 
 
 def per_second(rows: np.ndarray) -> dict[str, np.ndarray]:

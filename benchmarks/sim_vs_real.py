@@ -54,9 +54,12 @@ def pitch_gradient(t: np.ndarray, pitch_up: np.ndarray, speed: np.ndarray) -> tu
     return float(np.degrees(slope)), int(ok.sum())
 
 
-def kitti_drives(tar_path: Path) -> dict[str, dict[str, np.ndarray]]:
-    """Per KITTI drive: t (s), pitch_up (rad, nose up), vf (m/s), at 10 Hz."""
-    frames: dict[str, dict[str, list]] = {}
+def oxts_records(
+    tar_path: Path,
+) -> tuple[dict[str, dict[str, list[str]]], dict[str, list[str]]]:
+    """The KITTI OXTS tarball as it is: per drive, each ``data/*.txt`` record's fields
+    (whitespace-separated, unparsed) by file name, and the tokens of its timestamps.txt."""
+    frames: dict[str, dict[str, list[str]]] = {}
     stamps: dict[str, list[str]] = {}
     with tarfile.open(tar_path) as tar:
         for m in tar:
@@ -68,8 +71,13 @@ def kitti_drives(tar_path: Path) -> dict[str, dict[str, np.ndarray]]:
             if m.name.endswith("timestamps.txt"):
                 stamps[drive] = text.split()
             elif parts[-2] == "data" and m.name.endswith(".txt"):
-                v = text.split()
-                frames.setdefault(drive, {})[parts[-1]] = [float(v[4]), float(v[8])]
+                frames.setdefault(drive, {})[parts[-1]] = text.split()
+    return frames, stamps
+
+
+def kitti_drives(tar_path: Path) -> dict[str, dict[str, np.ndarray]]:
+    """Per KITTI drive: t (s), pitch_up (rad, nose up), vf (m/s), at 10 Hz."""
+    frames, stamps = oxts_records(tar_path)
     out = {}
     for drive, by_name in frames.items():
         names = sorted(by_name)
@@ -77,7 +85,7 @@ def kitti_drives(tar_path: Path) -> dict[str, dict[str, np.ndarray]]:
             continue
         clock = [s.split(" ")[-1] if " " in s else s for s in _pair(stamps[drive])]
         t = np.array([_seconds(c) for c in clock[: len(names)]])
-        vals = np.array([by_name[k] for k in names[: len(t)]])
+        vals = np.array([[float(by_name[k][4]), float(by_name[k][8])] for k in names[: len(t)]])
         # OXTS pitch: positive = front down
         out[drive] = {"t": t - t[0], "pitch_up": -vals[:, 0], "vf": vals[:, 1]}
     return out

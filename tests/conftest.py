@@ -30,9 +30,15 @@ def _isolated_settings(monkeypatch, tmp_path):
 
 
 def benchmark_script(name: str):
-    """A script of benchmarks/ (not a package) loaded as a module, for its functions."""
+    """A script of benchmarks/ (not a package) loaded as a module, for its functions;
+    benchmarks/ is put on the path, as running a script there does (scripts import each
+    other: ``from calibration_fit import DATA``)."""
     import importlib.util
+    import sys
 
+    scripts = str(ROOT / "benchmarks")
+    if scripts not in sys.path:
+        sys.path.append(scripts)
     spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)  # type: ignore[union-attr]
