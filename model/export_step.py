@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from torch.utils import _pytree as pytree
 
-from model.streaming import MAX_SPEED, Block, stream
+from model.streaming import MAX_SPEED, Block, context_gnss, stream
 from pipeline import atomic
 from pipeline.errors import DvseError
 
@@ -146,9 +146,9 @@ def export_step(
     c = len(speeds) - 1
     if not 0 <= c < feats.shape[1]:
         raise DvseError(f"a context of {c} s needs more than {feats.shape[1]} s of inputs")
-    gnss = np.full(feats.shape[1], np.nan)
-    gnss[:c] = speeds[1:]  # at the end of each context second
-    v0 = float(np.nan_to_num(speeds[0], nan=0.0))
+    context = torch.from_numpy(speeds.astype(np.float32))[None]
+    gnss_t, v0_t = context_gnss(context, feats.shape[1])
+    gnss, v0 = gnss_t[0].numpy(), float(v0_t[0])
     example = (
         feats[:, :1],
         torch.tensor([v0], dtype=torch.float32),
@@ -194,7 +194,6 @@ def export_step(
         v = float(gnss[t]) if np.isfinite(gnss[t]) else min(max(v + dv, 0.0), MAX_SPEED)
         if t >= c:  # the outage: what the stream returns
             onnx_speeds.append(v)
-    context = torch.from_numpy(speeds.astype(np.float32))[None]
     torch_speeds = stream(model, feats, context, c)[0].numpy()
     return StepReport(
         str(path),

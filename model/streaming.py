@@ -88,10 +88,7 @@ def stream(
     b, t_all = features.shape[:2]
     if speeds.shape != (b, n_context + 1):
         raise ValueError(f"speeds {tuple(speeds.shape)}: expected ({b}, {n_context + 1})")
-    speeds = speeds.to(torch.float32)
-    gnss = torch.full((b, t_all), float("nan"))
-    gnss[:, :n_context] = speeds[:, 1:]  # GNSS at the end of each context second
-    v = torch.nan_to_num(speeds[:, 0], nan=0.0)  # unknown at the start: the first fix sets it
+    gnss, v = context_gnss(speeds, t_all)
     out = []
     state = None
     bounds = _blocks(t_all, block_s, first_block_s)
@@ -115,6 +112,17 @@ def stream(
                 if t >= n_context:
                     out.append(v)
     return torch.stack(out, dim=1) if out else torch.zeros(b, 0)
+
+
+def context_gnss(speeds: torch.Tensor, t_all: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """A context's speeds ``(B, c + 1)`` (at the start of each context second and at the
+    outage start) as the stream reads them: the GNSS speed at the end of each of ``t_all``
+    seconds ``(B, t_all)`` (NaN after the context, and where unknown) and the speed the
+    stream starts from ``(B,)`` (0 where unknown: the first fix sets it)."""
+    speeds = speeds.to(torch.float32)
+    gnss = torch.full((speeds.shape[0], t_all), float("nan"))
+    gnss[:, : speeds.shape[1] - 1] = speeds[:, 1:]
+    return gnss, torch.nan_to_num(speeds[:, 0], nan=0.0)
 
 
 def _blocks(n: int, block_s: int, first: int | None) -> list[tuple[int, int]]:
