@@ -79,7 +79,7 @@ def ingest_upload(path: str, settings: Settings) -> dict:
 @flow(name="ingest", task_runner=ThreadPoolTaskRunner(max_workers=4))
 def ingest_flow(paths: list[str] | None = None, workdir: str | None = None) -> dict:
     """Ingest the inbox (or ``paths``): one task per upload, with retries."""
-    from pipeline.ingest import discover
+    from pipeline.ingest import discover, stale_uploads
     from pipeline.lake import Lake
 
     settings = _settings(workdir)
@@ -115,6 +115,8 @@ def ingest_flow(paths: list[str] | None = None, workdir: str | None = None) -> d
         )
     _log_counts(settings, counts, len(rows))
     get_run_logger().info("ingest: %s", counts)
+    for stale in stale_uploads(lake):
+        get_run_logger().warning(stale.message())
     if counts["failed"]:
         raise RuntimeError(
             f"{counts['failed']} of {len(rows)} uploads failed after retries (the lake holds "

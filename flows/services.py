@@ -12,6 +12,7 @@ artifacts; each evaluation adds ``<reference>_<metric>`` metrics (``gnss_vel_mae
 from __future__ import annotations
 
 import json
+import logging
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -36,7 +37,11 @@ if TYPE_CHECKING:
     from model.export_step import StepReport
     from model.outage import OutageProtocol
     from model.train import TrainConfig
+    from pipeline.formats import StaleReader
+    from pipeline.lake import Lake
     from pipeline.settings import Settings
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -66,6 +71,25 @@ class BenchmarkReport:
     text: str
 
 
+def warn_stale_readers(lake: Lake) -> list[StaleReader]:
+    """A warning (the CLI prints ``dvse: warning: ...``) for each format whose uploads in
+    the lake an older version of its reader read (pipeline.formats): figures from such a
+    lake do not compare with those of a lake read by the current readers. Once per lake
+    and message in a process: a benchmark trains and evaluates many times."""
+    from pipeline.ingest import stale_uploads
+
+    stale = stale_uploads(lake)
+    for s in stale:
+        key = (str(lake.root.resolve()), s.message())
+        if key not in _WARNED:
+            _WARNED.add(key)
+            log.warning(key[1])
+    return stale
+
+
+_WARNED: set[tuple[str, str]] = set()
+
+
 def tracked_train(
     settings: Settings,
     cfg: TrainConfig,
@@ -83,6 +107,7 @@ def tracked_train(
     mlflow = connect_mlflow(settings)
     ws = settings.workspace.ensure()
     lake = Lake(ws.lake).init()
+    warn_stale_readers(lake)
     run_id = new_run_id()
     with mlflow.start_run(
         experiment_id=experiment_id(mlflow, settings, experiment),
@@ -146,9 +171,9 @@ def tracked_evaluate(
     from pipeline.lake import Lake
 
     ws = settings.workspace.ensure()
-    results = evaluate_run(
-        Lake(ws.lake).init(), ws.shards, run_dir, selection, placement_seed, digest, protocol
-    )
+    lake = Lake(ws.lake).init()
+    warn_stale_readers(lake)
+    results = evaluate_run(lake, ws.shards, run_dir, selection, placement_seed, digest, protocol)
     selection = results["selection"]
     mlflow = connect_mlflow(settings)
     logged = logged_run(mlflow, run_dir)
@@ -283,6 +308,7 @@ def tracked_benchmark(
     mlflow = connect_mlflow(settings)
     ws = settings.workspace.ensure()
     lake = Lake(ws.lake).init()
+    warn_stale_readers(lake)
     bench_id = new_run_id()
     out_dir = ws.benchmarks / bench_id
     out_dir.mkdir(parents=True, exist_ok=True)

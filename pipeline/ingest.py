@@ -28,9 +28,9 @@ from pipeline import atomic
 from pipeline.anonymize import device_class, key_fingerprint, pseudonym
 from pipeline.errors import DvseError, Rejected, printable
 from pipeline.files import copy_as_is, file_kind, hash_file, tree_size
-from pipeline.formats import ADAPTERS, detect
+from pipeline.formats import ADAPTERS, READER_VERSIONS, StaleReader, detect, stale_readers
 from pipeline.formats.source import Upload, is_side_file, side_file, stem
-from pipeline.lake import SCHEMA_VERSION, Lake
+from pipeline.lake import SCHEMA_VERSION, Lake, sql_text
 from pipeline.recording import Recording, Stream
 from pipeline.segment import SegmentConfig, bins, labels, segment
 from pipeline.validate import Limits, validate
@@ -328,6 +328,7 @@ def _manifest(
         "reason": reason,
         "schema_version": SCHEMA_VERSION,
         "content_id": content,
+        "reader_version": READER_VERSIONS.get(fmt) if rec is not None else None,
     }
 
 
@@ -471,6 +472,13 @@ def ingest_path(
             )
             lake.commit(h, day, manifest, tables)
         return IngestResult(path, h, "ingested", fmt, len(pieces), n_sec, dropped=rec.dropped)
+
+
+def stale_uploads(lake: Lake) -> list[StaleReader]:
+    """The lake's ingested uploads that an older version of their format's reader read
+    (pipeline.formats): data the current reader would read differently."""
+    lake.init()
+    return stale_readers(lake.connect().sql(sql_text("reader_versions")).fetchall())
 
 
 def ingest_uploads(

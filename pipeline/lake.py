@@ -55,6 +55,8 @@ SCHEMAS: dict[str, pa.Schema] = {
             ("schema_version", i32),
             # added after schema 1: the recording's content (pipeline.ingest.content_id)
             ("content_id", s),
+            # added later still: the version of the format's reader (pipeline.formats)
+            ("reader_version", i32),
         ]
     ),
     "trajectories": pa.schema(
@@ -199,7 +201,9 @@ class Lake:
                 )
         for table, schema in SCHEMAS.items():
             path = self.root / table / "_schema.parquet"
-            if not path.exists():
+            # rewritten when the code has added a column since (additive: older data files
+            # read NULL there), so that the catalog views know every column
+            if not path.exists() or pq.read_schema(path).names != schema.names:
                 with atomic.file(path) as tmp:
                     pq.write_table(schema.empty_table(), tmp)
         if not meta.exists():

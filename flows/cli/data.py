@@ -197,7 +197,9 @@ def ingest(
 
     PATHS are uploads or folders of uploads (default: the workspace inbox). An upload
     is identified by its content hash: ingesting it again does nothing (its flags
-    included). See docs/lake.md.
+    included). A lake holding uploads that an older version of a format's reader read
+    gets a warning saying what has changed since (rebuild it to compare). See
+    docs/lake.md.
     """
     from pipeline.ingest import Provenance
 
@@ -206,8 +208,12 @@ def ingest(
     provenance = Provenance(
         evaluation_only=evaluation_only, training_only=training_only, published=published
     )
-    results = run_ingest(state.settings(), list(paths), quiet or as_json, provenance)
-    print_ingest(results, as_json)
+    from flows.services import warn_stale_readers
+    from pipeline.lake import Lake
+
+    settings = state.settings()
+    results = run_ingest(settings, list(paths), quiet or as_json, provenance)
+    print_ingest(results, as_json, warn_stale_readers(Lake(settings.workspace.lake)))
 
 
 @click.command(context_settings=CONTEXT)
@@ -281,11 +287,13 @@ def dataset() -> None:
 def dataset_build(state: State, quiet: bool) -> None:
     """Build shards for every trajectory of the lake that has none yet (incremental), at
     the model's rate (50 Hz: the only one the models read)."""
+    from flows.services import warn_stale_readers
     from model.dataset import build
     from pipeline.lake import Lake, sql_text
 
     ws = state.settings().workspace.ensure()
     lake = Lake(ws.lake).init()
+    warn_stale_readers(lake)
     n = lake.connect().sql(sql_text("count_trajectories")).fetchall()[0][0]
     root = ws.shards
     with progress("features", quiet) as bar:

@@ -57,7 +57,9 @@ def print_simulation(summary, out: Path, as_json: bool) -> None:
     Console().print(table)
 
 
-def print_ingest(results, as_json: bool) -> None:
+def print_ingest(results, as_json: bool, stale=()) -> None:
+    """The ingestion table (or JSON); ``stale``: pipeline.formats.StaleReader rows of
+    the lake, warned of on stderr already, listed in the JSON."""
     from collections import Counter
 
     from rich.console import Console
@@ -80,7 +82,9 @@ def print_ingest(results, as_json: bool) -> None:
         for r in results
     ]
     if as_json:
-        click.echo(json.dumps({"counts": dict(counts), "uploads": rows}, indent=2))
+        out = {"counts": dict(counts), "uploads": rows}
+        out["stale_readers"] = [s._asdict() for s in stale]
+        click.echo(json.dumps(out, indent=2))
         return
     table = Table(
         title=f"Ingestion: {counts.get('ingested', 0)} ingested, "

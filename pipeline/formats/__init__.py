@@ -2,11 +2,19 @@
 
 ``detect`` tries each adapter's cheap ``sniff`` in turn; an upload no adapter claims is
 rejected with a reason that names the supported formats.
+
+Reader versions: an upload is read once (its content hash makes a second ingestion a
+duplicate), so a lake keeps what the reader of that day made of it. Each adapter says
+which version of its reader it is (``READER_VERSION``, with a ``READER_CHANGES`` line per
+version after the first); the manifest records it (``uploads.reader_version``, NULL for
+uploads from before it was recorded: version 1), and :func:`stale_readers` names the
+uploads that an older reader read, which the current one would read differently.
 """
 
 from __future__ import annotations
 
 from types import ModuleType
+from typing import NamedTuple
 
 from pipeline.errors import Rejected
 from pipeline.formats import canonical, gnsslogger, kitti, phyphox, sensorlogger
@@ -20,6 +28,51 @@ SUPPORTED = (
     "phyphox export (folder or zip)",
     "KITTI raw OXTS drive folder",
 )
+
+
+READER_VERSIONS: dict[str, int] = {a.NAME: a.READER_VERSION for a in ADAPTERS}
+
+
+class StaleReader(NamedTuple):
+    """Uploads of one format that an older version of its reader read."""
+
+    source_format: str
+    read_with: int
+    current: int
+    uploads: int
+    changes: tuple[str, ...]  # what each version since has changed
+
+    def message(self) -> str:
+        return (
+            f"{self.uploads} {self.source_format} upload(s) in the lake were read by reader "
+            f"version {self.read_with}, this code reads version {self.current}: "
+            + "; ".join(self.changes)
+            + ". An upload is never read twice: rebuild the lake (a new workdir) to compare "
+            "with figures made since (docs/lake.md)"
+        )
+
+
+def stale_readers(read: list[tuple[str, int | None, int]]) -> list[StaleReader]:
+    """``(source_format, reader_version or None, uploads)`` rows of the lake's ingested
+    uploads to those an older reader read (None: before versions were recorded, 1)."""
+    modules = {a.NAME: a for a in ADAPTERS}
+    out = []
+    for fmt, version, n in sorted(read, key=lambda r: (r[0] or "", r[1] or 1)):
+        current = READER_VERSIONS.get(fmt)
+        version = version or 1
+        if current is None or version >= current:
+            continue
+        changes = modules[fmt].READER_CHANGES
+        out.append(
+            StaleReader(
+                fmt,
+                version,
+                current,
+                n,
+                tuple(f"{v}: {changes[v]}" for v in sorted(changes) if v > version),
+            )
+        )
+    return out
 
 
 def detect(up: Upload) -> ModuleType:

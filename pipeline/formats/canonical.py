@@ -13,6 +13,8 @@ from pipeline.formats.tables import columns_xyz, read_csv
 from pipeline.recording import Fixes, Recording, Stream
 
 NAME = "canonical"
+READER_VERSION = 1  # bump with a READER_CHANGES line when what is read changes
+READER_CHANGES: dict[int, str] = {}
 FILES = ("metadata.json", "accelerometer.csv", "gyroscope.csv", "gnss.csv")
 XYZ = {"t_ns": pa.int64(), "x": pa.float64(), "y": pa.float64(), "z": pa.float64()}
 GNSS = {

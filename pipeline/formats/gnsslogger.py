@@ -30,6 +30,8 @@ from pipeline.formats.tables import (
 from pipeline.recording import Fixes, Recording, Stream
 
 NAME = "gnsslogger"
+READER_VERSION = 1  # bump with a READER_CHANGES line when what is read changes
+READER_CHANGES: dict[int, str] = {}
 VERSION = re.compile(
     r"Version:\s*(v[\d.]+)\s+Platform:\s*(\S+)\s+Manufacturer:\s*(\S+)\s+"
     r"Model:\s*(.+?)\s*$"

@@ -23,6 +23,11 @@ from pipeline.formats.source import Upload
 from pipeline.recording import Fixes, Recording, Stream
 
 NAME = "kitti"
+READER_VERSION = 2  # bump with a READER_CHANGES line when what is read changes
+READER_CHANGES: dict[int, str] = {
+    2: "the body-frame force and rates (ax ay az, wx wy wz); version 1 read the INS's "
+    "level frame (af al au, wf wl wu), which holds no road grade (2026-12-15)",
+}
 N_FIELDS = 30
 VN, VE, VF = 6, 7, 8
 AX, AY, AZ, WX, WY, WZ = 11, 12, 13, 17, 18, 19  # body frame (af al au: level frame)

@@ -25,6 +25,8 @@ from pipeline.formats.tables import columns_xyz, read_csv
 from pipeline.recording import Fixes, Recording, Stream
 
 NAME = "phyphox"
+READER_VERSION = 1  # bump with a READER_CHANGES line when what is read changes
+READER_CHANGES: dict[int, str] = {}
 TIME = "Time (s)"
 XYZ_ACC = {TIME: pa.float64(), "X (m/s^2)": pa.float64(), "Y (m/s^2)": pa.float64(),
            "Z (m/s^2)": pa.float64()}  # fmt: skip

@@ -14,6 +14,8 @@ from pipeline.formats.tables import columns_xyz, read_csv
 from pipeline.recording import Fixes, Recording, Stream
 
 NAME = "sensorlogger"
+READER_VERSION = 1  # bump with a READER_CHANGES line when what is read changes
+READER_CHANGES: dict[int, str] = {}
 ZYX = {"time": pa.int64(), "z": pa.float64(), "y": pa.float64(), "x": pa.float64()}
 LOCATION = {
     "time": pa.int64(),

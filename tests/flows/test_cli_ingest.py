@@ -206,3 +206,25 @@ def test_a_second_key_in_one_workspace_is_refused(tmp_path, capsys, monkeypatch)
     capsys.readouterr()
     assert main(["ingest", "-q", "--json"]) == 2
     assert "pseudonymised with another key" in capsys.readouterr().err
+
+
+def test_a_lake_an_older_reader_read_is_warned_of(
+    tmp_path, capsys, caplog, monkeypatch, kitti_drives
+):
+    from tests.pipeline.ingest.test_reader_versions import as_read_before_versions
+
+    monkeypatch.setenv("DVSE_WORKDIR", str(tmp_path / "ws"))
+    drives = [str(d) for d in kitti_drives]
+    assert main(["ingest", "--published", "-q", "--json", *drives]) == 0
+    first = json.loads(capsys.readouterr().out)
+    assert first["counts"]["ingested"] >= 1 and first["stale_readers"] == []
+    assert "reader version" not in caplog.text
+
+    as_read_before_versions(tmp_path / "ws" / "lake")  # as KITTI was read before 2026-12-15
+    assert main(["ingest", "-q", "--json", *drives]) == 0
+    out = json.loads(capsys.readouterr().out)
+    (stale,) = out["stale_readers"]
+    assert stale["source_format"] == "kitti" and stale["read_with"] == 1
+    assert stale["uploads"] == first["counts"]["ingested"]
+    warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert len(warned) == 1 and "kitti upload(s)" in warned[0] and "rebuild" in warned[0]
