@@ -104,23 +104,20 @@ def switched_off(model, lake: Lake, root: Path, digest: str, horizon: int = 30) 
         ok = np.isfinite(w.gnss).all(axis=1) if len(w) else np.zeros(0, dtype=bool)
         if not ok.any():
             continue
-        nets, maes = (model.noise, model.mtn, model.turns), {}
-        try:
-            for name, (noise, mtn, turns) in {
-                "trained": nets,
-                "N = 0": (None, *nets[1:]),
-                "R = I": (nets[0], None, nets[2]),
-                "both off": (None, None, nets[2]),
-                "turns off": (*nets[:2], None),
-                "all off": (None, None, None),
-            }.items():
-                if name in ("turns off", "all off") and nets[2] is None:
-                    continue  # no observer to switch off
-                model.noise, model.mtn, model.turns = noise, mtn, turns
+        maes = {}
+        for name, off in {
+            "trained": (),
+            "N = 0": ("noise",),
+            "R = I": ("mtn",),
+            "both off": ("noise", "mtn"),
+            "turns off": ("turns",),
+            "all off": ("noise", "mtn", "turns"),
+        }.items():
+            if "turns" in off and model.turns is None:
+                continue  # no observer to switch off
+            with model.parts(**dict.fromkeys(off)):
                 v = rollout(model, w)
-                maes[name] = float(np.abs(v[ok] - w.gnss[ok]).mean())
-        finally:
-            model.noise, model.mtn, model.turns = nets
+            maes[name] = float(np.abs(v[ok] - w.gnss[ok]).mean())
         out[b.name] = (int(ok.sum()), maes)
     return out
 

@@ -62,19 +62,15 @@ def score(model, workdir: Path, digest: str, name: str, horizon: int, configs: l
     out = {"windows": len(w), "drives": len({drive[t] for t in w.trajectory}), "configs": []}
     if not len(w):
         return out
-    keep = model.turns
-    try:
-        model.turns = None
+    with model.parts(turns=None):
         off = per_window_mae(rollout(model, w), w.gnss)
-        boot = DriveBootstrap(np.asarray([drive[t] for t in w.trajectory]))
-        ones, ok = np.ones(len(w)), np.ones(len(w), dtype=bool)
-        for cfg in configs:
-            model.turns = TurnObserver(cfg)
+    boot = DriveBootstrap(np.asarray([drive[t] for t in w.trajectory]))
+    ones, ok = np.ones(len(w)), np.ones(len(w), dtype=bool)
+    for cfg in configs:
+        with model.parts(turns=TurnObserver(cfg)):
             e = per_window_mae(rollout(model, w), w.gnss)
-            diff, reps = boot.ratio(e - off, ones, ok)
-            out["configs"].append((cfg, float(e.mean()), diff, *interval(reps)))
-    finally:
-        model.turns = keep
+        diff, reps = boot.ratio(e - off, ones, ok)
+        out["configs"].append((cfg, float(e.mean()), diff, *interval(reps)))
     const = per_window_mae(constant_speed(w), w.gnss)
     out["constant_speed"], out["off"] = float(const.mean()), float(off.mean())
     return out

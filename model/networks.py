@@ -19,6 +19,8 @@ is fused with that integration (``DVSEConfig.turns``).
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from itertools import pairwise
 from typing import Literal
 
@@ -345,6 +347,26 @@ class DVSE(nn.Module):
             if last is not None:
                 nn.init.zeros_(last.weight)
                 nn.init.zeros_(last.bias)
+
+    PARTS = ("noise", "mtn", "turns")
+
+    @contextlib.contextmanager
+    def parts(self, **replace) -> Iterator[DVSE]:
+        """This model with some of its parts (:attr:`PARTS`: the noise network, the MTN,
+        the turn observer) replaced for the block, ``None`` switching one off (``N = 0``,
+        ``R = I``, no turns), and put back after, whatever happens: ``with
+        model.parts(turns=None): rollout(model, windows)``."""
+        unknown = set(replace) - set(self.PARTS)
+        if unknown:
+            raise ValueError(f"DVSE has no part {sorted(unknown)}; parts: {self.PARTS}")
+        keep = {k: getattr(self, k) for k in replace}
+        try:
+            for k, v in replace.items():
+                setattr(self, k, v)
+            yield self
+        finally:
+            for k, v in keep.items():
+                setattr(self, k, v)
 
     def fit_inputs(self, features: torch.Tensor) -> None:
         """Input scaling from training inputs ``(..., 39)`` (before the first epoch)."""

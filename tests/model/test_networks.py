@@ -199,3 +199,19 @@ def test_the_mtns_turn_is_the_squared_angle_of_its_rotation_and_the_loss_weighs_
     plain, _ = dvse_loss(out["dv"], labels, LossConfig(), out["turn"])
     weighed, _ = dvse_loss(out["dv"], labels, LossConfig(pose_prior=0.5), out["turn"])
     torch.testing.assert_close(weighed - plain, 0.5 * out["turn"].mean())
+
+
+def test_parts_switches_networks_off_for_a_block_and_always_puts_them_back():
+    model = DVSE().eval()
+    noise, mtn, turns = model.noise, model.mtn, model.turns
+    assert noise is not None and mtn is not None and turns is not None
+    with model.parts(noise=None, mtn=None) as m:
+        assert m is model and model.noise is None and model.mtn is None
+        assert model.turns is turns
+    assert (model.noise, model.mtn, model.turns) == (noise, mtn, turns)
+    with pytest.raises(RuntimeError, match="inside"), model.parts(turns=None):
+        raise RuntimeError("inside")
+    assert model.turns is turns
+    with pytest.raises(ValueError, match="no part"), model.parts(gru=None):
+        pass
+    assert dict(model.named_children()).keys() >= {"noise", "mtn"}

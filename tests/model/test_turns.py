@@ -119,5 +119,7 @@ def test_dvse_with_the_observer_on_streams_alike_in_any_blocks_and_never_looks_a
     later[:, 60:] += torch.randn(later[:, 60:].shape)
     changed = stream(model, later, speeds, 40)
     assert torch.allclose(changed[:, :20], runs[0][:, :20], atol=1e-6)
-    model.turns = None
-    assert (stream(model, feats, speeds, 40) - runs[0]).abs().max() > 0.1
+    observer = model.turns
+    with model.parts(turns=None):
+        assert (stream(model, feats, speeds, 40) - runs[0]).abs().max() > 0.1
+    assert model.turns is observer
