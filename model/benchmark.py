@@ -8,7 +8,8 @@ Tables (``SUITES``):
 * ``networks``: the noise network's sequence core as GRU, LSTM (one layer, 128 units),
   TCN (128 kernels, receptive field 10) and attention (4 heads, width 64), with parameter
   count, ONNX size, peak memory and per-window latency (ONNX Runtime, one CPU thread);
-* ``ablations``: DVSE without the noise network, without MTN, without loss matching,
+* ``ablations``: DVSE without the noise network, without MTN, with the paper's loss
+  matching (which the calibrated DVSE leaves out: model.losses),
   without both networks (the pre-outage calibration alone, nothing learned), with a
   calibration that takes GNSS as on time (no delay fit), weighs every context second's
   offset alike (no recent offset) or both (the calibration before 2026-12-15), and without
@@ -79,7 +80,9 @@ ENTRIES: tuple[Entry, ...] = (
     Entry("dvse", "ablations"),
     Entry("no_noise", "ablations", {"model": {"use_noise": False}}),
     Entry("no_mtn", "ablations", {"model": {"use_mtn": False}}),
-    Entry("no_matching", "ablations", {"loss": {"matching": False}}),
+    # the calibrated DVSE does not match the GNSS delay in its loss (model.losses): the
+    # paper's matching is the ablation
+    Entry("matching", "ablations", {"loss": {"matching": True}}),
     Entry("no_turns", "ablations", {"model": {"turns": {"use": False}}}),
     Entry(
         "calibration_only",

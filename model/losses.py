@@ -11,6 +11,13 @@ The minimum is taken per window (each window comes from one trip, with its own d
 ``reduction="batch"`` takes it over the batch means instead, as a literal reading of the
 paper's formula.
 
+Who matches (``matching``): the paper's DVSE and the baselines, trained on GNSS labels
+that may be late, by default; the calibrated DVSE does not (model.train.TrainConfig): its
+pre-outage calibration fits the GNSS delay, its outage starts from the GNSS speed of the
+outage start, as late as the labels, and it is scored against GNSS, so a speed change as
+late as the labels is what it should output; choosing per window the shift that fits best
+let it learn either (docs/dvse.md: with the matching it was worse on KITTI and the phones).
+
 With ``pose_prior`` (default 0, docs/dvse.md) the loss adds that weight times the MTN's
 mean ``3 - tr R`` over the batch: the calibrated frame as the prior of a phone that holds
 its pose but for rare slips.
@@ -27,7 +34,13 @@ class LossConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     lam: float = Field(0.7, ge=0, le=1, description="weight of the dv term")
-    matching: bool = Field(True, description="ablation: without loss matching")
+    matching: bool | None = Field(
+        None,
+        description="loss matching for the GNSS delay (the paper's); default (None) on for "
+        "the paper's DVSE and the baselines, off for the calibrated DVSE, whose calibration "
+        "fits the delay in the context and whose outage starts from a GNSS speed as late "
+        "as the labels (model.train.TrainConfig.matches_by_default); the loss alone, None: on",
+    )
     reduction: str = Field("window", pattern="^(window|batch)$")
     pose_prior: float = Field(
         0.0,
@@ -62,7 +75,7 @@ def dvse_loss(
 
 
 def _matched(dv_hat: torch.Tensor, dv: torch.Tensor, cfg: LossConfig):
-    if not cfg.matching:
+    if cfg.matching is False:
         return _per_window(dv_hat, dv, cfg.lam).mean(), torch.zeros(dv.shape[0])
     aligned = _per_window(dv_hat, dv, cfg.lam)
     shifted = _per_window(dv_hat[:, :-1], dv[:, 1:], cfg.lam)

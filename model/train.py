@@ -88,6 +88,19 @@ class TrainConfig(BaseModel):
     def augments(self) -> bool:
         return self.augment if self.augment is not None else self.augments_by_default
 
+    @property
+    def matches_by_default(self) -> bool:
+        """All but the calibrated DVSE match the GNSS delay in the loss unless told
+        otherwise (model.losses: the calibration fits the delay in the context)."""
+        return not (self.arch == "dvse" and self.model.calibrate)
+
+    @property
+    def loss_config(self) -> LossConfig:
+        """``loss`` with its matching decided (:attr:`matches_by_default` where unset)."""
+        if self.loss.matching is not None:
+            return self.loss
+        return self.loss.model_copy(update={"matching": self.matches_by_default})
+
     @classmethod
     def layered(cls, *layers: dict) -> TrainConfig:
         """The config that ``layers`` give applied in order, later ones winning and nested
@@ -159,7 +172,7 @@ def _evaluate(
         for batch in loader:
             inputs, dv = _batch_inputs(batch, cfg, None, False, device, model.uses_raw)
             out = model(**inputs)
-            loss, _ = dvse_loss(out["dv"], dv, cfg.loss, out.get("turn"))
+            loss, _ = dvse_loss(out["dv"], dv, cfg.loss_config, out.get("turn"))
             total += float(loss) * dv.shape[0]
             mae += float((out["dv"].cumsum(1) - dv.cumsum(1)).abs().mean()) * dv.shape[0]
             n += dv.shape[0]
@@ -218,7 +231,7 @@ def train(
             inputs, dv = _batch_inputs(batch, cfg, aug_gen, True, device, model.uses_raw)
             with torch.autocast(device_type=device.type, dtype=torch.float16, enabled=use_amp):
                 out = model(**inputs)
-                loss, _ = dvse_loss(out["dv"].float(), dv, cfg.loss, out.get("turn"))
+                loss, _ = dvse_loss(out["dv"].float(), dv, cfg.loss_config, out.get("turn"))
             if not torch.isfinite(loss.detach()):
                 raise TrainingDiverged(
                     f"epoch {state['epoch'] + 1} step {step}: loss is "

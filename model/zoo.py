@@ -61,8 +61,8 @@ def model_name(cfg) -> str:
         tags.append("no_mtn")
     if cfg.augments != cfg.augments_by_default:
         tags.append("augment" if cfg.augments else "no_augment")
-    if not cfg.loss.matching:
-        tags.append("no_matching")
+    if cfg.loss_config.matching != cfg.matches_by_default:
+        tags.append("matching" if cfg.loss_config.matching else "no_matching")
     if cfg.loss.pose_prior > 0 and cfg.model.use_mtn:
         tags.append(f"pose_prior={cfg.loss.pose_prior:g}")
     if cfg.real_repeat == 0:

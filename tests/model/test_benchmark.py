@@ -54,7 +54,7 @@ LEVELS = {
     "deeptrack": 3.0,
     "vetorch": 4.5,
     "no_noise": 4.0,
-    "no_matching": 1.5,
+    "matching": 1.5,
     "sim_only": 3.5,
 }
 
@@ -103,7 +103,7 @@ def test_findings_state_an_ordering_only_where_the_interval_excludes_zero():
     # aiimu's errors are constant_speed's, up and down in turn: no difference
     assert "test_split: aiimu is not distinguishable from constant_speed" in text
     assert "test_split: no_noise is worse than full dvse" in text
-    assert "test_split: no_matching beats full dvse" in text  # reported, not hidden
+    assert "test_split: matching beats full dvse" in text  # reported, not hidden
     assert "test_split: sim_only is worse than full dvse" in text  # the mix's comparison
     assert "test_split: sim_only beats constant_speed" in text
     assert len(set(text.splitlines())) == len(text.splitlines())  # dvse in 4 tables: once

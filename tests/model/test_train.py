@@ -97,3 +97,18 @@ def test_the_pose_prior_keeps_the_mtn_near_the_calibrated_frame(tmp_path):
         with torch.no_grad():
             turns.append(float(res.model(**batch)["turn"].mean()))
     assert turns[1] < 0.5 * turns[0], turns
+
+
+def test_only_the_calibrated_dvse_leaves_the_loss_matching_out_by_default():
+    from model.zoo import model_name
+
+    dvse = TrainConfig()
+    assert dvse.model.calibrate and dvse.loss.matching is None
+    assert dvse.loss_config.matching is False and model_name(dvse) == "dvse"
+    paper = TrainConfig.layered({"model": {"calibrate": False}})
+    assert paper.loss_config.matching is True and model_name(paper) == "dvse[uncalibrated]"
+    assert TrainConfig(arch="deeptrack").loss_config.matching is True
+    matched = TrainConfig.layered({"loss": {"matching": True}})
+    assert matched.loss_config.matching is True and model_name(matched) == "dvse[matching]"
+    off = TrainConfig.layered({"model": {"calibrate": False}, "loss": {"matching": False}})
+    assert model_name(off) == "dvse[uncalibrated][no_matching]"
