@@ -56,11 +56,14 @@ def stale_readers(read: list[tuple[str, int | None, int]]) -> list[StaleReader]:
     """``(source_format, reader_version or None, uploads)`` rows of the lake's ingested
     uploads to those an older reader read (None: before versions were recorded, 1)."""
     modules = {a.NAME: a for a in ADAPTERS}
+    counts: dict[tuple[str, int], int] = {}
+    for fmt, version, n in read:
+        if fmt in READER_VERSIONS:
+            counts[fmt, version or 1] = counts.get((fmt, version or 1), 0) + n
     out = []
-    for fmt, version, n in sorted(read, key=lambda r: (r[0] or "", r[1] or 1)):
-        current = READER_VERSIONS.get(fmt)
-        version = version or 1
-        if current is None or version >= current:
+    for (fmt, version), n in sorted(counts.items()):
+        current = READER_VERSIONS[fmt]
+        if version >= current:
             continue
         changes = modules[fmt].READER_CHANGES
         out.append(

@@ -30,7 +30,13 @@ def test_every_reader_version_after_the_first_says_what_changed():
 
 
 def test_stale_readers_compares_with_the_current_versions():
-    rows = [("kitti", None, 3), ("kitti", 2, 4), ("sensorlogger", 1, 2), (None, None, 1)]
+    rows = [
+        ("kitti", None, 2),
+        ("kitti", 1, 1),  # NULL and 1 are one version: one line
+        ("kitti", 2, 4),
+        ("sensorlogger", 1, 2),
+        (None, None, 1),
+    ]
     (stale,) = stale_readers(rows)
     assert (stale.source_format, stale.read_with, stale.current, stale.uploads) == (
         "kitti",
