@@ -28,13 +28,19 @@ deployments:
       - interval: 900
   - name: nightly
     description: >-
-      Build the dataset, train DVSE, evaluate it and promote it to `champion` only if it
+      Compact the lake, build the dataset, train DVSE, evaluate it and promote it to `champion` only if it
       beats the current champion on the same test split.
     entrypoint: flows/deployments.py:nightly_flow
     work_pool: *process_pool
     schedules:
       - cron: "0 2 * * *"
         timezone: UTC
+  - name: lake-maintenance
+    description: >-
+      Compact and Z-order the lake's Delta tables, then vacuum files no version of the
+      retention period reads (the nightly flow runs it first; also on demand).
+    entrypoint: flows/deployments.py:lake_maintenance_flow
+    work_pool: *process_pool
   - name: build-dataset
     description: The trajectory split of the lake as it is now, and its shards.
     entrypoint: flows/deployments.py:build_dataset_flow

@@ -115,12 +115,7 @@ def main() -> None:
         i_wall, i_rss = _run_child("ingest", upload, base / fmt / "work", args.repeat)
         from pipeline.lake import Lake
 
-        con = Lake(base / fmt / "work" / "lake").connect()
-        samples = con.sql(
-            "SELECT count(*) FROM read_parquet('"
-            + str(base / fmt / "work" / "lake" / "imu" / "**" / "*.parquet")
-            + "')"
-        ).fetchall()[0][0]
+        samples = Lake(base / fmt / "work" / "lake").count("imu")
         rows.append(
             {
                 "format": fmt,

@@ -43,7 +43,7 @@ from model.outage import outage_windows
 from model.perturb import random_placement
 from model.streaming import MAX_SPEED
 from pipeline.lake import Lake, sql_text
-from pipeline.settings import Workspace
+from pipeline.settings import Workspace, load_settings
 from pipeline.splits import resolve
 
 DATA = {
@@ -65,7 +65,7 @@ def trajectories(lake: Lake, digest: str, name: str) -> list[str]:
 
 
 def score(workdir: Path, name: str, horizon: int, fits: dict[str, Fit] = CALIBRATED) -> dict:
-    lake = Lake(workdir / "lake")
+    lake = load_settings(workdir=workdir).open_lake()
     digest, _ = resolve(lake)  # the latest `dvse splits`, as `dvse train` uses
     tids = trajectories(lake, digest, name)
     drive = {t: u for t, _, u in lake.connect().sql(sql_text("trajectory_groups")).fetchall()}
@@ -104,7 +104,7 @@ def score(workdir: Path, name: str, horizon: int, fits: dict[str, Fit] = CALIBRA
 
 def recordings(workdir: Path, name: str, lags=(0, 1, 2)) -> list[tuple[str, int, list]]:
     """Per trajectory of ``name``: its id, length and ``(lag, slope, r2)`` per lag."""
-    lake = Lake(workdir / "lake")
+    lake = load_settings(workdir=workdir).open_lake()
     digest, _ = resolve(lake)
     shards = Shards(Workspace(workdir).shards)
     out = []

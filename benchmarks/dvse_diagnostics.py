@@ -39,7 +39,7 @@ from model.outage import (
 from model.windows import WindowDataset
 from pipeline.lake import Lake
 from pipeline.rotations import quat_vector_to_matrix
-from pipeline.settings import Workspace
+from pipeline.settings import Workspace, load_settings
 
 
 def per_position(model, lake: Lake, root: Path, digest: str) -> tuple[np.ndarray, int]:
@@ -127,7 +127,7 @@ def main() -> None:
     ap.add_argument("workdir", type=Path)
     ap.add_argument("run_id")
     args = ap.parse_args()
-    lake = Lake(args.workdir / "lake").init()
+    lake = load_settings(workdir=args.workdir).open_lake().init()
     root = Workspace(args.workdir).shards
     model, meta = load_model(args.workdir / "runs" / args.run_id)
     pos, n = per_position(model, lake, root, meta["dataset_digest"])

@@ -36,8 +36,7 @@ from model.features import preintegrate
 from model.outage import outage_windows
 from model.perturb import random_placement
 from model.streaming import MAX_SPEED
-from pipeline.lake import Lake
-from pipeline.settings import Workspace
+from pipeline.settings import Workspace, load_settings
 from pipeline.splits import resolve
 
 G = 9.81
@@ -73,7 +72,7 @@ def tracked_up(raw: np.ndarray, R: np.ndarray, speeds: np.ndarray, context: int,
 
 
 def score(workdir: Path, horizon: int, data: str, tau: float) -> dict[str, float]:
-    lake = Lake(workdir / "lake")
+    lake = load_settings(workdir=workdir).open_lake()
     digest, _ = resolve(lake)  # the latest `dvse splits`, as `dvse train` uses
     tids = selected_trajectories(lake, digest, data)
     perturb = random_placement(1) if "kitti" in data else None

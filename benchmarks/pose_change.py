@@ -27,7 +27,7 @@ from model.benchmark import runs_of, seed_run_from
 from model.dataset import Shards
 from model.outage import POSE_MOVED_DEG, true_forward_turn
 from model.report import compare
-from pipeline.settings import Workspace
+from pipeline.settings import Workspace, load_settings
 
 
 def turns(workdir: Path, keys, horizon: int) -> dict:
@@ -49,12 +49,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--moved-deg", type=float, default=POSE_MOVED_DEG)
     args = ap.parse_args(argv)
     entries = []
+    lake = load_settings(workdir=args.workdir).open_lake()
     for spec in args.entry:
         name, _, which = spec.partition("=")
         if not which:
             raise SystemExit(f"--entry {spec!r}: expected NAME=WHICH")
         try:
-            scored = [seed_run_from(d).blocks["test_split"] for d in runs_of(args.workdir, which)]
+            runs = runs_of(args.workdir, which)
+            scored = [seed_run_from(d, lake).blocks["test_split"] for d in runs]
         except LookupError as e:
             raise SystemExit(str(e)) from None
         if any(isinstance(s, str) for s in scored):

@@ -20,6 +20,7 @@ from pathlib import Path
 
 from model import report
 from model.benchmark import ENTRIES, Outcome, runs_of, seed_run_from
+from pipeline.settings import load_settings
 
 
 def main() -> None:
@@ -38,7 +39,8 @@ def main() -> None:
         if entry is None or not which:
             raise SystemExit(f"--entry {spec!r}: expected NAME=WORKDIR:WHICH, NAME an entry")
         try:
-            runs = [seed_run_from(d) for d in runs_of(Path(workdir), which)]
+            lake = load_settings(workdir=Path(workdir)).open_lake()
+            runs = [seed_run_from(d, lake) for d in runs_of(Path(workdir), which)]
         except LookupError as e:
             raise SystemExit(str(e)) from None
         outcomes.append(Outcome(entry, runs))

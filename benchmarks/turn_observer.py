@@ -36,8 +36,8 @@ from model.experiment import load_model
 from model.outage import outage_windows, rollout
 from model.perturb import random_placement
 from model.turns import TurnConfig, TurnObserver
-from pipeline.lake import Lake, sql_text
-from pipeline.settings import Workspace
+from pipeline.lake import sql_text
+from pipeline.settings import Workspace, load_settings
 
 DEFAULT_DATA = ("val:60", "val:30", "phone:30", "phone:60", "kitti:30")
 
@@ -50,7 +50,7 @@ def per_window_mae(v: np.ndarray, gnss: np.ndarray) -> np.ndarray:
 def score(model, workdir: Path, digest: str, name: str, horizon: int, configs: list) -> dict:
     """``{"windows", "drives", "constant_speed", "off", "configs": [(cfg, mae, diff, lo,
     hi)]}`` for one data block."""
-    lake = Lake(workdir / "lake")
+    lake = load_settings(workdir=workdir).open_lake()
     drive = {t: u for t, _, u in lake.connect().sql(sql_text("trajectory_groups")).fetchall()}
     w = outage_windows(
         Shards(Workspace(workdir).shards),
@@ -84,7 +84,7 @@ def recordings(workdir: Path, digest: str, name: str) -> list[tuple[str, int, fl
     from model.features import per_second
     from model.turns import lateral_and_yaw
 
-    lake, shards = Lake(workdir / "lake"), Shards(Workspace(workdir).shards)
+    lake, shards = load_settings(workdir=workdir).open_lake(), Shards(Workspace(workdir).shards)
     out = []
     for tid in trajectories(lake, digest, name):
         s = shards.get(tid)

@@ -28,6 +28,7 @@ def _with_runner(name: str):
 
 
 ingest_flow = _with_runner("ingest")
+lake_maintenance_flow = FLOWS["lake-maintenance"]
 build_dataset_flow = FLOWS["build-dataset"]
 train_flow = FLOWS["train"]
 evaluate_flow = FLOWS["evaluate"]

@@ -3,12 +3,15 @@
 
     ingest          scan the inbox, one task per upload (retries, bounded concurrency),
                     a summary table artifact; counts logged to MLflow ("ingestion")
+    lake-maintenance  compact and Z-order the lake's tables, then vacuum what no version
+                    of the retention period reads (``dvse lake optimize``, ``vacuum``)
     build-dataset   the trajectory split of what the lake holds now, and the shards
     train           one model config per run (MLflow "training")
     evaluate        the outage protocol on a run
     benchmark       model.benchmark's entries fanned out as parallel tasks
-    nightly         build-dataset, train DVSE, evaluate, and promote it to the registry
-                    alias "champion" only if it beats the champion on the same test split
+    nightly         lake-maintenance, build-dataset, train DVSE, evaluate, and promote it
+                    to the registry alias "champion" only if it beats the champion on
+                    the same test split
 
 Flow parameters are plain values (``workdir`` and the like), so deployments can schedule
 them; the settings resolve inside the flow as the CLI resolves them (env, dvse.toml).
@@ -56,13 +59,11 @@ def ingest_upload(path: str, settings: Settings) -> dict:
     """One upload into the lake (or quarantine); a transient error (disk, lock) raises and
     the task is retried; a bad upload is not an error: it is quarantined."""
     from pipeline.ingest import ingest_path
-    from pipeline.lake import Lake
 
-    ws = settings.workspace
     res = ingest_path(
         Path(path),
-        Lake(ws.lake),
-        ws.quarantine,
+        settings.open_lake(),
+        settings.quarantine_store(),
         settings.secret_bytes(),
         settings.ingest,
     )
@@ -79,13 +80,13 @@ def ingest_upload(path: str, settings: Settings) -> dict:
 @flow(name="ingest", task_runner=ThreadPoolTaskRunner(max_workers=4))
 def ingest_flow(paths: list[str] | None = None, workdir: str | None = None) -> dict:
     """Ingest the inbox (or ``paths``): one task per upload, with retries."""
+    from pipeline.anonymize import key_fingerprint
     from pipeline.ingest import discover, stale_uploads
-    from pipeline.lake import Lake
 
     settings = _settings(workdir)
     ws = settings.workspace.ensure()
-    lake = Lake(ws.lake).init()
-    lake.sweep()
+    lake = settings.open_lake().init()
+    lake.check_key(key_fingerprint(settings.secret_bytes()))
     uploads = discover([Path(p) for p in paths] if paths else [ws.inbox])
     o = settings.orchestration
     one = ingest_upload.with_options(retries=o.retries, retry_delay_seconds=o.retry_delay_s)
@@ -134,6 +135,26 @@ def _log_counts(settings: Settings, counts: dict, n: int) -> None:
         mlflow.log_metric("uploads", float(n))
 
 
+# ------------------------------------------------------------------- lake-maintenance
+@flow(name="lake-maintenance")
+def lake_maintenance_flow(workdir: str | None = None) -> dict:
+    """``dvse lake optimize`` then ``dvse lake vacuum`` (retention: the settings'
+    ``lake.retention_hours``), with a table artifact of what each did."""
+    settings = _settings(workdir)
+    lake = settings.open_lake().init()
+    optimized = lake.optimize()
+    vacuumed = lake.vacuum(settings.lake.retention_hours)
+    rows = [{**o, **v} for o, v in zip(optimized, vacuumed, strict=True)]
+    create_table_artifact(key="lake-maintenance", table=rows, description=f"lake {lake.uri}")
+    get_run_logger().info(
+        "lake: %d files compacted into %d, %d deleted",
+        sum(o["files_removed"] for o in optimized),
+        sum(o["files_added"] for o in optimized),
+        sum(v["files_deleted"] for v in vacuumed),
+    )
+    return {"optimize": optimized, "vacuum": vacuumed}
+
+
 # ---------------------------------------------------------------------- build-dataset
 @flow(name="build-dataset")
 def build_dataset_flow(
@@ -143,12 +164,11 @@ def build_dataset_flow(
     and the shards of the trajectories that have none; returns the digest."""
     from model.dataset import build
     from pipeline.constants import WINDOW_S
-    from pipeline.lake import Lake
     from pipeline.splits import assign, write
 
     settings = _settings(workdir)
     ws = settings.workspace.ensure()
-    lake = Lake(ws.lake).init()
+    lake = settings.open_lake().init()
     digest = write(lake, assign(lake, kind, split_seed, WINDOW_S))
     summary = build(lake, ws.shards)
     get_run_logger().info(
@@ -172,14 +192,13 @@ def train_flow(
     (pipeline.splits.resolve)."""
     from flows.services import tracked_train
     from model.train import TrainConfig
-    from pipeline.lake import Lake
     from pipeline.splits import resolve
 
     settings = _settings(workdir)
     cfg = TrainConfig.layered(
         {"arch": arch}, overrides or {}, {} if epochs is None else {"epochs": epochs}
     )
-    digest, how = resolve(Lake(settings.workspace.ensure().lake).init(), digest, split_seed)
+    digest, how = resolve(settings.open_lake().init(), digest, split_seed)
     get_run_logger().info("train: %s", how)
     return tracked_train(settings, cfg, digest).name
 
@@ -251,8 +270,9 @@ def nightly_flow(
     overrides: dict | None = None,
     workdir: str | None = None,
 ) -> dict:
-    """Champion/challenger: build the dataset, train DVSE, evaluate it and the champion on
-    the same (new) test split, promote the challenger only if it is better."""
+    """Champion/challenger: keep the lake compact (lake-maintenance), build the dataset,
+    train DVSE, evaluate it and the champion on the same (new) test split, promote the
+    challenger only if it is better."""
     from flows import registry
     from flows.services import tracked_evaluate, tracked_export
     from model.evaluate import model_scores
@@ -260,6 +280,7 @@ def nightly_flow(
     settings = _settings(workdir)
     log = get_run_logger()
     metric = settings.orchestration.nightly_metric
+    lake_maintenance_flow(workdir=workdir)
     digest = build_dataset_flow(split_seed=split_seed, workdir=workdir)
     run_id = train_flow(overrides=overrides, epochs=epochs, digest=digest, workdir=workdir)
     runs = settings.workspace.runs
@@ -298,6 +319,7 @@ def run_flow(name: str, settings: Settings, **params):
 
 FLOWS = {
     "ingest": ingest_flow,
+    "lake-maintenance": lake_maintenance_flow,
     "build-dataset": build_dataset_flow,
     "train": train_flow,
     "evaluate": evaluate_flow,

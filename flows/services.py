@@ -29,7 +29,7 @@ from flows.tracking import (
     logged_run,
     results_markdown,
 )
-from model.experiment import RunPaths, TrainedRun
+from model.experiment import RunPaths, TrainedRun, window_errors
 
 if TYPE_CHECKING:
     from model.benchmark import BenchmarkConfig, Deployment, Outcome
@@ -80,7 +80,7 @@ def warn_stale_readers(lake: Lake) -> list[StaleReader]:
 
     stale = stale_uploads(lake)
     for s in stale:
-        key = (str(lake.root.resolve()), s.message())
+        key = (lake.uri, s.message())
         if key not in _WARNED:
             _WARNED.add(key)
             log.warning(key[1])
@@ -102,11 +102,10 @@ def tracked_train(
     """Train and log; with ``parent_run_id`` (a benchmark) the run nests under it."""
     from model.experiment import new_run_id, train_run
     from model.zoo import model_name
-    from pipeline.lake import Lake
 
     mlflow = connect_mlflow(settings)
     ws = settings.workspace.ensure()
-    lake = Lake(ws.lake).init()
+    lake = settings.open_lake().init()
     warn_stale_readers(lake)
     run_id = new_run_id()
     with mlflow.start_run(
@@ -152,6 +151,20 @@ def tracked_train(
     return run
 
 
+def _log_window_errors(mlflow, lake: Lake, run_id: str, selection: str, where: str) -> None:
+    """The evaluation's per-window errors (the lake's ``window_errors`` rows) as a Parquet
+    artifact of its MLflow run."""
+    import tempfile
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "window_errors.parquet"
+        pq.write_table(pa.table(window_errors(lake, run_id, selection)), path)
+        mlflow.log_artifact(str(path), where)
+
+
 def tracked_evaluate(
     settings: Settings,
     run_dir: Path,
@@ -168,10 +181,9 @@ def tracked_evaluate(
 
     from model.evaluate import result_columns
     from model.experiment import evaluate_run, selection_slug
-    from pipeline.lake import Lake
 
     ws = settings.workspace.ensure()
-    lake = Lake(ws.lake).init()
+    lake = settings.open_lake().init()
     warn_stale_readers(lake)
     results = evaluate_run(lake, ws.shards, run_dir, selection, placement_seed, digest, protocol)
     selection = results["selection"]
@@ -195,9 +207,8 @@ def tracked_evaluate(
             mlflow.log_text(
                 results_markdown(run_dir.name, selection, results), f"results/{name}.md"
             )
-            paths = RunPaths(run_dir)
-            mlflow.log_artifact(str(paths.window_errors(selection)), f"results/{name}")
-            plots = paths.plots(selection)
+            _log_window_errors(mlflow, lake, run_dir.name, selection, f"results/{name}")
+            plots = RunPaths(run_dir).plots(selection)
             if plots.is_dir():
                 mlflow.log_artifacts(str(plots), f"plots/{name}")
     return results
@@ -214,11 +225,10 @@ def tracked_export(settings: Settings, run_dir: Path) -> ExportedRun:
     from model.experiment import load_model, selected_trajectories
     from model.export import export, peak_memory_mb
     from model.export_step import export_step, streams_per_second, trajectory_inputs
-    from pipeline.lake import Lake
 
     ws = settings.workspace.ensure()
     model, meta = load_model(run_dir)
-    lake = Lake(ws.lake).init()
+    lake = settings.open_lake().init()
     real = v_r = raw = shard = None
     tids = selected_trajectories(lake, meta["dataset_digest"], "test")
     if tids:
@@ -296,18 +306,15 @@ def tracked_benchmark(
     exported), as nested MLflow runs under one parent in the ``benchmark`` experiment;
     the report (model.report: tables as Markdown and Parquet, findings, bar charts) in
     ``<workdir>/benchmarks/<id>/`` and logged to the parent."""
-    import pyarrow.parquet as pq
-
     from model import benchmark, report
     from model.experiment import new_run_id, selected_trajectories
     from model.export import peak_memory_mb
     from pipeline.errors import DvseError
-    from pipeline.lake import Lake
     from pipeline.splits import assign, write
 
     mlflow = connect_mlflow(settings)
     ws = settings.workspace.ensure()
-    lake = Lake(ws.lake).init()
+    lake = settings.open_lake().init()
     warn_stale_readers(lake)
     bench_id = new_run_id()
     out_dir = ws.benchmarks / bench_id
@@ -330,8 +337,8 @@ def tracked_benchmark(
             results = tracked_evaluate(settings, run_dir, block.selection, block.placement_seed)
         except DvseError as exc:
             return str(exc)
-        windows = pq.read_table(RunPaths(run_dir).window_errors(results["selection"]))
-        return benchmark.Scored(results, windows.to_pydict())
+        windows = window_errors(lake, run_dir.name, results["selection"])
+        return benchmark.Scored(results, windows)
 
     def runner(entry, train_cfg, digest):
         if on_entry:

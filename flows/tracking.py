@@ -71,21 +71,26 @@ def git_commit() -> str:
 
 
 def log_split(mlflow, lake, digest: str) -> None:
-    """The dataset version as an MLflow input: the lake, the split kind and its digest."""
+    """The dataset version as an MLflow input: the lake's ``splits`` Delta table at the
+    version that holds the split, the split kind, its digest and the lake versions it
+    was made from."""
+    from mlflow.data.delta_dataset_source import DeltaDatasetSource
     from mlflow.data.meta_dataset import MetaDataset
-    from mlflow.data.sources import LocalArtifactDatasetSource
 
     from pipeline.lake import sql_text
 
     rows = lake.connect().sql(sql_text("split_summary"), params={"digest": digest}).fetchall()
-    kind, seed, window_s = rows[0][:3] if rows else ("unknown", -1, -1)
+    kind, seed, window_s, versions = rows[0][:4] if rows else ("unknown", -1, -1, None)
     ds = MetaDataset(
-        source=LocalArtifactDatasetSource(str(lake.root.resolve())),
+        source=DeltaDatasetSource(
+            path=lake.table_uri("splits"), delta_table_version=lake.version("splits")
+        ),
         name=f"{kind}-split-seed{seed}",
         digest=digest[:16],
     )
     tags = {"split_kind": kind, "split_seed": str(seed), "window_s": str(window_s)}
-    tags.update({f"windows_{r[3]}": str(r[4]) for r in rows})
+    tags["lake_versions"] = versions or ""
+    tags.update({f"windows_{r[4]}": str(r[5]) for r in rows})
     mlflow.log_input(ds, context="training", tags={**tags, "split_digest": digest})
 
 

@@ -229,12 +229,11 @@ def runs_of(workdir: Path, which: str) -> list[Path]:
     return picked
 
 
-def seed_run_from(run_dir) -> SeedRun:
+def seed_run_from(run_dir, lake) -> SeedRun:
     """A finished run's evaluations on every data block, read back from its folder
-    (model.experiment.RunPaths), for tables from runs of earlier benchmarks or trainings."""
-    import pyarrow.parquet as pq
-
-    from model.experiment import RunPaths, selection_label
+    (model.experiment.RunPaths) and its per-window errors from the lake, for tables from
+    runs of earlier benchmarks or trainings."""
+    from model.experiment import RunPaths, selection_label, window_errors
 
     paths = RunPaths(run_dir)
     meta = json.loads(paths.config.read_text())
@@ -243,8 +242,7 @@ def seed_run_from(run_dir) -> SeedRun:
         sel = selection_label(b.selection, b.placement_seed)
         if paths.results(sel).exists():
             results = json.loads(paths.results(sel).read_text())
-            windows = pq.read_table(paths.window_errors(sel)).to_pydict()
-            blocks[b.name] = Scored(results, windows)
+            blocks[b.name] = Scored(results, window_errors(lake, paths.root.name, sel))
         else:
             blocks[b.name] = "not evaluated on this block"
     return SeedRun(meta["train"]["seed"], paths.root.name, blocks)

@@ -12,7 +12,8 @@ older ``SHARD_VERSION``) into
                                                      NaN where the upload has none
                                       /meta.json     rate, n_seconds, feature names
 
-one upload at a time (memory stays bounded by the largest upload) and each shard by an
+one upload at a time (memory stays bounded by the largest upload; its rows are read from
+the lake's Delta tables by day partition and upload) and each shard by an
 atomic folder rename, so an interrupted build resumes where it stopped. Windows are read
 from memory-mapped shards: a window of ``W`` seconds starting at ``s`` uses seconds
 ``s .. s + W`` (``W + 1`` labels give ``W`` speed changes).
@@ -102,8 +103,7 @@ def build(
             continue
         by_upload.setdefault((h, day), []).append((tid, n))
     for (h, day), trajs in by_upload.items():
-        imu = lake.read_upload(lake.path("imu", day, h))
-        gnss = lake.read_upload(lake.path("gnss", day, h))
+        imu, gnss = (lake.read(t, _of_upload(h, day)) for t in ("imu", "gnss"))
         for tid, n in trajs:
             raw = np.concatenate([_sensor(imu, tid, s, n, rate) for s in ("acc", "gyro")], axis=-1)
             mag = _sensor(imu, tid, "mag", n, 1)[:, 0]
@@ -113,6 +113,12 @@ def build(
             if on_trajectory:
                 on_trajectory(tid, True)
     return summary
+
+
+def _of_upload(h: str, day: str):
+    """The rows of one upload: its day's partition, then its files and row groups (the
+    ``upload_hash`` statistics prune the rest)."""
+    return (pc.field("day") == day) & (pc.field("upload_hash") == h)
 
 
 def _current(d: Path) -> bool:

@@ -41,7 +41,7 @@ CONSTANT = "constant_speed"
 TRUE_POSE = "true_pose_integration"
 REFERENCES = ("gnss", "truth")
 SPEED_BANDS = (0.0, 5.0, 15.0, 25.0)  # m/s: lower edges, as sql/stats_split_hours.sql
-WINDOW_COLUMNS = (
+WINDOW_COLUMNS = (  # as the lake's window_errors table has them (pipeline.lake.SCHEMAS)
     "estimator",
     "reference",
     "horizon_s",
@@ -49,8 +49,10 @@ WINDOW_COLUMNS = (
     "drive",
     "start_sec",
     "context_s",
-    "abs_err_sum",
-    "dist_err",
+    "vel_err",  # mean of estimate - reference over the outage, m/s
+    "vel_abs_err",  # mean of |estimate - reference|, m/s
+    "dist_err",  # distance estimated - distance driven, m
+    "dist_abs_err",
 )
 
 
@@ -192,7 +194,8 @@ def _score(est, values, ok, w: WindowSet, units, scores, ref, rows=None) -> None
         mask = np.isfinite(v).all(axis=1)
         if not mask.any():
             continue
-        dist = np.abs(np.nan_to_num(v).sum(axis=1) - values.sum(axis=1))
+        signed_dist = np.nan_to_num(v).sum(axis=1) - values.sum(axis=1)
+        dist = np.abs(signed_dist)
         m = metrics(v[mask], values[mask], h)
         vel, vel_reps = boot.ratio(sums[e], seconds, mask)
         _, dist_reps = boot.ratio(dist, ones, mask)
@@ -217,8 +220,11 @@ def _score(est, values, ok, w: WindowSet, units, scores, ref, rows=None) -> None
         rows["drive"] += [str(u) for u in units[sel]]
         rows["start_sec"] += [int(s) for s in w.start[sel]]
         rows["context_s"] += [int(c) for c in w.context[sel]]
-        rows["abs_err_sum"] += [float(x) for x in sums[e][mask]]
-        rows["dist_err"] += [float(x) for x in dist[mask]]
+        signed = np.nan_to_num(v[mask] - values[mask]).sum(axis=1)
+        rows["vel_err"] += [float(x) / h for x in signed]
+        rows["vel_abs_err"] += [float(x) / h for x in sums[e][mask]]
+        rows["dist_err"] += [float(x) for x in signed_dist[mask]]
+        rows["dist_abs_err"] += [float(x) for x in dist[mask]]
 
 
 def _drop_empty(by_estimator: dict) -> dict:

@@ -4,10 +4,10 @@
                            /checkpoints/    last.pt (resumable), best.pt (EMA weights)
                            /history.json    per-epoch metrics
                            /results-<selection>.json     an evaluation (model.evaluate)
-                           /windows-<selection>.parquet  its per-window errors
                            /plots/<selection>/           speed traces, error CDFs
 
-The lake's ``results`` table receives every evaluation in long form, for analysts.
+The lake's ``results`` table receives every evaluation in long form, and its
+``window_errors`` table every scored window, for analysts and paired comparisons.
 """
 
 from __future__ import annotations
@@ -19,8 +19,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-import pyarrow as pa
-import pyarrow.parquet as pq
 import torch
 
 from model.dataset import Shards, build
@@ -80,8 +78,9 @@ class RunPaths:
     def results(self, selection: str) -> Path:
         return self.root / f"results-{selection_slug(selection)}.json"
 
-    def window_errors(self, selection: str) -> Path:
-        """Per-window errors of every estimator (model.evaluate.WINDOW_COLUMNS)."""
+    def legacy_window_errors(self, selection: str) -> Path:
+        """Where runs from before the lake's ``window_errors`` table kept their per-window
+        errors (``dvse lake migrate`` imports them)."""
         return self.root / f"windows-{selection_slug(selection)}.parquet"
 
 
@@ -257,10 +256,17 @@ def selected_trajectories(lake: Lake, digest: str, selection: str) -> list[str]:
     return [r[0] for r in rows]
 
 
+def split_facts(lake: Lake, digest: str) -> tuple[str, str | None]:
+    """A stored split's kind and the lake versions it was made from (JSON): what every
+    evaluation on it records (``""`` and ``None`` for a digest the lake does not hold)."""
+    rows = lake.connect().sql(sql_text("split_kind"), params={"digest": digest}).fetchall()
+    return (rows[0][0], rows[0][1]) if rows else ("", None)
+
+
 def result_rows(lake: Lake, meta: dict, run_id: str, selection: str, results: dict) -> dict:
     """The long-form rows of one evaluation for the lake's ``results`` table: every
     estimator (the model, ``constant_speed``, ``true_pose_integration``) overall and per
-    breakdown group."""
+    breakdown group, with the split it was scored on and that split's lake versions."""
     rows = []  # (model, reference, metric, value, breakdown, group)
     for e, by_ref in results["scores"].items():
         for ref, ms in by_ref.items():
@@ -270,11 +276,7 @@ def result_rows(lake: Lake, meta: dict, run_id: str, selection: str, results: di
         for e, by_ref in by_estimator.items():
             for ref, ms in by_ref.items():
                 rows += [(e, ref, m, v, breakdown, value) for m, v in sorted(ms.items())]
-    kinds = (
-        lake.connect()
-        .sql(sql_text("split_kind"), params={"digest": meta["dataset_digest"]})
-        .fetchall()
-    )
+    kind, versions = split_facts(lake, meta["dataset_digest"])
     n = len(rows)
     return {
         "run_id": [run_id] * n,
@@ -284,11 +286,34 @@ def result_rows(lake: Lake, meta: dict, run_id: str, selection: str, results: di
         "reference": [r[1] for r in rows],
         "metric": [r[2] for r in rows],
         "value": [float(r[3]) for r in rows],
-        "split_kind": [kinds[0][0] if kinds else ""] * n,
+        "split_kind": [kind] * n,
         "breakdown": [r[4] for r in rows],
         "group_value": [r[5] for r in rows],
         "evaluated_at": [dt.datetime.now(dt.UTC)] * n,
+        "lake_versions": [versions] * n,
     }
+
+
+def window_rows(meta: dict, run_id: str, selection: str, windows: dict) -> dict:
+    """One evaluation's per-window errors (model.evaluate.WINDOW_COLUMNS) as rows of the
+    lake's ``window_errors`` table."""
+    n = len(windows.get("estimator", []))
+    return {
+        "run_id": [run_id] * n,
+        "model": [meta["model"]] * n,
+        "selection": [selection] * n,
+        "dataset_digest": [meta["dataset_digest"]] * n,
+        **{c: windows[c] for c in WINDOW_COLUMNS if c in windows},  # the rest: NULL
+        "evaluated_at": [dt.datetime.now(dt.UTC)] * n,
+    }
+
+
+def window_errors(lake: Lake, run_id: str, selection: str) -> dict[str, list]:
+    """An evaluation's per-window errors from the lake (model.evaluate.WINDOW_COLUMNS)."""
+    import pyarrow.compute as pc
+
+    where = (pc.field("run_id") == run_id) & (pc.field("selection") == selection)
+    return lake.read("window_errors", where, list(WINDOW_COLUMNS)).to_pydict()
 
 
 def selection_slug(selection: str) -> str:
@@ -309,8 +334,8 @@ def evaluate_run(
     ``protocol``; with ``placement_seed`` every trajectory first gets a seeded random phone
     pose and phone-grade noise (model.perturb); with ``digest``, the test split is that
     split's instead of the run's own (champion against challenger on the challenger's
-    split). Writes the results (JSON, per-window errors as Parquet, plots) to the run
-    folder and the lake's ``results`` table, under :func:`selection_label`."""
+    split). Writes the results (JSON, plots) to the run folder, and to the lake's
+    ``results`` and ``window_errors`` tables, under :func:`selection_label`."""
     from model.perturb import random_placement
 
     model, meta = load_model(run_dir)
@@ -349,7 +374,47 @@ def evaluate_run(
     lake.write_results(
         run_dir.name, selection, result_rows(lake, meta, run_dir.name, selection, results)
     )
-    with atomic.file(paths.window_errors(selection)) as tmp:
-        pq.write_table(pa.table(evaluation.windows or {c: [] for c in WINDOW_COLUMNS}), tmp)
+    lake.write_window_errors(
+        run_dir.name, selection, window_rows(meta, run_dir.name, selection, evaluation.windows)
+    )
     atomic.write_bytes(paths.results(selection), json.dumps(results, indent=2).encode())
     return results
+
+
+def import_legacy_window_errors(lake: Lake, runs_root: Path) -> int:
+    """The per-window errors that runs from before the lake's ``window_errors`` table
+    kept in their folder (``windows-<selection>.parquet``: absolute errors only, the
+    velocity one summed over the outage) into the lake; an evaluation the lake holds
+    already is left as it is. Returns how many evaluations were imported."""
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+
+    if not runs_root.is_dir():
+        return 0
+    t = lake.read("window_errors", columns=["run_id", "selection"])
+    held = set(zip(t.column("run_id").to_pylist(), t.column("selection").to_pylist(), strict=True))
+    n = 0
+    for run_dir in sorted(p for p in runs_root.iterdir() if p.is_dir()):
+        paths = RunPaths(run_dir)
+        if not paths.config.is_file():
+            continue
+        meta = json.loads(paths.config.read_text())
+        for result in sorted(run_dir.glob("results-*.json")):
+            selection = json.loads(result.read_text()).get("selection")
+            legacy = paths.legacy_window_errors(selection) if selection else None
+            if legacy is None or not legacy.is_file() or (run_dir.name, selection) in held:
+                continue
+            t = pq.read_table(legacy)
+            if "abs_err_sum" not in t.column_names:
+                continue
+            horizon = pc.cast(t.column("horizon_s"), "float64")
+            rows = {c: t.column(c) for c in t.column_names if c in WINDOW_COLUMNS}
+            rows["vel_abs_err"] = pc.divide(pc.cast(t.column("abs_err_sum"), "float64"), horizon)
+            rows["dist_abs_err"] = t.column("dist_err")  # it was the absolute one
+            rows.pop("dist_err", None)
+            when = dt.datetime.fromtimestamp(legacy.stat().st_mtime, dt.UTC)
+            out = window_rows(meta, run_dir.name, selection, rows)
+            out["evaluated_at"] = [when] * t.num_rows
+            lake.write_window_errors(run_dir.name, selection, out)
+            n += 1
+    return n

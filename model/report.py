@@ -141,7 +141,7 @@ def _window_values(s: Scored, estimator: str, reference: str, metric: str) -> di
             horizon,
         ):
             continue
-        value = w["abs_err_sum"][i] / horizon if kind == "vel_mae" else w["dist_err"][i]
+        value = w["vel_abs_err"][i] if kind == "vel_mae" else w["dist_abs_err"][i]
         out[(w["trajectory_id"][i], w["start_sec"][i])] = (value, drives[i])
     return out
 

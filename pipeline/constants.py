@@ -12,4 +12,22 @@ SIM_FORMATS = ("canonical", "gnsslogger", "sensorlogger", "mixed")  # dvse simul
 SPLIT_KINDS = ("trajectory", "traditional", "device", "driver")  # dvse splits --kind
 MODEL_NAMES = ("dvse", "physics", "deeptrack", "vetorch", "aiimu", "deepvip")  # dvse train
 SUITES = ("accuracy", "networks", "ablations", "generalization", "mix")  # dvse benchmark
-FLOW_NAMES = ("ingest", "build-dataset", "train", "evaluate", "benchmark", "nightly")
+LAKE_TABLES = (  # the lake's Delta tables (pipeline.lake.SCHEMAS), dvse lake --table
+    "uploads",
+    "trajectories",
+    "imu",
+    "gnss",
+    "quarantine",
+    "splits",
+    "results",
+    "window_errors",
+)
+FLOW_NAMES = (
+    "ingest",
+    "lake-maintenance",
+    "build-dataset",
+    "train",
+    "evaluate",
+    "benchmark",
+    "nightly",
+)

@@ -3,8 +3,10 @@
 ``ingest_path`` handles one upload end to end: hash its bytes (its identity), skip it if
 the lake already committed that hash, else detect the format, parse, validate, cut out
 the privacy zones, segment, pseudonymise and commit; anything that cannot land is copied
-byte for byte to ``quarantine/<hash>/`` with its reason, and committed as quarantined.
-Nothing an upload contains can crash a run: unexpected errors quarantine it too.
+byte for byte to the quarantine (pipeline.quarantine) with its reason, and committed as
+quarantined. Nothing an upload contains can crash a run: unexpected errors quarantine it
+too. ``ingest_uploads`` prepares uploads one by one and commits them in batches, one Delta
+commit per table per batch (pipeline.lake: exactly once, whoever else writes).
 """
 
 from __future__ import annotations
@@ -24,15 +26,24 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pipeline import atomic
+from pipeline import quarantine
 from pipeline.anonymize import device_class, key_fingerprint, pseudonym
 from pipeline.errors import DvseError, Rejected, printable
-from pipeline.files import copy_as_is, file_kind, hash_file, tree_size
+from pipeline.files import file_kind, hash_file, tree_size
 from pipeline.formats import ADAPTERS, READER_VERSIONS, StaleReader, detect, stale_readers
 from pipeline.formats.source import Upload, is_side_file, side_file, stem
-from pipeline.lake import SCHEMA_VERSION, Lake, sql_text
+from pipeline.lake import (
+    SCHEMA_VERSION,
+    SCHEMAS,
+    Lake,
+    UploadRows,
+    arrow_table,
+    duplicate_reason,
+    sql_text,
+)
 from pipeline.recording import Recording, Stream
 from pipeline.segment import SegmentConfig, bins, labels, segment
+from pipeline.storage import Store
 from pipeline.validate import Limits, validate
 
 
@@ -177,6 +188,18 @@ def _truth_sidecar(path: Path) -> tuple[Stream, Stream] | None:
 
 
 SENSORS = ("acc", "gyro", "mag")
+TRAJECTORY_GNSS = (  # the columns of pipeline.segment.labels, as the gnss table has them
+    "sec",
+    "labeled",
+    "speed_mps",
+    "speed_accuracy_mps",
+    "horizontal_accuracy_m",
+    "fix_offset_ms",
+    "truth_speed_mps",
+    "truth_qx",
+    "truth_qy",
+    "truth_qz",
+)
 
 
 def _coded(codes: np.ndarray, values: list[str]) -> pa.DictionaryArray:
@@ -188,59 +211,40 @@ def _coded(codes: np.ndarray, values: list[str]) -> pa.DictionaryArray:
 
 def _tables(
     rec: Recording, h: str, day: str, secret: bytes, cfg: SegmentConfig, provenance: Provenance
-):
+) -> tuple[dict[str, pa.Table], list]:
+    """The upload's rows of the ``trajectories``, ``imu`` and ``gnss`` tables (types and
+    column order from ``pipeline.lake.SCHEMAS``)."""
     pieces = segment(rec, cfg)
     rate = rec.acc.rate_hz()
     driver = pseudonym(secret, "driver", rec.driver_id)
     device = pseudonym(secret, "device", rec.device_id)
-    dclass = device_class(rec.frame, rate)
-    traj = {
-        k: []
-        for k in (
-            "trajectory_id",
-            "upload_hash",
-            "day",
-            "segment_index",
-            "driver_pseudonym",
-            "device_pseudonym",
-            "device_class",
-            "source_format",
-            "frame",
-            "imu_rate_hz",
-            "n_seconds",
-            "n_labeled",
-            "has_truth",
-            "cut_before",
-            "cut_after",
-            "evaluation_only",
-            "training_only",
-        )
-    }
+    traj: list[dict] = []
     imu_parts, gnss_parts, tids = [], [], []
     for pos, piece in enumerate(pieces):
         tid = hashlib.sha256(f"{h}:{piece.index}".encode()).hexdigest()[:20]
         tids.append(tid)
         lab = labels(rec, piece)
-        for key, value in (
-            ("trajectory_id", tid),
-            ("upload_hash", h),
-            ("day", day),
-            ("segment_index", piece.index),
-            ("driver_pseudonym", driver),
-            ("device_pseudonym", device),
-            ("device_class", dclass),
-            ("source_format", rec.source_format),
-            ("frame", rec.frame),
-            ("imu_rate_hz", rate),
-            ("n_seconds", piece.n_seconds),
-            ("n_labeled", int(lab["labeled"].sum())),
-            ("has_truth", bool(np.isfinite(lab["truth_speed_mps"]).any())),
-            ("cut_before", piece.cut_before),
-            ("cut_after", piece.cut_after),
-            ("evaluation_only", provenance.evaluation_only),
-            ("training_only", provenance.training_only),
-        ):
-            traj[key].append(value)
+        traj.append(
+            {
+                "trajectory_id": tid,
+                "upload_hash": h,
+                "day": day,
+                "segment_index": piece.index,
+                "driver_pseudonym": driver,
+                "device_pseudonym": device,
+                "device_class": device_class(rec.frame, rate),
+                "source_format": rec.source_format,
+                "frame": rec.frame,
+                "imu_rate_hz": rate,
+                "n_seconds": piece.n_seconds,
+                "n_labeled": int(lab["labeled"].sum()),
+                "has_truth": bool(np.isfinite(lab["truth_speed_mps"]).any()),
+                "cut_before": piece.cut_before,
+                "cut_after": piece.cut_after,
+                "evaluation_only": provenance.evaluation_only,
+                "training_only": provenance.training_only,
+            }
+        )
         for sensor, stream in rec.streams().items():
             idx, rel, sec = bins(stream, piece)
             imu_parts.append(
@@ -254,48 +258,32 @@ def _tables(
                     "z": stream.xyz[idx, 2].astype(np.float32),
                 }
             )
+        lab = {k: np.asarray(lab[k]) for k in TRAJECTORY_GNSS}
+        for k in TRAJECTORY_GNSS[2:]:
+            if k != "fix_offset_ms":
+                lab[k] = lab[k].astype(np.float32)
         lab["trajectory_id"] = np.full(piece.n_seconds, pos, dtype=np.int32)
         gnss_parts.append(lab)
 
-    def concat(parts: list[dict], keys: list[str]) -> dict:
+    def concat(table: str, parts: list[dict], keys: tuple[str, ...]) -> pa.Table:
         out = {  # each column's parts freed as it is joined: one copy of the table
             k: np.concatenate([p.pop(k) for p in parts]) if parts else np.zeros(0, np.int32)
-            for k in keys
+            for k in ("trajectory_id", *keys)
         }
+        n = len(out["trajectory_id"])
         out["trajectory_id"] = _coded(out["trajectory_id"], tids)
         if "sensor" in out:
             out["sensor"] = _coded(out["sensor"], list(SENSORS))
-        out["day"] = _coded(np.zeros(len(out["trajectory_id"]), dtype=np.int32), [day])
-        return out
+        out["upload_hash"] = _coded(np.zeros(n, dtype=np.int32), [h])
+        out["day"] = pa.repeat(pa.scalar(day), n)  # the partition: a plain string
+        return arrow_table(table, out)
 
-    imu = concat(imu_parts, ["trajectory_id", "sensor", "t_ns", "sec", "x", "y", "z"])
-    gnss = concat(
-        gnss_parts,
-        [
-            "trajectory_id",
-            "sec",
-            "labeled",
-            "speed_mps",
-            "speed_accuracy_mps",
-            "horizontal_accuracy_m",
-            "fix_offset_ms",
-            "truth_speed_mps",
-            "truth_qx",
-            "truth_qy",
-            "truth_qz",
-        ],
+    imu = concat("imu", imu_parts, ("sensor", "t_ns", "sec", "x", "y", "z"))
+    gnss = concat("gnss", gnss_parts, TRAJECTORY_GNSS)
+    trajectories = arrow_table(
+        "trajectories", {k: [t[k] for t in traj] for k in SCHEMAS["trajectories"].names}
     )
-    for k in (
-        "speed_mps",
-        "speed_accuracy_mps",
-        "horizontal_accuracy_m",
-        "truth_speed_mps",
-        "truth_qx",
-        "truth_qy",
-        "truth_qz",
-    ):
-        gnss[k] = np.asarray(gnss[k], dtype=np.float32)
-    return {"trajectories": traj, "imu": imu, "gnss": gnss}, pieces
+    return {"trajectories": trajectories, "imu": imu, "gnss": gnss}, pieces
 
 
 def _manifest(
@@ -334,144 +322,181 @@ def _manifest(
 
 def anonymous_reason(reason: str, path: Path) -> str:
     """The reason as the lake keeps it: upload names may hold personal data, so they are
-    replaced by ``<upload>`` (``quarantine/<hash>/reason.json`` keeps the original)."""
+    replaced by ``<upload>`` (the quarantine's ``reason.json`` keeps the original)."""
     for name in sorted({path.name, stem(path)}, key=len, reverse=True):
         reason = reason.replace(name, "<upload>")
     return printable(reason)
 
 
-def _quarantine(
-    path: Path, h: str, quarantine_dir: Path, lake: Lake, code: str, reason: str, fmt: str | None
-) -> None:
-    target = quarantine_dir / h
-    if not target.exists():
-        with atomic.directory(target) as tmp:
-            originals = tmp / "original"
-            originals.mkdir()
-            not_copied = []
-            for p in [path, side_file(path, ".upload.json"), side_file(path, ".truth.parquet")]:
-                if file_kind(p) != "missing":
-                    left = copy_as_is(p, originals / p.name)
-                    not_copied += [f"{p.name}/{x}" if x != "." else p.name for x in left]
-            (tmp / "reason.json").write_text(
-                json.dumps(
-                    {
-                        "upload_hash": h,
-                        "reason_code": code,
-                        "reason": reason,
-                        "format": fmt,
-                        "original": path.name,
-                        "not_copied": not_copied,  # FIFOs, sockets, devices: no bytes
-                    },
-                    indent=2,
-                )
-                + "\n"
-            )
+def _quarantined(
+    path: Path, h: str, store: Store, code: str, reason: str, fmt: str | None
+) -> UploadRows:
+    """Keep the original bytes (pipeline.quarantine), and the rows that record it."""
+    quarantine.keep(store, path, h, code, reason, fmt)
     kind = {"dir": "dir", "symlink": "symlink"}.get(file_kind(path), "file")
-    size = tree_size(path)
     reason = anonymous_reason(reason, path)
-    lake.commit(
-        h,
-        "unknown",
-        _manifest(h, "unknown", "quarantined", fmt, None, 0, 0, Counter(), code, reason),
-        {
-            "quarantine": {
-                "upload_hash": [h],
-                "day": ["unknown"],
-                "reason_code": [code],
-                "reason": [reason],
-                "original_kind": [kind],
-                "original_bytes": [size],
-            }
-        },
-    )
+    row = {
+        "upload_hash": h,
+        "day": "unknown",
+        "reason_code": code,
+        "reason": reason,
+        "original_kind": kind,
+        "original_bytes": tree_size(path),
+    }
+    manifest = _manifest(h, "unknown", "quarantined", fmt, None, 0, 0, Counter(), code, reason)
+    return UploadRows(h, manifest, {"quarantine": arrow_table("quarantine", _row(row))})
 
 
-def ingest_path(
+def _row(values: dict) -> dict:
+    return {k: [v] for k, v in values.items()}
+
+
+@dataclass
+class Pending:
+    """The uploads of a batch, prepared and not yet committed: their hashes, and the
+    upload holding each recording content."""
+
+    hashes: set[str] = field(default_factory=set)
+    content: dict[str, str] = field(default_factory=dict)
+
+    def add(self, rows: UploadRows) -> None:
+        self.hashes.add(rows.upload_hash)
+        if rows.status == "ingested" and rows.content_id:
+            self.content.setdefault(rows.content_id, rows.upload_hash)
+
+    def clear(self) -> None:
+        self.hashes.clear()
+        self.content.clear()
+
+
+@dataclass
+class Prepared:
+    """An upload read and decided, not yet committed: its result, and its rows (none for
+    an upload the lake holds already, or one still being written)."""
+
+    result: IngestResult
+    rows: UploadRows | None = None
+
+    @property
+    def nbytes(self) -> int:
+        return sum(t.nbytes for t in self.rows.tables.values()) if self.rows else 0
+
+
+def prepare(
     path: Path,
     lake: Lake,
-    quarantine_dir: Path,
+    quarantine_store: Path | Store,
     secret: bytes,
     cfg: SegmentConfig | None = None,
     limits: Limits | None = None,
     provenance: Provenance | None = None,
-) -> IngestResult:
+    pending: Pending | None = None,
+) -> Prepared:
+    """Read one upload and decide it: hash, detect, parse, validate, cut the privacy
+    zones, segment, pseudonymise (or quarantine it: its original bytes are kept now, its
+    rows committed with the rest). ``pending``: the uploads prepared but not yet
+    committed (the batch), so that a copy inside the batch is a duplicate too."""
     cfg = cfg or SegmentConfig()
     provenance = provenance or Provenance()
+    store = Store.of(quarantine_store)
+    pending = pending if pending is not None else Pending()
     before = _snapshot(path)
     try:
         h = upload_hash(path)
     except OSError as exc:  # unreadable (permissions, vanished): named by its path
         h = hashlib.sha256(b"unreadable\0" + os.fsencode(path.resolve())).hexdigest()
         reason = f"{path.name}: cannot be read ({type(exc).__name__}: {exc.strerror})"
-        _quarantine(path, h, quarantine_dir, lake, "unreadable", reason, None)
-        return IngestResult(path, h, "quarantined", reason_code="unreadable", reason=reason)
-    if lake.status(h):
-        return IngestResult(path, h, "duplicate")
-    with lake.lock(h):
-        if lake.status(h):  # another process committed it while we waited
-            return IngestResult(path, h, "duplicate")
-        fmt = None
+        rows = _quarantined(path, h, store, "unreadable", reason, None)
+        return Prepared(
+            IngestResult(path, h, "quarantined", reason_code="unreadable", reason=reason), rows
+        )
+    if h in pending.hashes or lake.committed(h):
+        return Prepared(IngestResult(path, h, "duplicate"))
+    fmt = None
+    try:
+        up = Upload.open(path)
         try:
-            up = Upload.open(path)
-            try:
-                up.refuse_oversize()
-                adapter = detect(up)
-                fmt = adapter.NAME
-                rec = adapter.read(up)
-            finally:
-                up.close()
-            if rec.truth_speed is None:
-                truth = _truth_sidecar(path)
-                if truth is not None:
-                    rec.truth_speed, rec.truth_pose = truth
-            rec = validate(rec, limits)
-            if provenance.published:  # after validation: only the privacy zones change
-                rec.public_benchmark = True
-            day = _day(rec)
-            tables, pieces = _tables(rec, h, day, secret, cfg, provenance)
-        except Rejected as exc:
-            _quarantine(path, h, quarantine_dir, lake, exc.code, str(exc), fmt)
-            return IngestResult(path, h, "quarantined", fmt, reason_code=exc.code, reason=str(exc))
-        except Exception as exc:  # a bug must not lose the upload or stop the run
-            reason = f"internal error: {type(exc).__name__}: {exc}"
-            _quarantine(path, h, quarantine_dir, lake, "internal_error", reason, fmt)
-            return IngestResult(
-                path,
-                h,
-                "quarantined",
-                fmt,
-                reason_code="internal_error",
-                reason=reason + "\n" + traceback.format_exc(limit=3),
-            )
-        if _snapshot(path) != before:  # a file still being written: the next run takes it
-            return IngestResult(
+            up.refuse_oversize()
+            adapter = detect(up)
+            fmt = adapter.NAME
+            rec = adapter.read(up)
+        finally:
+            up.close()
+        if rec.truth_speed is None:
+            truth = _truth_sidecar(path)
+            if truth is not None:
+                rec.truth_speed, rec.truth_pose = truth
+        rec = validate(rec, limits)
+        if provenance.published:  # after validation: only the privacy zones change
+            rec.public_benchmark = True
+        day = _day(rec)
+        tables, pieces = _tables(rec, h, day, secret, cfg, provenance)
+    except Rejected as exc:
+        rows = _quarantined(path, h, store, exc.code, str(exc), fmt)
+        return Prepared(
+            IngestResult(path, h, "quarantined", fmt, reason_code=exc.code, reason=str(exc)), rows
+        )
+    except Exception as exc:  # a bug must not lose the upload or stop the run
+        reason = f"internal error: {type(exc).__name__}: {exc}"
+        rows = _quarantined(path, h, store, "internal_error", reason, fmt)
+        detail = reason + "\n" + traceback.format_exc(limit=3)
+        return Prepared(
+            IngestResult(path, h, "quarantined", fmt, reason_code="internal_error", reason=detail),
+            rows,
+        )
+    if _snapshot(path) != before:  # a file still being written: the next run takes it
+        return Prepared(
+            IngestResult(
                 path,
                 h,
                 "waiting",
                 fmt,
                 reason="it changed while it was read (still being written?); the next run takes it",
             )
-        n_sec = sum(p.n_seconds for p in pieces)
-        cid = content_id(rec)
-        with lake.lock(f"content-{cid}"):  # after the upload's lock, always: no deadlock
-            owner = lake.content_owner(cid)
-            if owner is not None and owner != h:  # the same recording in other bytes
-                reason = (
-                    f"the same recording as upload {owner[:12]} (another copy of it: line "
-                    "ends, zipping or extra files differ)"
-                )
-                manifest = _manifest(
-                    h, day, "duplicate", fmt, rec, 0, 0, Counter(), None, reason, content=cid
-                )
-                lake.commit(h, day, manifest, {})
-                return IngestResult(path, h, "duplicate", fmt, reason=reason, dropped=rec.dropped)
-            lake.claim_content(cid, h)
-            manifest = _manifest(
-                h, day, "ingested", fmt, rec, len(pieces), n_sec, rec.dropped, content=cid
+        )
+    n_sec = sum(p.n_seconds for p in pieces)
+    cid = content_id(rec)
+    owner = pending.content.get(cid) or lake.content_owner(cid)
+    if owner is not None and owner != h:  # the same recording in other bytes
+        reason = duplicate_reason(owner)
+        manifest = _manifest(h, day, "duplicate", fmt, rec, 0, 0, Counter(), None, reason, cid)
+        res = IngestResult(path, h, "duplicate", fmt, reason=reason, dropped=rec.dropped)
+        return Prepared(res, UploadRows(h, manifest))
+    manifest = _manifest(h, day, "ingested", fmt, rec, len(pieces), n_sec, rec.dropped, content=cid)
+    res = IngestResult(path, h, "ingested", fmt, len(pieces), n_sec, dropped=rec.dropped)
+    return Prepared(res, UploadRows(h, manifest, tables))
+
+
+def commit(lake: Lake, batch: list[Prepared]) -> list[IngestResult]:
+    """Commit the rows of a batch of prepared uploads in one commit per table
+    (pipeline.lake.Lake.commit_uploads); each result says how its upload ended (another
+    writer may have committed the same upload, or the same recording, first)."""
+    rows = [p.rows for p in batch if p.rows is not None]
+    ended = lake.commit_uploads(rows) if rows else {}
+    out = []
+    for p in batch:
+        res = p.result
+        done = ended.get(res.upload_hash) if p.rows is not None else None
+        if done is not None and done.status != res.status:
+            res = IngestResult(
+                res.path, res.upload_hash, done.status, res.source_format, reason=done.reason
             )
-            lake.commit(h, day, manifest, tables)
-        return IngestResult(path, h, "ingested", fmt, len(pieces), n_sec, dropped=rec.dropped)
+        out.append(res)
+    return out
+
+
+def ingest_path(
+    path: Path,
+    lake: Lake,
+    quarantine_store: Path | Store,
+    secret: bytes,
+    cfg: SegmentConfig | None = None,
+    limits: Limits | None = None,
+    provenance: Provenance | None = None,
+) -> IngestResult:
+    """One upload end to end, committed on its own (a batch of one)."""
+    prepared = prepare(path, lake, quarantine_store, secret, cfg, limits, provenance)
+    return commit(lake, [prepared])[0]
 
 
 def stale_uploads(lake: Lake) -> list[StaleReader]:
@@ -481,51 +506,99 @@ def stale_uploads(lake: Lake) -> list[StaleReader]:
     return stale_readers(lake.connect().sql(sql_text("reader_versions")).fetchall())
 
 
+@dataclass(frozen=True)
+class Batching:
+    """How many uploads one commit takes: up to ``uploads`` of them, or fewer where their
+    rows reach ``megabytes`` in memory (docs/lake.md: the measurement behind them)."""
+
+    uploads: int = 16
+    megabytes: float = 512.0
+
+
 def ingest_uploads(
     uploads: Iterable[Path],
     lake: Lake,
-    quarantine_dir: Path,
+    quarantine_store: Path | Store,
     secret: bytes,
     cfg: SegmentConfig | None = None,
     on_upload: Callable[[Path], None] | None = None,
     on_result: Callable[[IngestResult], None] | None = None,
     provenance: Provenance | None = None,
+    batching: Batching | None = None,
 ) -> list[IngestResult]:
-    """Ingest each of ``uploads`` (as :func:`discover` lists them), in order; whatever
-    one upload does, the others are ingested."""
+    """Ingest each of ``uploads`` (as :func:`discover` lists them), in order, committed
+    in batches (:class:`Batching`); whatever one upload does, the others are ingested."""
     uploads = list(uploads)
-    _refuse_nested(uploads, lake, quarantine_dir)
+    store = Store.of(quarantine_store)
+    batching = batching or Batching()
+    _refuse_nested(uploads, lake, store)
     lake.init()
     lake.check_key(key_fingerprint(secret))
-    lake.sweep()
-    atomic.sweep(quarantine_dir)
-    results = []
+    quarantine.sweep(store)
+    results: list[IngestResult] = []
+    batch: list[Prepared] = []
+    pending = Pending()
+
+    def flush() -> None:
+        try:
+            done = commit(lake, batch)
+        except Exception as exc:  # the store is unreachable, the disk full
+            why = f"could not be committed ({type(exc).__name__}: {str(exc)[:300]})"
+            done = [
+                IngestResult(
+                    p.result.path,
+                    p.result.upload_hash,
+                    "failed",
+                    p.result.source_format,
+                    reason_code="commit_failed",
+                    reason=anonymous_reason(
+                        f"{p.result.path.name}: {why}; it stays in the inbox and the next "
+                        "run tries again",
+                        p.result.path,
+                    ),
+                )
+                for p in batch
+            ]
+        for res in done:
+            results.append(res)
+            if on_result:
+                on_result(res)
+        batch.clear()
+        pending.clear()
+
     for path in uploads:
         if on_upload:
             on_upload(path)
         try:
-            res = ingest_path(path, lake, quarantine_dir, secret, cfg, provenance=provenance)
+            p = prepare(path, lake, store, secret, cfg, provenance=provenance, pending=pending)
         except Exception as exc:  # even quarantining failed (disk full, permissions)
-            res = IngestResult(
-                path,
-                "",
-                "failed",
-                reason_code="quarantine_failed",
-                reason=anonymous_reason(
-                    f"{path.name}: could not be quarantined ({type(exc).__name__}: {exc}); "
-                    "it stays in the inbox and the next run tries again",
+            p = Prepared(
+                IngestResult(
                     path,
-                ),
+                    "",
+                    "failed",
+                    reason_code="quarantine_failed",
+                    reason=anonymous_reason(
+                        f"{path.name}: could not be quarantined ({type(exc).__name__}: {exc}); "
+                        "it stays in the inbox and the next run tries again",
+                        path,
+                    ),
+                )
             )
-        results.append(res)
-        if on_result:
-            on_result(res)
+        if p.rows is not None:
+            pending.add(p.rows)
+        batch.append(p)
+        full = sum(b.rows is not None for b in batch) >= batching.uploads
+        if full or sum(b.nbytes for b in batch) >= batching.megabytes * 1e6:
+            flush()
+    if batch:
+        flush()
     return results
 
 
-def _refuse_nested(uploads: list[Path], lake: Lake, quarantine_dir: Path) -> None:
+def _refuse_nested(uploads: list[Path], lake: Lake, store: Store) -> None:
     """A workspace inside an upload would quarantine itself, recursively: refuse."""
-    ours = [lake.root.resolve(), quarantine_dir.resolve()]
+    ours = [p.resolve() for p in (lake.root, store.local_path) if p is not None]
     for up in uploads:
         top = up.resolve() if file_kind(up) != "symlink" else None
         for p in ours:

@@ -1,39 +1,44 @@
 """The lake: the one module that knows its layout, schemas and commit protocol.
 
-Layout (``docs/lake.md``)::
+Every table is a Delta Lake table (``deltalake``, the delta-rs engine) under one storage
+URI (:mod:`pipeline.storage`: a local folder or ``s3://bucket/prefix``)::
 
-    lake/_meta.json                          {"schema_version": 1}
-    lake/<table>/_schema.parquet             zero rows: the table's schema
-    lake/<table>/day=<YYYY-MM-DD>/<upload_hash>.parquet
-    lake/splits/kind=<kind>/<digest>.parquet  one file per stored split
-    lake/splits/_latest.json                 the split `dvse splits` made last
+    <lake>/<table>/_delta_log/        the table's transaction log
+    <lake>/<table>/[day=<YYYY-MM-DD>/]part-*.parquet
 
-Commit protocol for one upload: data files first (each by atomic rename), the
-``uploads`` manifest row last. Readers see only uploads whose manifest exists (the
-catalog views join on it), so a crash at any point leaves nothing partial visible, and a
-rerun rewrites the same files byte for byte. A per-upload lock (``flock``, released by
-the kernel if the process dies) keeps two processes off the same upload.
+Commit protocol for a batch of uploads (``docs/lake.md``): each data table (``imu``,
+``gnss``, ``trajectories``; ``quarantine`` for rejected uploads) gets one append, then the
+``uploads`` manifest gets one append: **the manifest's commit is the commit point**; the
+catalog views show only what a manifest row committed. Each append carries one Delta
+application transaction per upload (app id ``upload:<hash>``, version 1), so a rerun (or a
+second writer) appends nothing a table already holds, and two writers appending the same
+upload at once conflict in the Delta log: the loser re-reads and finds it there. The
+manifest of an ingested upload also claims its recording content (app id
+``content:<content id>``): two copies of one recording in other bytes, committed at once,
+conflict, and the loser becomes a ``duplicate`` whose data rows are removed. On S3 the log
+is written with conditional puts (``If-None-Match``): no lock service.
 """
 
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import importlib.resources
 import json
-import os
-from collections.abc import Iterator
+import re
+from collections.abc import Iterable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pyarrow as pa
-import pyarrow.parquet as pq
 
-from pipeline import atomic
+from pipeline.constants import LAKE_TABLES
+from pipeline.errors import ConfigError, DvseError
+from pipeline.storage import S3Options, Store
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 1: a Parquet file per upload and table (`dvse lake migrate` converts it)
 SQL_PACKAGE = "dvse_sql"  # the repository's sql/ folder, as installed (pyproject.toml)
-f32, i32, i64, s = pa.float32(), pa.int32(), pa.int64(), pa.string()
-d = pa.dictionary(pa.int32(), pa.string())  # few distinct values over many rows
+f32, f64, i32, i64, s = pa.float32(), pa.float64(), pa.int32(), pa.int64(), pa.string()
+ts = pa.timestamp("us", tz="UTC")
 
 SCHEMAS: dict[str, pa.Schema] = {
     "uploads": pa.schema(
@@ -53,10 +58,8 @@ SCHEMAS: dict[str, pa.Schema] = {
             ("reason_code", s),
             ("reason", s),
             ("schema_version", i32),
-            # added after schema 1: the recording's content (pipeline.ingest.content_id)
-            ("content_id", s),
-            # added later still: the version of the format's reader (pipeline.formats)
-            ("reader_version", i32),
+            ("content_id", s),  # the recording's content (pipeline.ingest.content_id)
+            ("reader_version", i32),  # the version of the format's reader (pipeline.formats)
         ]
     ),
     "trajectories": pa.schema(
@@ -76,16 +79,16 @@ SCHEMAS: dict[str, pa.Schema] = {
             ("has_truth", pa.bool_()),
             ("cut_before", s),
             ("cut_after", s),
-            # added after schema 1 (additive: older files read NULL, i.e. false)
             ("evaluation_only", pa.bool_()),
             ("training_only", pa.bool_()),
         ]
     ),
     "imu": pa.schema(
         [
-            ("trajectory_id", d),
-            ("day", d),
-            ("sensor", d),
+            ("trajectory_id", s),
+            ("upload_hash", s),
+            ("day", s),
+            ("sensor", s),
             ("t_ns", i64),
             ("sec", i32),
             ("x", f32),
@@ -95,8 +98,9 @@ SCHEMAS: dict[str, pa.Schema] = {
     ),
     "gnss": pa.schema(
         [
-            ("trajectory_id", d),
-            ("day", d),
+            ("trajectory_id", s),
+            ("upload_hash", s),
+            ("day", s),
             ("sec", i32),
             ("labeled", pa.bool_()),
             ("speed_mps", f32),
@@ -128,6 +132,7 @@ SCHEMAS: dict[str, pa.Schema] = {
             ("trajectory_id", s),
             ("start_sec", i32),
             ("split", s),
+            ("lake_versions", s),  # JSON: the Delta version of each table the split read
         ]
     ),
     "results": pa.schema(
@@ -138,21 +143,54 @@ SCHEMAS: dict[str, pa.Schema] = {
             ("dataset_digest", s),
             ("reference", s),
             ("metric", s),
-            ("value", pa.float64()),
-            # added after schema 1 (additive: older files read these as NULL)
+            ("value", f64),
             ("split_kind", s),
             ("breakdown", s),  # all, speed_band, device_class
             ("group_value", s),  # e.g. 10-20 (m/s), phone_mid; empty for all
-            ("evaluated_at", pa.timestamp("us", tz="UTC")),
+            ("evaluated_at", ts),
+            ("lake_versions", s),  # JSON: the versions the split of dataset_digest read
+        ]
+    ),
+    "window_errors": pa.schema(
+        [
+            ("run_id", s),
+            ("model", s),  # the run's model
+            ("estimator", s),  # the model, constant_speed or true_pose_integration
+            ("selection", s),
+            ("dataset_digest", s),
+            ("reference", s),  # gnss or truth
+            ("horizon_s", i32),
+            ("trajectory_id", s),
+            ("drive", s),  # the upload the trajectory came from
+            ("start_sec", i32),  # the outage's first second
+            ("context_s", i32),
+            ("vel_err", f64),  # mean of (estimate - reference) over the outage, m/s
+            ("vel_abs_err", f64),  # mean of |estimate - reference|, m/s
+            ("dist_err", f64),  # distance estimated - distance driven, m
+            ("dist_abs_err", f64),
+            ("evaluated_at", ts),
         ]
     ),
 }
-DATA_TABLES = ("trajectories", "imu", "gnss")
-# Dictionary-encode the repetitive string columns only: trying it on float columns costs time.
-DICTIONARY = {
-    name: [f.name for f in schema if pa.types.is_string(f.type) or pa.types.is_dictionary(f.type)]
-    for name, schema in SCHEMAS.items()
+TABLES = LAKE_TABLES
+assert tuple(SCHEMAS) == TABLES, "pipeline.constants.LAKE_TABLES names every table"
+# Committed in this order, before the manifest: the trajectories last, so that a table
+# read without the manifest (pandas, polars) rarely shows an uncommitted upload.
+DATA_TABLES = ("imu", "gnss", "trajectories")
+UPLOAD_TABLES = (*DATA_TABLES, "quarantine")
+# Partitioned by the recording's day where a table is large and grows by day: compaction
+# and Z-order then rewrite only the days that received uploads (docs/lake.md).
+PARTITIONS: dict[str, list[str]] = {"imu": ["day"], "gnss": ["day"]}
+# Compaction sorts each file it writes by what readers filter on, so row groups prune
+# (a sort within each compacted file, not a global Z-order: memory stays one file's).
+SORTED_BY: dict[str, list[str]] = {
+    "imu": ["trajectory_id"],
+    "gnss": ["trajectory_id"],
+    "splits": ["digest"],
+    "window_errors": ["run_id"],
 }
+RAW = "_raw_"  # DuckDB name prefix of a table as stored (the views filter it)
+MAX_COMMIT_ATTEMPTS = 20
 
 
 def sql_text(name: str) -> str:
@@ -166,8 +204,6 @@ def sql_text(name: str) -> str:
 def named_query(name: str) -> str | None:
     """The text of the named query ``sql/NAME.sql`` (or ``sql/results_NAME.sql``, the
     analysts' queries: ``leaderboard``, ``by_device_class`` ...), ``None`` if there is none."""
-    import re
-
     if not re.fullmatch(r"[a-z_][a-z0-9_]*", name):
         return None
     queries = importlib.resources.files(SQL_PACKAGE)
@@ -179,168 +215,747 @@ def named_query(name: str) -> str | None:
 
 def sql_parameters(sql: str) -> set[str]:
     """The ``$name`` parameters a query of ``sql/`` expects."""
-    import re
-
     return set(re.findall(r"\$(\w+)", sql))
 
 
+def sql_literal(value: str) -> str:
+    """A string as a SQL literal for a Delta predicate."""
+    return "'" + str(value).replace("'", "''") + "'"
+
+
+def upload_app(upload_hash: str) -> str:
+    """The Delta application transaction id of one upload's commit to a table."""
+    return f"upload:{upload_hash}"
+
+
+def content_app(content_id: str) -> str:
+    """The application transaction id that claims a recording's content."""
+    return f"content:{content_id}"
+
+
+def arrow_table(table: str, columns: dict | pa.Table) -> pa.Table:
+    """Columns as a table of ``table``'s schema: columns the caller leaves out (added
+    to the schema later) are NULL; a string column may stay dictionary-encoded (the
+    writer encodes it as such)."""
+    schema = SCHEMAS[table]
+    if isinstance(columns, pa.Table):
+        columns = {n: columns.column(n) for n in columns.column_names}
+    n = len(next(iter(columns.values()))) if columns else 0
+    arrays, fields = [], []
+    for f in schema:
+        value = columns.get(f.name)
+        if value is None:
+            arr = pa.nulls(n, f.type)
+        elif isinstance(value, pa.ChunkedArray | pa.Array):
+            arr = value
+        else:
+            arr = pa.array(value, f.type)
+        keep = pa.types.is_dictionary(arr.type) and pa.types.is_string(f.type)
+        if not keep or f.name in PARTITIONS.get(table, ()):  # a partition value is plain
+            arr = arr.cast(f.type) if arr.type != f.type else arr
+        arrays.append(arr)
+        fields.append(pa.field(f.name, arr.type))
+    return pa.table(arrays, schema=pa.schema(fields))
+
+
+def _writer_properties(table: str):
+    from deltalake import ColumnProperties, WriterProperties
+
+    stats = "CHUNK"  # row-group statistics: enough to prune, cheaper than per page
+    strings = {f.name for f in SCHEMAS[table] if pa.types.is_string(f.type)}
+    return WriterProperties(
+        compression="ZSTD",
+        compression_level=1,
+        max_row_group_size=1 << 20,
+        default_column_properties=ColumnProperties(
+            dictionary_enabled=False, statistics_enabled=stats
+        ),
+        # few distinct values over many rows: dictionary-encoded; floats are not
+        # (trying a dictionary on them costs time and saves nothing)
+        column_properties={
+            c: ColumnProperties(dictionary_enabled=True, statistics_enabled=stats) for c in strings
+        },
+    )
+
+
+@dataclass
+class UploadRows:
+    """What one upload adds to the lake: its manifest row (``uploads``), and the rows of
+    each table it writes (``imu``, ``gnss``, ``trajectories``, or ``quarantine``)."""
+
+    upload_hash: str
+    manifest: dict
+    tables: dict[str, pa.Table] = field(default_factory=dict)
+
+    @property
+    def status(self) -> str:
+        return self.manifest["status"]
+
+    @property
+    def content_id(self) -> str | None:
+        return self.manifest.get("content_id")
+
+
+@dataclass(frozen=True)
+class Committed:
+    """How an upload of a batch ended: as given, or ``duplicate`` (``reason`` says of
+    what) where another writer committed the same upload, or the same content, first."""
+
+    status: str
+    reason: str | None = None
+    owner: str | None = None  # the upload holding the same recording
+
+
+class OldLayout(ConfigError):
+    """The lake is of schema version 1 (a Parquet file per upload and table)."""
+
+
+def duplicate_reason(owner: str) -> str:
+    return (
+        f"the same recording as upload {owner[:12]} (another copy of it: line ends, "
+        "zipping or extra files differ)"
+    )
+
+
 class Lake:
-    def __init__(self, root: Path) -> None:
-        self.root = root
+    """The lake at ``root``: a local folder or an ``s3://`` URI (:class:`Store`)."""
 
+    def __init__(
+        self,
+        root: str | Path | Store,
+        s3: S3Options | None = None,
+        versions: dict[str, int] | None = None,
+        migrating: bool = False,
+    ) -> None:
+        self.store = Store.of(root, s3)
+        self.pinned = dict(versions or {})  # table -> version: a lake as of then
+        self.migrating = migrating  # pipeline.lake_migrate: the old layout is beside it
+        self._open: dict[str, object] = {}
+
+    # ------------------------------------------------------------------ identity
+    @property
+    def uri(self) -> str:
+        return self.store.uri
+
+    @property
+    def root(self) -> Path | None:
+        """The lake's folder when it is on local disk (``None`` on object storage)."""
+        return self.store.local_path
+
+    def __repr__(self) -> str:
+        return f"Lake({self.uri!r})"
+
+    def table_uri(self, table: str) -> str:
+        return f"{self.uri}/{table}"
+
+    # ------------------------------------------------------------------ tables
     def init(self) -> Lake:
-        meta = self.root / "_meta.json"
-        if meta.exists():
-            found = json.loads(meta.read_text()).get("schema_version")
-            if found != SCHEMA_VERSION:
-                from pipeline.errors import ConfigError
-
-                raise ConfigError(
-                    f"{meta}: schema_version {found}, this code writes "
-                    f"{SCHEMA_VERSION} (migrate or use a new workspace)"
-                )
-        for table, schema in SCHEMAS.items():
-            path = self.root / table / "_schema.parquet"
-            # rewritten when the code has added a column since (additive: older data files
-            # read NULL there), so that the catalog views know every column
-            if not path.exists() or pq.read_schema(path).names != schema.names:
-                with atomic.file(path) as tmp:
-                    pq.write_table(schema.empty_table(), tmp)
-        if not meta.exists():
-            atomic.write_bytes(meta, json.dumps({"schema_version": SCHEMA_VERSION}).encode())
+        """Create the tables that do not exist yet (empty), and add to existing ones the
+        columns the code has gained since (additive: older rows read NULL). Refuses a
+        lake of the old layout (``dvse lake migrate``) or of a newer schema."""
+        self.refuse_old_layout()
+        for table in TABLES:
+            self.table(table)
         return self
 
-    def path(self, table: str, day: str, upload_hash: str) -> Path:
-        return self.root / table / f"day={day}" / f"{upload_hash}.parquet"
+    def refuse_old_layout(self) -> None:
+        """A lake of the old layout, or one whose migration was interrupted, is refused
+        with what to do (pipeline.lake_migrate)."""
+        from pipeline import lake_migrate
+
+        root = self.root
+        if root is None or self.migrating:
+            return
+        found = lake_migrate.state(root)
+        if found == "old":
+            raise OldLayout(
+                f"{root}: the lake is in the old layout (schema version 1: a Parquet file "
+                "per upload and table); convert it in place with `dvse lake migrate` "
+                "(nothing is lost; docs/lake.md)"
+            )
+        if found == "interrupted":
+            raise OldLayout(
+                f"{root}: its migration to Delta tables was interrupted; run `dvse lake "
+                "migrate` again to complete it"
+            )
+
+    def exists(self, table: str) -> bool:
+        from deltalake import DeltaTable
+
+        return DeltaTable.is_deltatable(self.table_uri(table), self.store.delta_options())
+
+    def table(self, table: str, fresh: bool = True):
+        """The ``DeltaTable`` of ``table`` (created if missing), at its latest version, or
+        at the version this lake is pinned to."""
+        if table not in SCHEMAS:
+            raise DvseError(f"no lake table {table!r}; the tables are {', '.join(TABLES)}")
+        dt = self._open.get(table)
+        if dt is None:
+            dt = self._load_or_create(table)
+            if table in self.pinned and dt.version() != self.pinned[table]:
+                dt.load_as_version(self.pinned[table])
+            self._open[table] = dt
+        elif fresh and table not in self.pinned:
+            dt.update_incremental()
+        return dt
+
+    def _load_or_create(self, table: str):
+        from deltalake import DeltaTable
+        from deltalake.exceptions import TableNotFoundError
+
+        uri, opts = self.table_uri(table), self.store.delta_options()
+        for _ in range(MAX_COMMIT_ATTEMPTS):
+            try:
+                dt = DeltaTable(uri, storage_options=opts)
+            except TableNotFoundError:
+                self.refuse_old_layout()
+                try:
+                    DeltaTable.create(
+                        uri,
+                        SCHEMAS[table],
+                        mode="ignore",
+                        partition_by=PARTITIONS.get(table),
+                        name=table,
+                        configuration={"dvse.schema_version": str(SCHEMA_VERSION)},
+                        storage_options=opts,
+                        raise_if_key_not_exists=False,
+                    )
+                except Exception as exc:  # another writer created it first: load it
+                    if not DeltaTable.is_deltatable(uri, opts):
+                        raise DvseError(f"{uri}: cannot create the table ({exc})") from None
+                continue
+            except OSError as exc:
+                raise DvseError(f"{uri}: cannot open the table ({exc})") from None
+            self._check_schema(table, dt)
+            return dt
+        raise DvseError(f"{uri}: could not be created")
+
+    def _check_schema(self, table: str, dt) -> None:
+        from deltalake import Schema
+
+        found = dt.metadata().configuration.get("dvse.schema_version")
+        if found is not None and int(found) > SCHEMA_VERSION:
+            raise ConfigError(
+                f"{self.table_uri(table)}: schema version {found}, this code reads "
+                f"{SCHEMA_VERSION} (upgrade the platform)"
+            )
+        have = set(dt.schema().to_arrow().names)
+        missing = [f for f in SCHEMAS[table] if f.name not in have]
+        if missing and table not in self.pinned:
+            with contextlib.suppress(Exception):  # a concurrent writer added them first
+                dt.alter.add_columns(Schema.from_arrow(pa.schema(missing)).fields)
+            dt.update_incremental()
+
+    def version(self, table: str) -> int:
+        return self.table(table).version()
+
+    def versions(self, tables: Iterable[str] = TABLES) -> dict[str, int]:
+        return {t: self.version(t) for t in tables}
+
+    def at(self, versions: dict[str, int] | None = None) -> Lake:
+        """This lake pinned to ``versions`` (default: every table's version now): what
+        it reads stays what it read, whatever is committed meanwhile (time travel)."""
+        pinned = versions if versions is not None else self.versions()
+        return Lake(self.store, versions=pinned)
+
+    def dataset(self, table: str):
+        """A ``pyarrow.dataset`` of the table's current files (lazy: filters and column
+        selections read only what they need)."""
+        return self.table(table).to_pyarrow_dataset()
+
+    def read(self, table: str, filter=None, columns: list[str] | None = None) -> pa.Table:
+        """Rows of ``table`` as stored (a ``pyarrow.compute`` expression filters them)."""
+        return self.dataset(table).to_table(filter=filter, columns=columns)
+
+    def count(self, table: str) -> int:
+        return self.dataset(table).count_rows()
+
+    # ------------------------------------------------------------------ uploads
+    def committed(self, upload_hash: str) -> bool:
+        """Whether the upload's manifest row is committed (ingested, quarantined or a
+        duplicate): a lookup in the log, no data read."""
+        return self.table("uploads").transaction_version(upload_app(upload_hash)) is not None
 
     def status(self, upload_hash: str) -> str | None:
         """The committed status of an upload, or ``None`` if it was never committed."""
-        for p in (self.root / "uploads").glob(f"day=*/{upload_hash}.parquet"):
-            return pq.read_table(p, columns=["status"]).column(0)[0].as_py()
-        return None
+        if not self.committed(upload_hash):
+            return None
+        import pyarrow.compute as pc
 
-    @contextlib.contextmanager
-    def lock(self, upload_hash: str) -> Iterator[None]:
-        d = self.root / "_locks"
-        d.mkdir(parents=True, exist_ok=True)
-        fd = os.open(d / f"{upload_hash}.lock", os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX)
-            yield
-        finally:
-            fcntl.flock(fd, fcntl.LOCK_UN)
-            os.close(fd)
+        rows = self.read("uploads", pc.field("upload_hash") == upload_hash, ["status"])
+        return rows.column(0)[0].as_py() if rows.num_rows else None
 
     def content_owner(self, content_id: str) -> str | None:
-        """The ingested upload that holds this recording content, if any (``_content/``
-        maps a content id to the upload hash; a mark whose upload never committed, left by
-        a killed run, does not count)."""
-        mark = self.root / "_content" / f"{content_id}.json"
-        if not mark.exists():
+        """The ingested upload that holds this recording content, if any."""
+        if self.table("uploads").transaction_version(content_app(content_id)) is None:
             return None
-        owner = json.loads(mark.read_text()).get("upload_hash")
-        return owner if owner and self.status(owner) == "ingested" else None
+        import pyarrow.compute as pc
 
-    def claim_content(self, content_id: str, upload_hash: str) -> None:
-        """Mark the content as the upload's, before its commit (see :meth:`content_owner`)."""
-        atomic.write_bytes(
-            self.root / "_content" / f"{content_id}.json",
-            json.dumps({"upload_hash": upload_hash}).encode() + b"\n",
+        rows = self.read(
+            "uploads",
+            (pc.field("content_id") == content_id) & (pc.field("status") == "ingested"),
+            ["upload_hash"],
         )
+        return rows.column(0)[0].as_py() if rows.num_rows else None
 
-    def _write_file(self, path: Path, table: str, columns: dict) -> Path:
-        """Columns to one Parquet file of ``table``'s schema, atomically, the lake's way.
-        Columns added to a schema later (nullable, additive) may be left out: NULL."""
-        n = len(next(iter(columns.values()))) if columns else 0
-        columns = {f.name: columns.get(f.name, [None] * n) for f in SCHEMAS[table]}
-        t = pa.table(columns, schema=SCHEMAS[table]).replace_schema_metadata(
-            {"dvse.schema_version": str(SCHEMA_VERSION)}
-        )
-        with atomic.file(path) as tmp:
-            pq.write_table(
-                t,
-                tmp,
-                compression="zstd",
-                compression_level=1,
-                row_group_size=1 << 20,
-                use_dictionary=DICTIONARY[table],
+    def commit_uploads(self, batch: list[UploadRows]) -> dict[str, Committed]:
+        """Commit a batch of uploads exactly once: one append per table, then one to the
+        manifest (the commit point). Returns how each upload ended."""
+        from deltalake.exceptions import CommitFailedError
+
+        todo = {u.upload_hash: u for u in batch}
+        out: dict[str, Committed] = {}
+        for table in UPLOAD_TABLES:
+            self._append_once(
+                table, {h: u.tables[table] for h, u in todo.items() if table in u.tables}
             )
-        return path
+        for _ in range(MAX_COMMIT_ATTEMPTS):
+            uploads = self.table("uploads")
+            for h in [h for h in todo if uploads.transaction_version(upload_app(h)) is not None]:
+                out[h] = Committed("duplicate", "committed by another writer meanwhile")
+                del todo[h]
+            claims = self._claim_content(uploads, todo)
+            for h, owner in claims.items():  # the same recording committed first
+                u = todo[h]
+                u.manifest = {
+                    **u.manifest,
+                    "status": "duplicate",
+                    "n_trajectories": 0,
+                    "n_seconds": 0,
+                    "n_dropped": 0,
+                    "dropped": "{}",
+                    "reason": duplicate_reason(owner),
+                }
+                u.tables = {}
+                out[h] = Committed("duplicate", duplicate_reason(owner), owner)
+            losers = [h for h, u in todo.items() if u.status != "ingested"]
+            if losers:  # a loser's rows, or a killed loser's, leave the data tables
+                self._remove_rows(losers)
+            if not todo:
+                return out
+            rows = pa.concat_tables(
+                [arrow_table("uploads", _row(u.manifest)) for u in todo.values()]
+            )
+            apps = [upload_app(h) for h in todo]
+            apps += [content_app(u.content_id) for u in todo.values() if _claims(u)]
+            try:
+                self._write(uploads, "uploads", rows, apps, {"dvse.uploads": str(len(todo))})
+            except CommitFailedError:
+                continue  # another writer committed an overlapping upload or content
+            for h, u in todo.items():
+                out.setdefault(h, Committed(u.status))
+            return out
+        raise DvseError(f"{self.uri}: the manifest commit kept conflicting; try again")
 
-    def _write(self, table: str, day: str, upload_hash: str, columns: dict) -> Path:
-        return self._write_file(self.path(table, day, upload_hash), table, columns)
+    def _claim_content(self, uploads, todo: dict[str, UploadRows]) -> dict[str, str]:
+        """The ingested uploads of ``todo`` whose content another upload holds (committed,
+        or earlier in this batch): upload -> owner."""
+        import pyarrow.compute as pc
 
-    def commit(self, upload_hash: str, day: str, manifest: dict, tables: dict[str, dict]) -> None:
-        """Write the upload's data files, then its manifest row (the commit point)."""
-        for table in (*DATA_TABLES, "quarantine"):
-            if table in tables:
-                self._write(table, day, upload_hash, tables[table])
-        self._write("uploads", day, upload_hash, {k: [v] for k, v in manifest.items()})
+        lost, seen = {}, {}
+        for h, u in todo.items():
+            if not _claims(u):
+                continue
+            if uploads.transaction_version(content_app(u.content_id)) is not None:
+                owner = self.read(
+                    "uploads",
+                    (pc.field("content_id") == u.content_id) & (pc.field("status") == "ingested"),
+                    ["upload_hash"],
+                ).column(0)
+                lost[h] = owner[0].as_py() if len(owner) else "(unknown)"
+            elif u.content_id in seen:
+                lost[h] = seen[u.content_id]
+            else:
+                seen[u.content_id] = h
+        return lost
 
-    def write_split(self, kind: str, digest: str, columns: dict) -> Path:
-        """A split, named by its digest: writing the same split again changes nothing."""
-        path = self.root / "splits" / f"kind={kind}" / f"{digest}.parquet"
-        if not path.exists():
-            self._write_file(path, "splits", columns)
-        return path
+    def _remove_rows(self, hashes: list[str]) -> None:
+        """Delete the uploads' rows from each data table that holds them (the upload's
+        transaction is in its log): one rewrite of the files they are in per table."""
+        import pyarrow.compute as pc
+
+        for table in DATA_TABLES:
+            dt = self.table(table)
+            held = [h for h in hashes if dt.transaction_version(upload_app(h)) is not None]
+            if held:
+                self.rewrite(
+                    table,
+                    lambda files, held=held: _files_holding(files, "upload_hash", held),
+                    lambda t, held=held: t.filter(~pc.field("upload_hash").isin(held)),
+                    op="delete",
+                )
+
+    def _append_once(self, table: str, rows: dict[str, pa.Table]) -> None:
+        """Append each upload's rows unless the table holds them already (its app
+        transaction is in the log); a concurrent writer's overlap conflicts, and the
+        retry skips what it committed."""
+        from deltalake.exceptions import CommitFailedError
+
+        for _ in range(MAX_COMMIT_ATTEMPTS):
+            dt = self.table(table)
+            todo = {h: t for h, t in rows.items() if dt.transaction_version(upload_app(h)) is None}
+            todo = {h: t for h, t in todo.items() if t.num_rows}
+            if not todo:
+                return
+            data = pa.concat_tables(list(todo.values()), promote_options="permissive")
+            try:
+                self._write(dt, table, data, [upload_app(h) for h in todo])
+                return
+            except CommitFailedError:
+                continue
+        raise DvseError(f"{self.table_uri(table)}: the commit kept conflicting; try again")
+
+    def _write(
+        self, dt, table: str, data: pa.Table, apps: list[str], meta: dict | None = None
+    ) -> None:
+        from deltalake import CommitProperties, Transaction, write_deltalake
+
+        write_deltalake(
+            dt,
+            data,
+            mode="append",
+            partition_by=PARTITIONS.get(table),
+            writer_properties=_writer_properties(table),
+            commit_properties=CommitProperties(
+                app_transactions=[Transaction(a, 1) for a in apps],
+                custom_metadata={"dvse.operation": "append", **(meta or {})},
+            ),
+        )
+
+    def append_migrated(self, table: str, data: pa.Table, apps: list[str]) -> None:
+        """Rows of the old layout (pipeline.lake_migrate), with their transactions."""
+        self._write(self.table(table), table, data, apps, {"dvse.operation": "migrate"})
+
+    def _retry(self, op) -> None:
+        from deltalake.exceptions import CommitFailedError
+
+        for _ in range(MAX_COMMIT_ATTEMPTS):
+            try:
+                op()
+                return
+            except CommitFailedError:
+                continue
+        raise DvseError(f"{self.uri}: a commit kept conflicting; try again")
+
+    # ------------------------------------------------------------------ splits, results
+    def write_split(self, digest: str, table: pa.Table) -> None:
+        """A split, named by its digest: writing the same split again changes nothing
+        (its app transaction ``split:<digest>`` is in the log)."""
+        from deltalake.exceptions import CommitFailedError
+
+        app = f"split:{digest}"
+        for _ in range(MAX_COMMIT_ATTEMPTS):
+            dt = self.table("splits")
+            if dt.transaction_version(app) is not None:
+                return
+            try:
+                self._write(dt, "splits", arrow_table("splits", table), [app])
+                return
+            except CommitFailedError:
+                continue
+        raise DvseError(f"{self.table_uri('splits')}: the commit kept conflicting; try again")
 
     def set_latest_split(self, facts: dict) -> None:
-        """Remember the split the user made last (``dvse splits``): training's default."""
-        atomic.write_bytes(self.root / "splits" / "_latest.json", json.dumps(facts).encode())
+        """Remember the split the user made last (``dvse splits``): training's default. A
+        property of the ``splits`` table, so it travels in time with it."""
+        text = json.dumps(facts, sort_keys=True)
+        self._retry(
+            lambda: self.table("splits").alter.set_table_properties(
+                {"dvse.latest_split": text}, raise_if_not_exists=False
+            )
+        )
 
     def latest_split(self) -> dict | None:
         """What :meth:`set_latest_split` stored, ``None`` before the first ``dvse splits``."""
-        path = self.root / "splits" / "_latest.json"
-        return json.loads(path.read_text()) if path.exists() else None
+        found = self.table("splits").metadata().configuration.get("dvse.latest_split")
+        return json.loads(found) if found else None
 
-    def write_results(self, run_id: str, selection: str, columns: dict) -> Path:
-        """One evaluation's long-form results (replaces an earlier one of the same run and
-        data selection)."""
-        import hashlib
+    def replace_rows(self, table: str, where: dict[str, str], columns: dict | pa.Table) -> None:
+        """Replace the rows of ``table`` that match ``where`` (column = value) by
+        ``columns``, in one commit (an evaluation run again replaces its rows)."""
+        import pyarrow.compute as pc
 
-        key = hashlib.sha256(f"{run_id}:{selection}".encode()).hexdigest()[:16]
-        return self._write_file(
-            self.root / "results" / f"run={run_id}" / f"{key}.parquet", "results", columns
+        match = None
+        for k, v in where.items():
+            e = pc.field(k) == v
+            match = e if match is None else match & e
+        (key, value), *_ = where.items()
+        self.rewrite(
+            table,
+            lambda files: _files_holding(files, key, [value]),
+            lambda t: t.filter(~match),
+            add=arrow_table(table, columns),
+            op="replace",
         )
 
-    def read_upload(self, path: Path) -> pa.Table:
-        """One upload's file of a table, dictionary columns decoded to plain strings."""
-        t = pq.read_table(path)
-        fields = [
-            pa.field(f.name, f.type.value_type) if pa.types.is_dictionary(f.type) else f
-            for f in t.schema
-        ]
-        return t.cast(pa.schema(fields))
+    def write_results(self, run_id: str, selection: str, columns: dict | pa.Table) -> None:
+        """One evaluation's long-form results (replaces an earlier one of the same run and
+        data selection)."""
+        self.replace_rows("results", {"run_id": run_id, "selection": selection}, columns)
 
+    def write_window_errors(self, run_id: str, selection: str, columns: dict | pa.Table) -> None:
+        """One evaluation's per-window errors (replaces an earlier one, as results)."""
+        self.replace_rows("window_errors", {"run_id": run_id, "selection": selection}, columns)
+
+    # ------------------------------------------------------------------ key
     def check_key(self, fingerprint: str) -> None:
-        """The lake remembers which key pseudonymised it (``_key.json``, a fingerprint,
-        never the key): another key would give every driver and device a second
-        pseudonym, so it is refused. A lake without the file adopts the key it meets."""
-        from pipeline.errors import ConfigError
+        """The lake remembers which key pseudonymised it (a fingerprint, never the key, in
+        the ``uploads`` table's properties): another key would give every driver and
+        device a second pseudonym, so it is refused. A new lake adopts the key it meets
+        (one metadata commit: two writers adopting at once conflict, one wins)."""
+        from deltalake.exceptions import CommitFailedError
 
-        path = self.root / "_key.json"
-        if path.exists():
-            known = json.loads(path.read_text()).get("fingerprint")
-            if known != fingerprint:
-                raise ConfigError(
-                    f"{path}: this lake was pseudonymised with another key (fingerprint "
-                    f"{known}, this one {fingerprint}); ingesting with it would give every "
-                    "driver and device a second pseudonym. Use the lake's key (DVSE_SECRET or "
-                    "the workspace's secret.key), or a new workspace for a new key."
+        for _ in range(MAX_COMMIT_ATTEMPTS):
+            dt = self.table("uploads")
+            known = dt.metadata().configuration.get("dvse.key_fingerprint")
+            if known is not None:
+                if known != fingerprint:
+                    raise ConfigError(
+                        f"{self.table_uri('uploads')}: this lake was pseudonymised with another "
+                        f"key (fingerprint {known}, this one {fingerprint}); ingesting with it "
+                        "would give every driver and device a second pseudonym. Use the "
+                        "lake's key (DVSE_SECRET or the workspace's secret.key), or a new "
+                        "workspace for a new key."
+                    )
+                return
+            try:
+                dt.alter.set_table_properties(
+                    {"dvse.key_fingerprint": fingerprint}, raise_if_not_exists=False
                 )
-            return
-        atomic.write_bytes(path, json.dumps({"fingerprint": fingerprint}).encode() + b"\n")
+            except CommitFailedError:
+                continue
+        raise DvseError(f"{self.uri}: could not record the key's fingerprint")
 
-    def sweep(self, older_than_s: float = 600.0) -> int:
-        """Remove temporaries that a killed writer left behind; returns how many."""
-        return atomic.sweep(self.root, older_than_s)
+    # ------------------------------------------------------------------ maintenance
+    def files(self, table: str) -> pa.Table:
+        """The table's current data files: path, size, rows, partition values."""
+        return pa.table(self.table(table).get_add_actions(flatten=True))
 
+    def optimize(self, tables: Iterable[str] = TABLES, target_mb: float = 128.0) -> list[dict]:
+        """Compact each table's small files (one per ingest batch) into files of about
+        ``target_mb``, partition by partition, each compacted file sorted by what
+        readers filter on (:data:`SORTED_BY`: row groups then prune); files already of half
+        that size or more stay. Then a checkpoint, so that a reader loads the log from
+        it. Safe beside ingestion: a compaction removes only files it read. Returns one
+        report per table (files removed and added, seconds)."""
+        import time
+
+        target = int(target_mb * (1 << 20))
+        reports = []
+        for table in tables:
+            t0 = time.perf_counter()
+            before = self.files(table).num_rows
+            removed = added = 0
+            for paths in _bins(self.files(table), PARTITIONS.get(table, []), target):
+                r, a = self.rewrite(
+                    table,
+                    lambda files, paths=paths: _files_named(files, paths),
+                    lambda t, table=table: (
+                        t.sort_by([(c, "ascending") for c in SORTED_BY[table]])
+                        if table in SORTED_BY
+                        else t
+                    ),
+                    op="optimize",
+                )
+                removed, added = removed + r, added + a
+            if removed:
+                self.table(table).create_checkpoint()
+            reports.append(
+                {
+                    "table": table,
+                    "files_before": before,
+                    "files_removed": removed,
+                    "files_added": added,
+                    "files_after": self.files(table).num_rows,
+                    "sorted_by": ",".join(SORTED_BY.get(table, [])),
+                    "version": self.version(table),
+                    "seconds": round(time.perf_counter() - t0, 3),
+                }
+            )
+        return reports
+
+    def rewrite(
+        self, table: str, choose, transform, add: pa.Table | None = None, op: str = "rewrite"
+    ) -> tuple[int, int]:
+        """Replace the files ``choose(files)`` picks (rows of :meth:`files`) by
+        ``transform`` of their rows, plus the rows ``add``, in one commit
+        (pipeline.delta_rewrite: files written by pyarrow, rewrites serialised against
+        each other, never against appends). Returns (files removed, files added)."""
+        from deltalake.exceptions import CommitFailedError
+
+        from pipeline import delta_rewrite
+
+        parts = PARTITIONS.get(table, [])
+        store = self.store.child(table)
+        for _ in range(MAX_COMMIT_ATTEMPTS):
+            dt = self.table(table)
+            chosen = choose(delta_rewrite.file_rows(dt))
+            if chosen.num_rows == 0 and (add is None or add.num_rows == 0):
+                return 0, 0
+            old = delta_rewrite.read_files(store, chosen, parts) if chosen.num_rows else None
+            new = [t for t in (transform(old) if old is not None else None, add) if t is not None]
+            data = (
+                pa.concat_tables([arrow_table(table, t) for t in new], promote_options="permissive")
+                if new
+                else None
+            )
+            added = []
+            for part, rows in _by_partition(data, parts):
+                added.append(delta_rewrite.write_file(store, rows, part, _parquet_options(table)))
+            try:
+                delta_rewrite.commit_rewrite(dt, table, parts, chosen, added, op)
+            except CommitFailedError:
+                continue  # another rewrite committed first: start again from its snapshot
+            return chosen.num_rows, len(added)
+        raise DvseError(f"{self.table_uri(table)}: the {op} kept conflicting; try again")
+
+    def vacuum(
+        self, retention_hours: int = 168, dry_run: bool = False, tables: Iterable[str] = TABLES
+    ) -> list[dict]:
+        """Delete the files no version of the last ``retention_hours`` reads (replaced by
+        optimize, or written by a commit that lost a race); versions older than that can
+        no longer be read (time travel ends there). Also drops log entries past the log
+        retention (30 days) once a checkpoint covers them."""
+        reports = []
+        for table in tables:
+            dt = self.table(table)
+            gone = dt.vacuum(
+                retention_hours=retention_hours, dry_run=dry_run, enforce_retention_duration=False
+            )
+            if not dry_run:
+                dt.cleanup_metadata()
+            reports.append({"table": table, "files_deleted": len(gone), "dry_run": dry_run})
+        return reports
+
+    def describe(self) -> list[dict]:
+        """Each table's version, files, rows and bytes, and its last operation."""
+        out = []
+        for table in TABLES:
+            dt = self.table(table)
+            files = self.files(table)
+            last = next(iter(dt.history(1)), {})
+            out.append(
+                {
+                    "table": table,
+                    "version": dt.version(),
+                    "files": files.num_rows,
+                    "rows": int(sum(files.column("num_records").to_pylist() or [0]))
+                    if files.num_rows
+                    else 0,
+                    "megabytes": round(sum(files.column("size_bytes").to_pylist()) / 1e6, 3),
+                    "partitions": ",".join(PARTITIONS.get(table, [])),
+                    "last_operation": last.get("operation", ""),
+                }
+            )
+        return out
+
+    def uncommitted(self) -> dict[str, list[str]]:
+        """Uploads whose rows sit in a data table without a manifest row: an ingestion in
+        flight, or one killed before its commit point (its rerun completes it)."""
+        con = self.connect()
+        out = {}
+        for table in DATA_TABLES:
+            rows = con.sql(
+                f"SELECT DISTINCT r.upload_hash FROM {RAW}{table} AS r "
+                "ANTI JOIN uploads AS u ON u.upload_hash = r.upload_hash ORDER BY 1"
+            ).fetchall()
+            if rows:
+                out[table] = [r[0] for r in rows]
+        return out
+
+    # ------------------------------------------------------------------ reading
     def connect(self):
-        """A DuckDB connection with the catalog views of ``sql/catalog.sql``."""
+        """A DuckDB connection with the catalog views of ``sql/catalog.sql`` over the
+        tables at this lake's versions (each table registered as ``_raw_<table>``, read
+        through ``pyarrow.dataset``: no DuckDB extension involved)."""
         import duckdb
 
         con = duckdb.connect()
-        lake = str(self.root.resolve()).replace("'", "''")
-        con.execute(sql_text("catalog").replace("{lake}", lake))
+        for table in TABLES:
+            con.register(f"{RAW}{table}", self.dataset(table))
+        con.execute(sql_text("catalog"))
         con.execute(sql_text("windows"))
         return con
+
+
+def _parquet_options(table: str) -> dict:
+    """How :mod:`pipeline.delta_rewrite` writes a file of ``table`` (as appends do)."""
+    strings = [f.name for f in SCHEMAS[table] if pa.types.is_string(f.type)]
+    return {
+        "compression": "zstd",
+        "compression_level": 1,
+        "row_group_size": 1 << 20,
+        "use_dictionary": strings,
+        "write_statistics": True,
+    }
+
+
+def _files_holding(files: pa.Table, column: str, values: list[str]) -> pa.Table:
+    """The files whose statistics do not rule out holding one of ``values`` in ``column``
+    (no statistics: every file)."""
+    if files.num_rows == 0:
+        return files
+    lo = (
+        files.column(f"min.{column}").to_pylist() if f"min.{column}" in files.column_names else None
+    )
+    hi = (
+        files.column(f"max.{column}").to_pylist() if f"max.{column}" in files.column_names else None
+    )
+    keep = []
+    for i in range(files.num_rows):
+        if lo is None or hi is None or lo[i] is None or hi[i] is None:
+            keep.append(True)
+        else:
+            keep.append(any(lo[i] <= v <= hi[i] for v in values))
+    return files.filter(pa.array(keep, pa.bool_()))
+
+
+def _files_named(files: pa.Table, paths: set[str]) -> pa.Table:
+    return files.filter(pa.array([p in paths for p in files.column("path").to_pylist()]))
+
+
+def _bins(files: pa.Table, keys: list[str], target: int) -> list[set[str]]:
+    """Small files (under half ``target``) grouped per partition into bins of about
+    ``target`` bytes; a bin of one file is no compaction and is left out."""
+    if files.num_rows == 0:
+        return []
+    paths = files.column("path").to_pylist()
+    sizes = files.column("size_bytes").to_pylist()
+    cols = [files.column(f"partition.{k}").to_pylist() for k in keys]
+    by_part: dict[tuple, list[tuple[str, int]]] = {}
+    for i, (p, size) in enumerate(zip(paths, sizes, strict=True)):
+        if size < target // 2:
+            by_part.setdefault(tuple(c[i] for c in cols), []).append((p, size))
+    bins = []
+    for small in by_part.values():
+        current, total = set(), 0
+        for p, size in sorted(small):
+            if current and total + size > target:
+                bins.append(current)
+                current, total = set(), 0
+            current.add(p)
+            total += size
+        bins.append(current)
+    return [b for b in bins if len(b) > 1]
+
+
+def _by_partition(data: pa.Table | None, keys: list[str]):
+    """``(partition values, rows)`` of each partition of ``data``."""
+    if data is None or data.num_rows == 0:
+        return
+    if not keys:
+        yield {}, data
+        return
+    import pyarrow.compute as pc
+
+    values = data.column(keys[0]).cast(pa.string())
+    for v in sorted(pc.unique(values).to_pylist()):
+        yield {keys[0]: v}, data.filter(pc.equal(values, v))
+
+
+def _row(manifest: dict) -> dict:
+    return {k: [v] for k, v in manifest.items()}
+
+
+def _claims(u: UploadRows) -> bool:
+    return u.status == "ingested" and bool(u.content_id)

@@ -3,16 +3,18 @@
 ``dvse query`` (and the named queries of ``sql/``) run here. Two locks, so that neither
 alone has to be perfect:
 
-1. The connection (:func:`connect`): the catalog views of the lake, then DuckDB's own
-   sandbox: no file outside the lake readable (``allowed_directories`` with
-   ``enable_external_access = false``), no extension installed or loaded, and the
+1. The connection (:func:`connect`): the catalog views over the lake's Delta tables
+   (registered Arrow datasets: DuckDB itself opens no file), then DuckDB's own sandbox:
+   no file readable at all (``enable_external_access = false``, no allowed directory),
+   no Python object scanned by name, no extension installed or loaded, and the
    configuration locked (``lock_configuration``), so a query cannot lift any of it.
 2. The statement (:func:`check`): only ``SELECT`` (and ``EXPLAIN`` of one) runs: no
    ``COPY``, ``ATTACH``, ``CREATE``, ``INSERT``, ``SET``, ``PRAGMA``, ``INSTALL``; its
    relations must be the catalog's views and macros or the query's own CTEs (no
-   ``read_parquet``, ``glob``, ``query()``, no ``FROM 'path/file.parquet'``, which could
-   read a data file the manifest never committed), and no function that reads files or
-   the environment (``read_text``, ``read_blob``, ``getenv``).
+   ``read_parquet``, ``glob``, ``query()``, no ``FROM 'path/file.parquet'``, and no
+   table as stored, ``_raw_*``: those could show rows the manifest never committed), and
+   no function that reads files or the environment (``read_text``, ``read_blob``,
+   ``getenv``).
 
 DuckDB's own advice for untrusted SQL is a process sandbox on top; here the analyst is a
 colleague with a shell account, and the locks keep a query from changing or leaking what
@@ -24,7 +26,7 @@ from __future__ import annotations
 import json
 
 from pipeline.errors import DvseError
-from pipeline.lake import Lake
+from pipeline.lake import RAW, Lake
 
 TABLE_FUNCTIONS = {"windows", "latest_breakdown", "range", "generate_series", "unnest"}
 DENIED_FUNCTIONS = {"read_text", "read_blob", "getenv"}
@@ -34,9 +36,8 @@ STATEMENTS = {"SELECT", "EXPLAIN"}
 def connect(lake: Lake):
     """A connection with the lake's catalog views that reads nothing but the lake."""
     con = lake.connect()
-    root = str(lake.root.resolve()).replace("'", "''")
-    con.execute(f"SET allowed_directories = ['{root}/']")
     con.execute("SET enable_external_access = false")
+    con.execute("SET python_enable_replacements = false")
     con.execute("SET autoinstall_known_extensions = false")
     con.execute("SET autoload_known_extensions = false")
     con.execute("SET lock_configuration = true")
@@ -89,6 +90,11 @@ def _walk(node) -> None:
             )
     elif kind == "BASE_TABLE":
         name = str(node.get("table_name", ""))
+        if name.lower().startswith(RAW):
+            raise DvseError(
+                f"query: {name!r} is a table as stored; read the catalog views instead (they "
+                "show what the manifest committed)"
+            )
         if "/" in name or "\\" in name or "." in name:
             raise DvseError(
                 f"query: {name!r} names a file; read the catalog views instead (a data "

@@ -63,6 +63,40 @@ class OrchestrationSettings(BaseModel):
     )
 
 
+class S3Settings(BaseModel):
+    """An S3-compatible server for an ``s3://`` lake (pipeline.storage); unset fields fall
+    back to the standard ``AWS_*`` environment variables."""
+
+    endpoint_url: str | None = Field(
+        None, description="e.g. http://minio:9000 (MinIO, SeaweedFS, Garage, Ceph RGW); unset: AWS"
+    )
+    region: str | None = Field(None, description="default: AWS_REGION, else us-east-1")
+    access_key_id: str | None = Field(None, description="default: AWS_ACCESS_KEY_ID")
+    secret_access_key: SecretStr | None = Field(None, description="default: AWS_SECRET_ACCESS_KEY")
+    allow_http: bool | None = Field(None, description="default: true for an http:// endpoint")
+
+
+class LakeSettings(BaseModel):
+    """Where the lake's Delta tables and the quarantine live, and how ingestion commits."""
+
+    uri: str | None = Field(
+        None, description="a folder or s3://bucket/prefix; default: <workdir>/lake"
+    )
+    quarantine_uri: str | None = Field(
+        None, description="rejected uploads' bytes; default: 'quarantine' beside the lake"
+    )
+    s3: S3Settings = Field(default_factory=S3Settings)
+    commit_uploads: int = Field(
+        16, ge=1, description="uploads per commit when ingesting a batch (docs/lake.md)"
+    )
+    commit_megabytes: float = Field(
+        512.0, gt=0, description="fewer uploads per commit once their rows reach this size"
+    )
+    retention_hours: int = Field(
+        168, ge=0, description="`dvse lake vacuum` keeps files of the last N hours: time travel"
+    )
+
+
 class Settings(BaseSettings):
     """Resolved platform settings."""
 
@@ -89,6 +123,7 @@ class Settings(BaseSettings):
     simulate: SimulateSettings = Field(default_factory=SimulateSettings)
     ingest: SegmentConfig = Field(default_factory=SegmentConfig)
     orchestration: OrchestrationSettings = Field(default_factory=OrchestrationSettings)
+    lake: LakeSettings = Field(default_factory=LakeSettings)
 
     @field_validator("workdir")
     @classmethod
@@ -119,6 +154,40 @@ class Settings(BaseSettings):
 
         raw = self.secret.get_secret_value() if self.secret else None
         return load_secret(raw, self.profile, self.workspace.secret_file)
+
+    def s3_options(self):
+        from pipeline.storage import S3Options
+
+        o = self.lake.s3
+        secret = o.secret_access_key.get_secret_value() if o.secret_access_key else None
+        return S3Options(o.endpoint_url, o.region, o.access_key_id, secret, o.allow_http)
+
+    def lake_store(self):
+        """The lake's storage (pipeline.storage.Store): ``lake.uri``, else the workspace's."""
+        from pipeline.storage import Store
+
+        return Store(self.lake.uri or str(self.workspace.lake), self.s3_options())
+
+    def quarantine_store(self):
+        """Where rejected uploads are kept: ``lake.quarantine_uri``, else beside the lake."""
+        from pipeline.storage import Store
+
+        if self.lake.quarantine_uri:
+            return Store(self.lake.quarantine_uri, self.s3_options())
+        if self.lake.uri is None:
+            return Store(str(self.workspace.quarantine))
+        return self.lake_store().sibling("quarantine")
+
+    def open_lake(self):
+        """The lake (pipeline.lake.Lake) these settings name."""
+        from pipeline.lake import Lake
+
+        return Lake(self.lake_store())
+
+    def batching(self):
+        from pipeline.ingest import Batching
+
+        return Batching(self.lake.commit_uploads, self.lake.commit_megabytes)
 
     @property
     def resolved_mlflow_uri(self) -> str:

@@ -4,13 +4,16 @@ The assignment queries live in ``sql/`` (``windows.sql``, then ``splits_<kind>.s
 run through DuckDB over the lake's catalog views. Each split is written to the lake's
 ``splits`` table under a content digest that names the dataset version: the SHA-256 of
 its kind, seed, window length and every (trajectory, start, split) row, so the same seed
-on the same lake gives the same digest, and any change of data or seed another.
+on the same lake gives the same digest, and any change of data or seed another. A split
+also records the Delta version of each table it read (``lake_versions``): the lake can be
+read as it was then (``Lake.at``), and every evaluation on the split carries them.
 """
 
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
+import json
+from dataclasses import dataclass, field
 
 import pyarrow as pa
 
@@ -33,6 +36,7 @@ class Split:
     window_s: int
     digest: str
     table: pa.Table  # trajectory_id, start_sec, split
+    versions: dict[str, int] = field(default_factory=dict)  # the lake's tables it read
 
     def counts(self) -> dict[str, int]:
         import pyarrow.compute as pc
@@ -53,6 +57,7 @@ def assign(lake: Lake, kind: str, seed: int, window_s: int = WINDOW_S) -> Split:
     if window_s < 1:
         raise DvseError(f"window_s: {window_s}, expected at least 1 second")
     query, extra = KINDS[kind]
+    lake = lake.at()  # every query below reads the same versions
     con = lake.connect()
     con.execute(sql_text("candidate_windows"), {"window_s": window_s})
     sql = sql_text(query)
@@ -70,7 +75,8 @@ def assign(lake: Lake, kind: str, seed: int, window_s: int = WINDOW_S) -> Split:
             "split": table.column("split").cast(pa.string()),
         }
     )
-    return Split(kind, seed, window_s, _digest(kind, seed, window_s, table), table)
+    read = lake.versions(("uploads", "trajectories", "gnss"))
+    return Split(kind, seed, window_s, _digest(kind, seed, window_s, table), table, read)
 
 
 def _digest(kind: str, seed: int, window_s: int, table: pa.Table) -> str:
@@ -89,17 +95,21 @@ def write(lake: Lake, split: Split, latest: bool = False) -> str:
     ``latest`` (``dvse splits``), it also becomes the split ``dvse train`` uses by default."""
     n = split.table.num_rows
     lake.write_split(
-        split.kind,
         split.digest,
-        {
-            "digest": pa.array([split.digest] * n, pa.string()),
-            "kind": pa.array([split.kind] * n, pa.string()),
-            "seed": pa.array([split.seed] * n, pa.int64()),
-            "window_s": pa.array([split.window_s] * n, pa.int32()),
-            "trajectory_id": split.table.column("trajectory_id"),
-            "start_sec": split.table.column("start_sec"),
-            "split": split.table.column("split"),
-        },
+        pa.table(
+            {
+                "digest": pa.repeat(pa.scalar(split.digest), n),
+                "kind": pa.repeat(pa.scalar(split.kind), n),
+                "seed": pa.repeat(pa.scalar(split.seed, pa.int64()), n),
+                "window_s": pa.repeat(pa.scalar(split.window_s, pa.int32()), n),
+                "trajectory_id": split.table.column("trajectory_id"),
+                "start_sec": split.table.column("start_sec"),
+                "split": split.table.column("split"),
+                "lake_versions": pa.repeat(
+                    pa.scalar(json.dumps(split.versions, sort_keys=True)), n
+                ),
+            }
+        ),
     )
     if latest:
         lake.set_latest_split(

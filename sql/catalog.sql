@@ -1,67 +1,49 @@
--- Catalog views over the Parquet lake. `{lake}` is replaced by the lake's path.
--- Only uploads with a committed manifest row are visible: data files of an upload whose
--- ingestion was interrupted exist on disk but never show here.
+-- Catalog views over the lake's Delta tables. Each table is registered as `_raw_<table>`
+-- (pipeline.lake.Lake.connect: its pyarrow dataset at the version read). The manifest
+-- (`uploads`) is the commit point: the data of an upload whose ingestion was interrupted
+-- (or that lost a race to a copy of its recording) may sit in a table until the next
+-- ingest completes or removes it, but never shows here.
 
 CREATE OR REPLACE VIEW uploads AS
-SELECT *
-FROM read_parquet('{lake}/uploads/**/*.parquet', union_by_name = true,
-                  hive_partitioning = false);
+SELECT * FROM _raw_uploads;
 
 CREATE OR REPLACE VIEW quarantine AS
 SELECT q.*
-FROM read_parquet('{lake}/quarantine/**/*.parquet', union_by_name = true,
-                  hive_partitioning = false) AS q
+FROM _raw_quarantine AS q
 SEMI JOIN uploads AS u ON u.upload_hash = q.upload_hash AND u.status = 'quarantined';
 
--- `evaluation_only` and `training_only` were added after schema 1: files written before
+-- `evaluation_only` and `training_only` came after schema 1: rows migrated from before
 -- them read false.
 CREATE OR REPLACE VIEW trajectories AS
-SELECT * REPLACE (coalesce(evaluation_only, false) AS evaluation_only,
-                  coalesce(training_only, false) AS training_only)
-FROM (
-    SELECT NULL::BOOLEAN AS evaluation_only, NULL::BOOLEAN AS training_only WHERE false
-    UNION ALL BY NAME
-    SELECT t.*
-    FROM read_parquet('{lake}/trajectories/**/*.parquet', union_by_name = true,
-                      hive_partitioning = false) AS t
-    SEMI JOIN uploads AS u ON u.upload_hash = t.upload_hash AND u.status = 'ingested'
-);
+SELECT t.* REPLACE (coalesce(t.evaluation_only, false) AS evaluation_only,
+                    coalesce(t.training_only, false) AS training_only)
+FROM _raw_trajectories AS t
+SEMI JOIN uploads AS u ON u.upload_hash = t.upload_hash AND u.status = 'ingested';
 
 CREATE OR REPLACE VIEW imu AS
 SELECT i.*
-FROM read_parquet('{lake}/imu/**/*.parquet', union_by_name = true,
-                  hive_partitioning = false) AS i
+FROM _raw_imu AS i
 SEMI JOIN trajectories AS t ON t.trajectory_id = i.trajectory_id;
 
 CREATE OR REPLACE VIEW gnss AS
 SELECT g.*
-FROM read_parquet('{lake}/gnss/**/*.parquet', union_by_name = true,
-                  hive_partitioning = false) AS g
+FROM _raw_gnss AS g
 SEMI JOIN trajectories AS t ON t.trajectory_id = g.trajectory_id;
 
--- Dataset splits, one digest per (kind, seed, window length, lake content).
+-- Dataset splits, one digest per (kind, seed, window length, lake content), with the
+-- Delta versions of the tables each was made from (`lake_versions`, JSON).
 CREATE OR REPLACE VIEW splits AS
-SELECT *
-FROM read_parquet('{lake}/splits/**/*.parquet', union_by_name = true,
-                  hive_partitioning = false);
+SELECT * FROM _raw_splits;
 
 -- Evaluation results in long form: one row per (run, data selection, reference, metric,
--- breakdown group). The typed empty row set first gives files written before a column
--- existed NULL there (UNION BY NAME), so every query sees every column.
+-- breakdown group), each with the split it was scored on and that split's lake versions.
 CREATE OR REPLACE VIEW results AS
-SELECT *
-FROM (
-    SELECT
-        NULL::VARCHAR AS run_id, NULL::VARCHAR AS model, NULL::VARCHAR AS selection,
-        NULL::VARCHAR AS dataset_digest, NULL::VARCHAR AS reference, NULL::VARCHAR AS metric,
-        NULL::DOUBLE AS value, NULL::VARCHAR AS split_kind, NULL::VARCHAR AS breakdown,
-        NULL::VARCHAR AS group_value, NULL::TIMESTAMPTZ AS evaluated_at
-    WHERE false
-)
-UNION ALL BY NAME
-SELECT *
-FROM read_parquet('{lake}/results/**/*.parquet', union_by_name = true,
-                  hive_partitioning = false);
+SELECT * FROM _raw_results;
+
+-- Per-window errors of every evaluation: one row per (run, estimator, reference, horizon,
+-- window), signed and absolute, for paired comparisons and error analysis.
+CREATE OR REPLACE VIEW window_errors AS
+SELECT * FROM _raw_window_errors;
 
 -- Every evaluation of a run's own test split, one row per (run, model), ranked newest first
 -- per model and split kind (n = 1: the latest). The references every evaluation scores

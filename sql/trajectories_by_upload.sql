@@ -1,5 +1,5 @@
 -- Every committed trajectory with what building its dataset shard needs (model.dataset.build):
--- its upload (the lake's data files are per upload and day) and its length in seconds,
+-- its upload and day (the rows of imu and gnss are read by both) and its length in seconds,
 -- grouped by upload, in segment order. Parameters: none.
 SELECT trajectory_id, upload_hash, day, n_seconds
 FROM trajectories

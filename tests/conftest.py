@@ -70,3 +70,122 @@ def kitti_drives(tmp_path_factory) -> list[Path]:
         ]
         tf.extractall(out, members=members, filter="data")
     return sorted(p for p in out.iterdir() if p.is_dir())
+
+
+class S3Server:
+    """A real S3 server process on 127.0.0.1 (moto's, from PyPI: it honours
+    ``If-None-Match``, the conditional put Delta commits rely on), one per test session."""
+
+    KEY, SECRET, REGION = "testing", "testing-secret", "us-east-1"
+
+    def __init__(self) -> None:
+        import logging
+
+        from moto.server import ThreadedMotoServer
+
+        logging.getLogger("werkzeug").setLevel(logging.ERROR)  # no line per request
+        self._server = ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
+        self._server.start()
+        host, port = self._server.get_host_and_port()
+        self.endpoint = f"http://{host}:{port}"
+        self._n = 0
+
+    def bucket(self) -> str:
+        """A new, empty bucket."""
+        import uuid
+
+        import boto3
+
+        name = f"dvse-{uuid.uuid4().hex[:12]}"
+        boto3.client(
+            "s3",
+            endpoint_url=self.endpoint,
+            aws_access_key_id=self.KEY,
+            aws_secret_access_key=self.SECRET,
+            region_name=self.REGION,
+        ).create_bucket(Bucket=name)
+        return name
+
+    def options(self):
+        from pipeline.storage import S3Options
+
+        return S3Options(self.endpoint, self.REGION, self.KEY, self.SECRET)
+
+    def env(self, lake_uri: str) -> dict[str, str]:
+        """The ``DVSE_LAKE__*`` settings of a lake at ``lake_uri`` on this server."""
+        return {
+            "DVSE_LAKE__URI": lake_uri,
+            "DVSE_LAKE__S3__ENDPOINT_URL": self.endpoint,
+            "DVSE_LAKE__S3__REGION": self.REGION,
+            "DVSE_LAKE__S3__ACCESS_KEY_ID": self.KEY,
+            "DVSE_LAKE__S3__SECRET_ACCESS_KEY": self.SECRET,
+        }
+
+    def stop(self) -> None:
+        self._server.stop()
+
+
+@pytest.fixture(scope="session")
+def s3_server():
+    pytest.importorskip("moto.server", reason="moto[server] (the test S3 server) is not installed")
+    server = S3Server()
+    yield server
+    server.stop()
+
+
+class Backend:
+    """Where a test's lake and quarantine live: ``local`` (folders) or ``s3`` (a bucket
+    of the session's S3 server), with the settings that name them."""
+
+    def __init__(self, name: str, root: Path, s3: S3Server | None = None) -> None:
+        self.name = name
+        self.s3 = s3
+        if s3 is None:
+            self.lake_uri, self.quarantine_uri = str(root / "lake"), str(root / "quarantine")
+        else:
+            bucket = s3.bucket()
+            self.lake_uri, self.quarantine_uri = f"s3://{bucket}/lake", f"s3://{bucket}/quarantine"
+
+    def lake(self):
+        from pipeline.lake import Lake
+
+        return Lake(self.lake_uri, self.s3.options() if self.s3 else None)
+
+    def quarantine(self):
+        from pipeline.storage import Store
+
+        return Store(self.quarantine_uri, self.s3.options() if self.s3 else None)
+
+    def env(self) -> dict[str, str]:
+        if self.s3 is None:
+            return {
+                "DVSE_LAKE__URI": self.lake_uri,
+                "DVSE_LAKE__QUARANTINE_URI": self.quarantine_uri,
+            }
+        return self.s3.env(self.lake_uri)
+
+
+@pytest.fixture(params=["local", "s3"])
+def backend(request, tmp_path) -> Backend:
+    """Each test that takes it runs on a local lake and on an S3 one."""
+    if request.param == "local":
+        return Backend("local", tmp_path / "store")
+    return Backend("s3", tmp_path, request.getfixturevalue("s3_server"))
+
+
+def lake_content(lake) -> dict[str, tuple[int, str]]:
+    """Every table as stored (not only what the views show): its row count and an
+    order-free hash of its rows, for "the lake of one clean run" comparisons."""
+    from pipeline.lake import RAW, SCHEMAS
+
+    con = lake.connect()
+    out = {}
+    for table, schema in SCHEMAS.items():
+        cols = [f'"{n}"::VARCHAR' for n in schema.names if n != "evaluated_at"]
+        row = f"CAST(ROW({', '.join(cols)}) AS VARCHAR)"
+        n, lo, hi = con.sql(
+            f"SELECT count(*), coalesce(sum(md5_number_lower({row})), 0), "
+            f"coalesce(sum(md5_number_upper({row})), 0) FROM {RAW}{table}"
+        ).fetchall()[0]
+        out[table] = (n, f"{hi:x}:{lo:x}")
+    return out

@@ -4,7 +4,7 @@ Each command is a thin shell over functions in ``pipeline/``, ``model/`` and
 ``flows/services.py``; heavy imports happen inside the commands so that ``dvse --help``
 stays instant. The commands live by group: data.py (simulate, ingest, splits, dataset),
 query.py, models.py (train, evaluate, promote, export, benchmark), ops.py (config, flow,
-serve), demo.py; render.py prints, options.py holds what they share.
+serve), lake.py (the lake's tables), demo.py; render.py prints, options.py holds what they share.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import click
 
-from flows.cli import data, demo, models, ops, query
+from flows.cli import data, demo, lake, models, ops, query
 from flows.cli.options import CONTEXT, State
 from pipeline.errors import DvseError
 
@@ -71,6 +71,7 @@ for command in (
     models.promote,
     models.export_cmd,
     query.query,
+    lake.lake,
     ops.flow_cmd,
     ops.serve,
     models.benchmark,

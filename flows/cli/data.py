@@ -136,7 +136,6 @@ def simulate(
 
 def run_ingest(settings, paths: list[Path], quiet: bool, provenance=None):
     from pipeline.ingest import discover, ingest_uploads
-    from pipeline.lake import Lake
 
     ws = settings.workspace.ensure()
     secret = settings.secret_bytes()
@@ -149,13 +148,14 @@ def run_ingest(settings, paths: list[Path], quiet: bool, provenance=None):
         task = bar.add_task("ingest", total=len(uploads), name="")
         return ingest_uploads(
             uploads,
-            Lake(ws.lake),
-            ws.quarantine,
+            settings.open_lake(),
+            settings.quarantine_store(),
             secret,
             cfg,
             on_upload=lambda p: bar.update(task, name=p.name[:40]),
             on_result=lambda _: bar.advance(task),
             provenance=provenance,
+            batching=settings.batching(),
         )
 
 
@@ -209,11 +209,10 @@ def ingest(
         evaluation_only=evaluation_only, training_only=training_only, published=published
     )
     from flows.services import warn_stale_readers
-    from pipeline.lake import Lake
 
     settings = state.settings()
     results = run_ingest(settings, list(paths), quiet or as_json, provenance)
-    print_ingest(results, as_json, warn_stale_readers(Lake(settings.workspace.lake)))
+    print_ingest(results, as_json, warn_stale_readers(settings.open_lake()))
 
 
 @click.command(context_settings=CONTEXT)
@@ -245,10 +244,11 @@ def splits(state: State, seed: int, kind: str, window_s: int, as_json: bool) -> 
     (`dvse ingest --evaluation-only`) are in no split. Queries: `dvse query
     stats_split_hours --param digest=DIGEST`.
     """
-    from pipeline.lake import Lake
     from pipeline.splits import assign, write
 
-    lake = Lake(state.settings().workspace.ensure().lake).init()
+    settings = state.settings()
+    settings.workspace.ensure()
+    lake = settings.open_lake().init()
     split = assign(lake, kind, seed, window_s)
     if split.table.num_rows == 0:
         raise DvseError(
@@ -289,10 +289,11 @@ def dataset_build(state: State, quiet: bool) -> None:
     the model's rate (50 Hz: the only one the models read)."""
     from flows.services import warn_stale_readers
     from model.dataset import build
-    from pipeline.lake import Lake, sql_text
+    from pipeline.lake import sql_text
 
-    ws = state.settings().workspace.ensure()
-    lake = Lake(ws.lake).init()
+    settings = state.settings()
+    ws = settings.workspace.ensure()
+    lake = settings.open_lake().init()
     warn_stale_readers(lake)
     n = lake.connect().sql(sql_text("count_trajectories")).fetchall()[0][0]
     root = ws.shards

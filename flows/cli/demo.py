@@ -52,7 +52,7 @@ def demo(state: State, drivers: int, hours: float, seed: int, epochs: int, quiet
     from flows.services import tracked_evaluate, tracked_export, tracked_train
     from model.dataset import build
     from model.train import TrainConfig
-    from pipeline.lake import Lake, sql_text
+    from pipeline.lake import sql_text
     from pipeline.splits import assign, write
 
     settings = state.settings()
@@ -64,10 +64,10 @@ def demo(state: State, drivers: int, hours: float, seed: int, epochs: int, quiet
     print_simulation(summary, ws.inbox, False)
     results = run_ingest(settings, [ws.inbox], quiet)
     print_ingest(results, False)
-    lake = Lake(ws.lake)
+    lake = settings.open_lake()
     con = lake.connect()
     hours_in_lake = con.sql(sql_text("trajectory_hours")).fetchall()[0][0]
-    click.echo(f"lake: {hours_in_lake:.2f} h of trajectories in {ws.lake}")
+    click.echo(f"lake: {hours_in_lake:.2f} h of trajectories in {lake.uri}")
     split = assign(lake, "trajectory", seed)
     digest = write(lake, split, latest=True)
     counts = split.counts()

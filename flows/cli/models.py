@@ -87,14 +87,13 @@ def train(
     trajectories (`dvse ingest --evaluation-only`) are in no split.
     """
     from flows.services import tracked_train
-    from pipeline.lake import Lake
     from pipeline.splits import resolve
 
     if digest is not None and split_seed is not None:
         raise click.UsageError("--digest and --split-seed name two different splits: pick one")
     cfg = train_config(config_file, overrides, epochs=epochs, seed=seed, arch=model_name)
     settings = state.settings()
-    digest, how = resolve(Lake(settings.workspace.ensure().lake).init(), digest, split_seed)
+    digest, how = resolve(settings.open_lake().init(), digest, split_seed)
     click.echo(f"data: {how}")
 
     def show(m: dict) -> None:

@@ -29,6 +29,8 @@ def config_show(state: State, as_json: bool) -> None:
     data = settings.model_dump(mode="json", exclude_none=True)
     data["resolved"] = {
         "mlflow_tracking_uri": settings.resolved_mlflow_uri,
+        "lake": settings.lake_store().uri,
+        "quarantine": settings.quarantine_store().uri,
         "workspace": {k: str(v) for k, v in settings.workspace.folders().items()},
     }
     if as_json:

@@ -85,13 +85,15 @@ def query(
     import duckdb
 
     from pipeline import query_sandbox
-    from pipeline.lake import Lake, named_query, sql_parameters
+    from pipeline.lake import named_query, sql_parameters
 
     if (sql is None) == (sql_file is None):
         raise click.UsageError("give the SQL (or a named query) or --file FILE, one of them")
     if sql_file is not None:
         sql = sql_file.read_text()
-    lake = Lake(state.settings().workspace.ensure().lake).init()
+    settings = state.settings()
+    settings.workspace.ensure()
+    lake = settings.open_lake().init()
     con = query_sandbox.connect(lake)
     bound = dict(pairs(params, "--param"))
     sql = named_query(sql) or sql

@@ -192,10 +192,19 @@ def print_query(name: str, title: str, settings, columns: tuple[str, ...] = ()) 
     """A named query of sql/ against the workspace's lake, as a table: ``columns`` of it
     (all when empty), picked from its result, so no SQL is written here."""
     from pipeline import query_sandbox
-    from pipeline.lake import Lake, named_query
+    from pipeline.lake import named_query
 
-    con = query_sandbox.connect(Lake(settings.workspace.lake))
+    con = query_sandbox.connect(settings.open_lake())
     rel = con.sql(named_query(name))
     keep = [rel.columns.index(c) for c in columns] if columns else range(len(rel.columns))
     rows = [[r[i] for i in keep] for r in rel.fetchall()]
     print_table([rel.columns[i] for i in keep], rows, title=title)
+
+
+def print_records(title: str, records: list[dict]) -> None:
+    """Rows of dicts (one key set) as a table."""
+    if not records:
+        click.echo(f"{title}: nothing")
+        return
+    cols = list(records[0])
+    print_table(cols, [[r[c] for c in cols] for r in records], len(records), title)

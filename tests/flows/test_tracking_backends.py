@@ -121,7 +121,7 @@ def test_benchmark_nests_its_entries_under_one_parent_run(fleet, tmp_path, monke
 
     (dvse,) = [o for o in out.outcomes if o.entry.name == "dvse"]
     (run,) = dvse.runs
-    again = seed_run_from(ws.runs / run.run_id)
+    again = seed_run_from(ws.runs / run.run_id, Lake(ws.lake))
     a, b = again.blocks["test_split"], run.blocks["test_split"]
     assert again.seed == run.seed
 

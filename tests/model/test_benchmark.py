@@ -22,7 +22,7 @@ def _scored(name: str, level: float | None, seed: int, noise: float = 0.3) -> Sc
     else:
         mine = np.maximum(0.0, level + rng.normal(0, noise, len(TRAJ) * 4))
     w = {k: [] for k in ("estimator", "reference", "horizon_s", "trajectory_id", "start_sec")}
-    w |= {"context_s": [], "abs_err_sum": [], "dist_err": []}
+    w |= {"context_s": [], "vel_abs_err": [], "dist_abs_err": []}
     errs = {name: [], "constant_speed": []}
     for e, values in ((name, mine), ("constant_speed", floor)):
         for i, (t, start) in enumerate((t, s) for t in TRAJ for s in (30, 90, 150, 210)):
@@ -35,8 +35,8 @@ def _scored(name: str, level: float | None, seed: int, noise: float = 0.3) -> Sc
                 ("trajectory_id", t),
                 ("start_sec", start),
                 ("context_s", min(start, 120)),
-                ("abs_err_sum", err * 60),
-                ("dist_err", err * 30),
+                ("vel_abs_err", err),
+                ("dist_abs_err", err * 30),
             ):
                 w[k].append(v)
     scores = {
@@ -149,7 +149,7 @@ def test_a_comparison_restricted_to_some_windows_scores_only_those():
     assert (c["windows"], c["trajectories"], c["drives"]) == (3, 3, 3)
     errs = [
         [
-            w["abs_err_sum"][i] / 60
+            w["vel_abs_err"][i]
             for i in range(len(w["estimator"]))
             if w["estimator"][i] == "dvse" and (w["trajectory_id"][i], w["start_sec"][i]) in keep
         ]

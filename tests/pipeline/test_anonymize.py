@@ -56,7 +56,9 @@ def test_a_lake_refuses_a_second_key(tmp_path):
     lake.check_key(key_fingerprint(b"k" * 16 + b"0123456789abcdef"))  # the same: fine
     with pytest.raises(ConfigError, match="another key"):
         lake.check_key(key_fingerprint(b"another-key-0123456789abcdef-0123"))
-    assert b"0123456789abcdef" not in (tmp_path / "lake" / "_key.json").read_bytes()
+    for f in (tmp_path / "lake").rglob("*"):  # a fingerprint is kept, never the key
+        assert not f.is_file() or b"0123456789abcdef" not in f.read_bytes()
+    assert lake.table("uploads").metadata().configuration["dvse.key_fingerprint"]
 
 
 def test_device_class_is_coarse():

@@ -1,106 +1,137 @@
-"""Exactly once: kill -9 mid-ingestion and rerun gives the clean run's lake; two processes
-at once do not corrupt each other."""
+"""Exactly once, on both backends (a local folder, an S3 server): kill -9 after every
+commit of an ingestion, then rerun, gives the lake of one clean run; two or three
+ingestions of the same inbox at once, and two of the same recordings in other bytes at
+once, each leave the lake of one clean run."""
 
-import hashlib
+from __future__ import annotations
+
+import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
-from tests.conftest import ROOT
+from tests.conftest import ROOT, lake_content
 from tests.pipeline.ingest.conftest import SECRET, simulate
 
-
-def _lake_digest(lake: Path) -> dict[str, str]:
-    """Committed content only: manifests and the files of committed uploads."""
-    committed = {p.stem for p in (lake / "uploads").glob("day=*/*.parquet")}
-    out = {}
-    for p in sorted(lake.rglob("*.parquet")):
-        if p.stem in committed or p.name == "_schema.parquet":
-            out[str(p.relative_to(lake))] = hashlib.sha256(p.read_bytes()).hexdigest()
-    return out
-
-
-def _ingest_cmd(workdir: Path, inbox: Path) -> list[str]:
-    return [
-        sys.executable,
-        "-m",
-        "flows.cli",
-        "--workdir",
-        str(workdir),
-        "ingest",
-        "-q",
-        "--json",
-        str(inbox),
-    ]
-
-
-def _env() -> dict:
-    env = dict(os.environ)
-    env["DVSE_SECRET"] = SECRET.decode()
-    env["PYTHONPATH"] = str(ROOT)
-    return env
+PER_COMMIT = 2  # uploads per commit: 4 uploads give 2 batches of 4 commits each
 
 
 @pytest.fixture(scope="module")
 def inbox(tmp_path_factory):
-    return simulate(tmp_path_factory.mktemp("in"), "mixed", drivers=6, hours=0.06, seed=11)
+    return simulate(tmp_path_factory.mktemp("in"), "mixed", drivers=4, hours=0.03, seed=11)
 
 
-@pytest.fixture(scope="module")
-def clean_lake(inbox, tmp_path_factory):
-    work = tmp_path_factory.mktemp("clean")
-    subprocess.run(
-        _ingest_cmd(work, inbox), env=_env(), check=True, capture_output=True, timeout=600
+def _env(backend) -> dict:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("DVSE_")}
+    env |= backend.env() | {"DVSE_SECRET": SECRET.decode(), "PYTHONPATH": str(ROOT)}
+    return env
+
+
+def _run(backend, inbox: Path, kill_after: int = 0, per_commit: int = PER_COMMIT):
+    cmd = [sys.executable, "-m", "tests.pipeline.ingest.kill_at", str(kill_after), str(inbox)]
+    return subprocess.Popen(
+        [*cmd, str(per_commit)],
+        env=_env(backend),
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
     )
-    digest = _lake_digest(work / "lake")
-    assert len([k for k in digest if k.startswith("uploads/day=")]) == 6
-    return digest
 
 
-def test_kill_during_ingestion_then_rerun_equals_a_clean_run(inbox, clean_lake, tmp_path):
-    work = tmp_path / "w"
-    proc = subprocess.Popen(
-        _ingest_cmd(work, inbox), env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+def _clean(backend_type, inbox, tmp_path_factory):
+    """The content of a lake the inbox was ingested into once, uninterrupted."""
+    from pipeline.ingest import discover, ingest_uploads
+
+    b = backend_type
+    ingest_uploads(discover([inbox]), b.lake(), b.quarantine(), SECRET)
+    return lake_content(b.lake())
+
+
+@pytest.fixture
+def clean(backend, inbox, tmp_path_factory):
+    from tests.conftest import Backend
+
+    other = (
+        Backend("local", tmp_path_factory.mktemp("clean"))
+        if backend.s3 is None
+        else Backend("s3", tmp_path_factory.mktemp("clean"), backend.s3)
     )
-    manifests = work / "lake" / "uploads"
-    deadline = time.time() + 300
-    while time.time() < deadline and proc.poll() is None:  # kill after 2 of 6 commits
-        if len(list(manifests.glob("day=*/*.parquet"))) >= 2:
+    content = _clean(other, inbox, tmp_path_factory)
+    assert content["uploads"][0] == 4 and content["imu"][0] > 0
+    return content
+
+
+def test_kill_after_every_commit_then_rerun_equals_a_clean_run(backend, inbox, clean):
+    """Each run is killed right after its first commit (so the next run starts from the
+    state after one more commit of the whole ingestion), until a run has nothing left
+    to commit; at every stop what the views show is complete."""
+    from pipeline.lake import DATA_TABLES
+
+    kills = 0
+    while True:
+        proc = _run(backend, inbox, kill_after=1)
+        out, err = proc.communicate(timeout=300)
+        if proc.returncode != -signal.SIGKILL:
+            assert proc.returncode == 0, err.decode()[-2000:]
+            assert set(json.loads(out).values()) == {"duplicate"}  # nothing was left
             break
-        time.sleep(0.01)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    partial = _lake_digest(work / "lake")
-    n_committed = len([k for k in partial if k.startswith("uploads/day=")])
-    assert 2 <= n_committed < 6, "the kill came too late to test anything"
-    # what is visible is complete: every committed upload has all its tables
-    from pipeline.lake import Lake
+        kills += 1
+        lake = backend.lake()
+        con = lake.connect()
+        visible = con.sql("SELECT upload_hash, n_trajectories FROM uploads").fetchall()
+        for h, n in visible:  # a committed upload has every table's rows
+            got = con.sql(f"SELECT count(*) FROM trajectories WHERE upload_hash = '{h}'")
+            assert got.fetchall()[0][0] == n
+        for table in DATA_TABLES:
+            shown = {h for (h,) in con.sql(f"SELECT DISTINCT upload_hash FROM {table}").fetchall()}
+            assert shown <= {h for h, _ in visible}
+        assert kills < 40, "the ingestion never finished"
+    # 2 batches of (imu, gnss, trajectories, uploads), and the tables' creation before
+    assert kills >= 8
+    assert lake_content(backend.lake()) == clean
 
-    con = Lake(work / "lake").connect()
-    assert con.sql("SELECT count(*) FROM uploads").fetchall()[0][0] == n_committed
-    subprocess.run(
-        _ingest_cmd(work, inbox), env=_env(), check=True, capture_output=True, timeout=600
-    )
-    assert _lake_digest(work / "lake") == clean_lake
 
-
-def test_two_processes_at_once_agree_with_a_clean_run(inbox, clean_lake, tmp_path):
-    work = tmp_path / "w"
-    procs = [
-        subprocess.Popen(
-            _ingest_cmd(work, inbox), env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE
-        )
-        for _ in range(2)
-    ]
+@pytest.mark.parametrize("writers", [2, 3])
+def test_ingestions_at_once_agree_with_a_clean_run(backend, inbox, clean, writers):
+    procs = [_run(backend, inbox, per_commit=16) for _ in range(writers)]
     outs = [p.communicate(timeout=600) for p in procs]
-    assert all(p.returncode == 0 for p in procs), [o[1][-500:] for o in outs]
-    assert _lake_digest(work / "lake") == clean_lake
-    import json
+    assert all(p.returncode == 0 for p in procs), [o[1].decode()[-1500:] for o in outs]
+    assert lake_content(backend.lake()) == clean
+    statuses = [json.loads(o[0]) for o in outs]
+    for name in statuses[0]:  # each upload ingested by exactly one of them
+        assert sorted(s[name] for s in statuses) == ["duplicate"] * (writers - 1) + ["ingested"]
 
-    statuses = [r["status"] for o in outs for r in json.loads(o[0])["uploads"]]
-    assert statuses.count("ingested") == 6 and statuses.count("duplicate") == 6
+
+def test_copies_of_one_recording_at_once_land_once(backend, inbox, tmp_path):
+    """Two ingestions at once, of the same recordings in other bytes (CRLF line ends):
+    each recording is ingested by one of them and a duplicate for the other, and the
+    lake's data tables hold it once."""
+    copies = tmp_path / "crlf"
+    shutil.copytree(inbox, copies)
+    for f in copies.rglob("*"):
+        if f.is_file() and f.suffix in (".csv", ".txt"):
+            f.write_bytes(f.read_bytes().replace(b"\n", b"\r\n"))
+    procs = [_run(backend, inbox, per_commit=16), _run(backend, copies, per_commit=16)]
+    outs = [p.communicate(timeout=600) for p in procs]
+    assert all(p.returncode == 0 for p in procs), [o[1].decode()[-1500:] for o in outs]
+    a, b = (json.loads(o[0]) for o in outs)
+    assert sorted(a) == sorted(b)
+    for name in a:
+        assert sorted([a[name], b[name]]) == ["duplicate", "ingested"], name
+    lake = backend.lake()
+    con = lake.connect()
+    (n_uploads, n_ingested) = con.sql(
+        "SELECT count(*), count(*) FILTER (WHERE status = 'ingested') FROM uploads"
+    ).fetchall()[0]
+    assert (n_uploads, n_ingested) == (2 * len(a), len(a))
+    # the data tables as stored: the ingested copies' rows only (a loser's were removed)
+    for table in ("imu", "gnss", "trajectories"):
+        stored = con.sql(f"SELECT DISTINCT upload_hash FROM _raw_{table}").fetchall()
+        ingested = con.sql("SELECT upload_hash FROM uploads WHERE status = 'ingested'")
+        assert {h for (h,) in stored} <= {h for (h,) in ingested.fetchall()}
+    assert lake.uncommitted() == {}

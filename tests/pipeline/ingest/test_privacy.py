@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
@@ -59,16 +60,15 @@ def test_lake_holds_no_identifier_model_or_coordinate(sim_inboxes, real_data, tm
     strings, coords = _needles([*sim_inboxes.values(), real.parent], real)
     strings |= {"jane.doe@example.com", log.name}
     assert any("@" in s for s in strings) and "SM-S926U1" in strings and len(coords) > 1000
-    files = sorted(ws.lake.root.rglob("*.parquet"))
-    assert len(files) > 20
+    files = sorted(ws.lake.root.rglob("*.parquet"))  # data files and log checkpoints
+    assert len(files) > 5
     for f in files:
         table = pq.read_table(f)
         meta = json.dumps(
             {k.decode(): v.decode() for k, v in (table.schema.metadata or {}).items()}
         )
-        for col in table.column_names:
-            arr = table.column(col)
-            if str(arr.type) in ("string", "large_string"):
+        for col, arr in _leaves(table):
+            if str(arr.type) in ("string", "large_string", "string_view"):
                 values = set(arr.to_pylist())
                 text = "\n".join(v for v in values if v)
                 for s in strings:
@@ -81,6 +81,30 @@ def test_lake_holds_no_identifier_model_or_coordinate(sim_inboxes, real_data, tm
                     assert near.mean() < 1e-3, f"coordinate-like values in {f.name}:{col}"
         for s in strings:
             assert s not in meta
-        assert "day=" in str(f) or f.name == "_schema.parquet"
-    # file names in the lake are content hashes, never upload names
-    assert all(len(f.stem) == 64 or f.stem == "_schema" for f in files)
+    logs = sorted(ws.lake.root.rglob("_delta_log/*.json"))  # commits: stats, metadata
+    assert logs
+    for f in logs:
+        text = f.read_text()
+        for s in strings:
+            assert s not in text, f"{s!r} found in {f}"
+    # file and folder names in the lake are the table format's, never upload names
+    for f in ws.lake.root.rglob("*"):
+        rel = str(f.relative_to(ws.lake.root))
+        assert not any(s in rel for s in strings), rel
+
+
+def _leaves(table: pa.Table):
+    """(name, array) of every leaf column, struct fields flattened (log checkpoints)."""
+    for name in table.column_names:
+        arr = table.column(name).combine_chunks()
+        stack = [(name, arr)]
+        while stack:
+            n, a = stack.pop()
+            if pa.types.is_struct(a.type):
+                stack += [
+                    (f"{n}.{a.type.field(i).name}", a.field(i)) for i in range(a.type.num_fields)
+                ]
+            elif pa.types.is_map(a.type) or pa.types.is_list(a.type):
+                stack.append((n, a.flatten()))
+            else:
+                yield n, a

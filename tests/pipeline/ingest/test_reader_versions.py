@@ -5,19 +5,26 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import pyarrow.parquet as pq
-
 from pipeline.formats import ADAPTERS, READER_VERSIONS, stale_readers
 from pipeline.ingest import stale_uploads
-from pipeline.lake import SCHEMAS
+from pipeline.lake import Lake
 
 
-def as_read_before_versions(lake_root: Path) -> None:
-    """Make a lake look as one from before reader versions were recorded: no
-    ``reader_version`` column in the uploads' manifests or in the table's schema file."""
-    for path in (lake_root / "uploads").rglob("*.parquet"):
-        t = pq.read_table(path)
-        pq.write_table(t.drop_columns(["reader_version"]), path)
+def as_read_before_versions(lake: Path | Lake) -> None:
+    """Make a lake look as one from before reader versions were recorded (its manifests
+    migrated from the old layout, pipeline.lake_migrate): ``reader_version`` NULL."""
+    import pyarrow as pa
+
+    lake = lake if isinstance(lake, Lake) else Lake(lake)
+    lake.rewrite(
+        "uploads",
+        lambda files: files,
+        lambda t: t.set_column(
+            t.schema.get_field_index("reader_version"),
+            "reader_version",
+            pa.nulls(t.num_rows, pa.int32()),
+        ),
+    )
 
 
 def test_every_reader_version_after_the_first_says_what_changed():
@@ -58,11 +65,8 @@ def test_manifest_records_the_reader_and_an_old_lake_is_named(kitti_drives, ws):
     assert rows == [("kitti", 2, n)]
     assert stale_uploads(ws.lake) == []
 
-    as_read_before_versions(ws.lake.root)
-    schema_file = ws.lake.root / "uploads" / "_schema.parquet"
-    assert "reader_version" not in pq.read_schema(schema_file).names
-    (stale,) = stale_uploads(ws.lake)  # init() gives the schema file its new column back
-    assert pq.read_schema(schema_file).names == SCHEMAS["uploads"].names
+    as_read_before_versions(ws.lake)
+    (stale,) = stale_uploads(ws.lake)
     assert (stale.source_format, stale.read_with, stale.current, stale.uploads) == (
         "kitti",
         1,

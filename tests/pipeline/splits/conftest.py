@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.lake import Lake
+from pipeline.lake import Lake, UploadRows, arrow_table
 
 
 def make_lake(
@@ -18,9 +18,11 @@ def make_lake(
     evaluation_only: frozenset[int] = frozenset(),
     training_only: frozenset[int] = frozenset(),
     pieces: int = 1,
+    commit_every: int = 16,
 ) -> Lake:
     """``n_traj`` trajectories ``t000 ...``, ``pieces`` consecutive ones per upload (a drive
-    cut into pieces); trajectory ``i`` on device ``i % n_devices``, driver ``i % n_drivers``."""
+    cut into pieces); trajectory ``i`` on device ``i % n_devices``, driver ``i % n_drivers``;
+    ``commit_every`` uploads per commit, as ``dvse ingest`` batches them."""
     rng = np.random.default_rng(seed)
     lake = Lake(root).init()
     drives: dict[str, tuple[dict, dict]] = {}
@@ -52,6 +54,7 @@ def make_lake(
         }
         gnss = {
             "trajectory_id": [tid] * n_sec,
+            "upload_hash": [h] * n_sec,
             "day": ["2026-03-01"] * n_sec,
             "sec": np.arange(n_sec, dtype=np.int32),
             "labeled": labeled,
@@ -67,6 +70,7 @@ def make_lake(
         for table, part in zip(drives[h], (traj, gnss), strict=True):
             for k, v in part.items():
                 table[k].extend(list(v))
+    batch = []
     for h, (traj, gnss) in drives.items():
         n_sec = len(gnss["sec"])
         manifest = {
@@ -84,15 +88,15 @@ def make_lake(
             "dropped": "{}",
             "reason_code": None,
             "reason": None,
-            "schema_version": 1,
+            "schema_version": 2,
         }
-        gnss = {
-            k: np.asarray(v, np.int32 if k in ("sec", "fix_offset_ms") else None)
-            if k not in ("trajectory_id", "day")
-            else v
-            for k, v in gnss.items()
+        tables = {
+            "trajectories": arrow_table("trajectories", traj),
+            "gnss": arrow_table("gnss", gnss),
         }
-        lake.commit(h, "2026-03-01", manifest, {"trajectories": traj, "gnss": gnss})
+        batch.append(UploadRows(h, manifest, tables))
+    for i in range(0, len(batch), commit_every):  # as ingestion commits a batch of uploads
+        lake.commit_uploads(batch[i : i + commit_every])
     return lake
 
 

@@ -1,0 +1,154 @@
+"""Rewriting a Delta table's files: compaction, deletes, replacements, as one commit each.
+
+Why not delta-rs's own ``optimize``, ``delete``, ``update`` or ``overwrite`` with a
+predicate: those run on DataFusion and write their string columns as Arrow
+``string_view``; ``pyarrow.dataset`` (what DuckDB reads the lake through) cannot compare
+a ``string_view`` column with a string literal, so any filtered read of a table holding
+such a file fails (``Function 'equal' has no kernel matching input types (string,
+string_view)``). Here the files are written by ``pyarrow.parquet`` with the lake's types,
+and committed through ``DeltaTable.create_write_transaction``: the files they replace
+removed and the new ones added in one log entry.
+
+Every rewrite of a table carries the application transaction ``maintenance:<table>`` at
+the next version, so two rewrites (two ``dvse lake optimize``, an optimize and a delete)
+conflict in the log and the later one starts again from the new snapshot, while appends
+(ingestion) never conflict with a rewrite: a rewrite removes only files it read.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import time
+import uuid
+from collections.abc import Callable
+from urllib.parse import quote, unquote
+
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from pipeline.storage import Store
+
+STAT_STRING_MAX = 64  # longer strings get no min/max statistics (delta-rs keeps 32 chars)
+
+
+def maintenance_app(table: str) -> str:
+    return f"maintenance:{table}"
+
+
+def stats_json(t: pa.Table) -> str:
+    """The Delta ``stats`` of one file: row count, null counts, and min/max of the
+    columns readers prune on (strings, integers, timestamps; not floats, whose NaN have
+    no order)."""
+    mins, maxs, nulls = {}, {}, {}
+    for name in t.column_names:
+        col = t.column(name)
+        nulls[name] = col.null_count
+        typ = col.type
+        if not (pa.types.is_string(typ) or pa.types.is_integer(typ) or pa.types.is_timestamp(typ)):
+            continue
+        if col.null_count == len(col):
+            continue
+        mm = pc.min_max(col)
+        lo, hi = mm["min"].as_py(), mm["max"].as_py()
+        if pa.types.is_string(typ) and max(len(lo), len(hi)) > STAT_STRING_MAX:
+            continue
+        if pa.types.is_timestamp(typ):
+            lo, hi = (v.astimezone(dt.UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ") for v in (lo, hi))
+        mins[name], maxs[name] = lo, hi
+    return json.dumps(
+        {"numRecords": t.num_rows, "minValues": mins, "maxValues": maxs, "nullCount": nulls},
+        default=str,
+    )
+
+
+def file_rows(dt_) -> pa.Table:
+    """The table's current files (add actions, flattened) at the snapshot ``dt_``."""
+    return pa.table(dt_.get_add_actions(flatten=True))
+
+
+def read_files(table_store: Store, files: pa.Table, partitions: list[str]) -> pa.Table:
+    """The rows of the files listed (rows of :func:`file_rows`), partition values as
+    columns."""
+    fs, base = table_store.filesystem()
+    parts = []
+    for i, path in enumerate(files.column("path").to_pylist()):
+        t = pq.read_table(f"{base}/{unquote(path)}", filesystem=fs)
+        t = t.cast(  # as the table's schema has them: dictionary-encoded strings decoded
+            pa.schema(
+                pa.field(f.name, f.type.value_type) if pa.types.is_dictionary(f.type) else f
+                for f in t.schema
+            )
+        )
+        for k in partitions:
+            value = files.column(f"partition.{k}")[i].as_py()
+            t = t.append_column(k, pa.repeat(pa.scalar(value, pa.string()), t.num_rows))
+        parts.append(t)
+    return pa.concat_tables(parts, promote_options="permissive") if parts else None
+
+
+def write_file(
+    table_store: Store,
+    data: pa.Table,
+    partition: dict[str, str],
+    write_options: dict,
+):
+    """One data file (partition columns left out, as Delta keeps them in the path) and
+    its add action."""
+    from deltalake.transaction import AddAction
+
+    fs, base = table_store.filesystem()
+    folder = "/".join(f"{k}={quote(str(v), safe='')}" for k, v in partition.items())
+    name = f"part-00000-{uuid.uuid4()}-c000.zstd.parquet"
+    rel = f"{folder}/{name}" if folder else name
+    data = data.drop_columns([k for k in partition if k in data.column_names])
+    if folder:
+        fs.create_dir(f"{base}/{folder}", recursive=True)
+    with fs.open_output_stream(f"{base}/{rel}") as out:
+        pq.write_table(data, out, **write_options)
+    size = fs.get_file_info(f"{base}/{rel}").size
+    return AddAction(rel, size, dict(partition), int(time.time() * 1000), True, stats_json(data))
+
+
+def commit_rewrite(
+    dt_, table: str, partitions: list[str], removed: pa.Table, added: list, op: str, apps=()
+) -> None:
+    """Remove ``removed`` (file rows of the snapshot ``dt_``) and add ``added`` in one
+    commit, serialised against every other rewrite of the table (``maintenance:``):
+    raises ``CommitFailedError`` if another rewrite committed since the snapshot."""
+    from deltalake import CommitProperties, Transaction
+    from deltalake.transaction import RemoveAction
+
+    now = int(time.time() * 1000)
+    removes = [
+        RemoveAction(
+            path,
+            True,
+            now,
+            size,
+            {k: removed.column(f"partition.{k}")[i].as_py() for k in partitions} or None,
+        )
+        for i, (path, size) in enumerate(
+            zip(
+                removed.column("path").to_pylist(),
+                removed.column("size_bytes").to_pylist(),
+                strict=True,
+            )
+        )
+    ]
+    k = dt_.transaction_version(maintenance_app(table)) or 0
+    dt_.create_write_transaction(
+        [*removes, *added],
+        "append",
+        dt_.schema(),
+        partition_by=partitions or None,
+        commit_properties=CommitProperties(
+            app_transactions=[Transaction(maintenance_app(table), k + 1), *apps],
+            custom_metadata={"dvse.operation": op},
+        ),
+    )
+
+
+def select(files: pa.Table, keep: Callable[[int], bool]) -> pa.Table:
+    return files.filter(pa.array([keep(i) for i in range(files.num_rows)], pa.bool_()))
