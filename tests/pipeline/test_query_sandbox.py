@@ -66,6 +66,9 @@ def _run(ws, sql):
         ("SELECT * FROM query('SELECT 1')", "query"),
         ("SELECT * FROM '{lake}/gnss/x.parquet'", "names a file"),
         ("SELECT getenv('HOME')", "getenv"),
+        ("SELECT * FROM _raw_imu", "a table as stored"),  # rows no manifest committed
+        ('SELECT count(*) FROM "_RAW_uploads"', "a table as stored"),
+        ("SELECT * FROM read_parquet('{lake}/imu/day=*/*.parquet')", "read_parquet"),
         (
             "WITH a AS (SELECT * FROM read_blob('{root}/ws/secret.key')) SELECT * FROM a",
             "read_blob",

@@ -7,7 +7,9 @@ import pytest
 from pipeline.lake import Lake, named_query
 
 
-def _write(lake, run, model, when, values, split_kind="trajectory", groups=None, floor=5.0):
+def _write(
+    lake, run, model, when, values, split_kind="trajectory", groups=None, floor=5.0, digest="d"
+):
     """A model's evaluation and, in the same run, constant_speed's on the same windows."""
     rows = [(model, "gnss", m, v, "all", "") for m, v in values.items()]
     rows += [(model, "gnss", "skill_60s", 1 - values["vel_mae_60s"] / floor, "all", "")]
@@ -26,7 +28,7 @@ def _write(lake, run, model, when, values, split_kind="trajectory", groups=None,
             "run_id": [run] * n,
             "model": [r[0] for r in rows],
             "selection": ["test"] * n,
-            "dataset_digest": ["d" * 64] * n,
+            "dataset_digest": [digest * 64] * n,
             "reference": [r[1] for r in rows],
             "metric": [r[2] for r in rows],
             "value": [r[3] for r in rows],
@@ -83,6 +85,24 @@ def test_change_compares_the_latest_run_with_the_one_before(lake):
     assert rows["vel_mae_60s"]["change"] == -0.5 and rows["dist_mae_60s"]["change_pct"] == -20.0
     assert {r["run_id"] for r in rows.values()} == {"r2"}
     assert not [r for r in _rows(lake, "change") if r["model"] == "physics"]  # no run before
+    assert all(r["note"] is None for r in _rows(lake, "change"))
+
+
+def test_change_compares_only_evaluations_on_the_same_test_set(lake):
+    """physics learns nothing: on a new test set it "changes" all the same. Such a pair is
+    refused, saying so; an earlier evaluation on the same test set is compared instead."""
+    t = dt.datetime(2026, 12, 5, tzinfo=dt.UTC)
+    _write(lake, "r5", "physics", t, {"vel_mae_60s": 3.7, "dist_mae_60s": 190.0}, digest="e")
+    (row,) = [r for r in _rows(lake, "change") if r["model"] == "physics"]
+    assert row["metric"] is None and row["change"] is None
+    assert "not compared: the test sets differ" in row["note"] and "r3" in row["note"]
+    _write(
+        lake, "r6", "physics", t + dt.timedelta(days=1), {"vel_mae_60s": 2.6, "dist_mae_60s": 130.0}
+    )
+    rows = {r["metric"]: r for r in _rows(lake, "change") if r["model"] == "physics"}
+    assert rows["vel_mae_60s"]["previous_run_id"] == "r3"  # the same test set, not r5's
+    assert rows["vel_mae_60s"]["change"] == pytest.approx(-0.2)
+    assert "r5 came between, on another test set" in rows["vel_mae_60s"]["note"]
 
 
 def test_breakdown_by_device_class(lake):

@@ -1,0 +1,121 @@
+"""The lake's Delta tables: compaction keeps every row and readers' filters working,
+vacuum ends time travel where the retention says, a split pins the versions it read, an
+old or half-migrated lake is refused with what to do, and the quarantine keeps bytes on
+object storage too."""
+
+from __future__ import annotations
+
+import json
+import tarfile
+
+import pytest
+
+from pipeline.errors import ConfigError
+from pipeline.ingest import Batching, discover, ingest_uploads
+from pipeline.lake import Lake
+from pipeline.splits import assign
+from tests.conftest import lake_content
+from tests.pipeline.ingest.conftest import SECRET
+
+
+@pytest.fixture
+def lake_of_small_commits(backend, small_inbox):
+    """One commit per upload: a file per upload and table, as a busy crowd makes them."""
+    lake = backend.lake()
+    ingest_uploads(
+        discover([small_inbox]), lake, backend.quarantine(), SECRET, batching=Batching(1)
+    )
+    return lake
+
+
+def test_optimize_compacts_keeps_every_row_and_filters_still_work(lake_of_small_commits):
+    lake = lake_of_small_commits
+    before = lake_content(lake)
+    files = {t: lake.files(t).num_rows for t in ("uploads", "trajectories", "gnss")}
+    assert files["uploads"] >= 3
+    tid = lake.connect().sql("SELECT min(trajectory_id) FROM trajectories").fetchall()[0][0]
+    query = f"SELECT count(*), sum(sec) FROM gnss WHERE trajectory_id = '{tid}'"
+    expected = lake.connect().sql(query).fetchall()
+    reports = {r["table"]: r for r in lake.optimize()}
+    assert reports["uploads"]["files_after"] == 1 < files["uploads"]
+    # imu and gnss: one file per day (partition) that had several
+    assert reports["gnss"]["files_after"] <= reports["gnss"]["files_before"]
+    assert lake_content(lake) == before
+    assert lake.connect().sql(query).fetchall() == expected  # filters on rewritten files
+    import pyarrow.compute as pc
+
+    assert lake.read("imu", pc.field("trajectory_id") == tid).num_rows > 0
+    again = lake.optimize()
+    assert sum(r["files_removed"] for r in again) == 0  # packed: nothing to do
+
+
+def test_time_travel_reads_an_old_version_until_vacuum_removes_it(lake_of_small_commits):
+    lake = lake_of_small_commits
+    then = lake.versions()
+    old = lake_content(lake.at(then))
+    lake.optimize()
+    assert lake.versions()["uploads"] > then["uploads"]
+    assert lake_content(lake.at(then)) == old  # the files optimize replaced are still there
+    assert sum(r["files_deleted"] for r in lake.vacuum(retention_hours=168)) == 0
+    gone = lake.vacuum(retention_hours=0)
+    assert sum(r["files_deleted"] for r in gone) > 0
+    assert lake_content(lake) == old  # the current version reads the same rows
+    with pytest.raises(Exception, match=r"(?i)not found|no such file|does not exist"):
+        lake_content(Lake(lake.store).at(then))
+
+
+def test_a_split_pins_the_versions_it_read(backend, small_inbox, tmp_path):
+    """A split made now, and the same split made again from its recorded versions after
+    new uploads arrived, are the same split: time travel reproduces a test set."""
+    lake = backend.lake()
+    uploads = discover([small_inbox])
+    ingest_uploads(uploads[:2], lake, backend.quarantine(), SECRET)
+    first = assign(lake, "trajectory", seed=0)
+    assert set(first.versions) == {"uploads", "trajectories", "gnss"}
+    ingest_uploads(uploads[2:], lake, backend.quarantine(), SECRET)
+    now = assign(lake, "trajectory", seed=0)
+    assert now.digest != first.digest  # more drives, other windows
+    pinned = lake.at({**lake.versions(), **first.versions})
+    assert assign(pinned, "trajectory", seed=0).digest == first.digest
+
+
+def test_evaluations_record_their_splits_lake_versions(full_lake):
+    from model.experiment import split_facts
+
+    digest = full_lake.latest_split()["digest"]
+    kind, versions = split_facts(full_lake, digest)
+    assert kind == "trajectory" and set(json.loads(versions)) == {"uploads", "trajectories", "gnss"}
+    assert split_facts(full_lake, "0" * 64) == ("", None)
+
+
+def test_an_old_layout_and_a_half_migrated_lake_are_refused_saying_what_to_do(tmp_path):
+    old = tmp_path / "lake"
+    old.mkdir()
+    (old / "_meta.json").write_text(json.dumps({"schema_version": 1}))
+    with pytest.raises(ConfigError, match=r"old layout.*dvse lake migrate"):
+        Lake(old).init()
+    (old / "_meta.json").unlink()
+    (old / "_v1").mkdir()  # a migration that stopped half-way
+    with pytest.raises(ConfigError, match=r"interrupted.*dvse lake migrate"):
+        Lake(old).init()
+
+
+def test_a_quarantined_upload_keeps_its_bytes_on_either_store(backend, tmp_path):
+    bad = tmp_path / "trip_gnss_log.txt"
+    bad.write_bytes(b"# GnssLogger, not really\n\x00\x01")
+    (res,) = ingest_uploads([bad], backend.lake(), backend.quarantine(), SECRET)
+    assert res.status == "quarantined"
+    store = backend.quarantine()
+    reason = json.loads(store.read_bytes(f"{res.upload_hash}/reason.json"))
+    assert reason["reason_code"] == res.reason_code and reason["original"] == bad.name
+    if store.local_path is not None:
+        kept = store.local_path / res.upload_hash / "original" / bad.name
+        assert kept.read_bytes() == bad.read_bytes()
+    else:
+        archive = tmp_path / "kept.tar"
+        archive.write_bytes(store.read_bytes(f"{res.upload_hash}/original.tar"))
+        with tarfile.open(archive) as tar:
+            assert tar.extractfile(f"original/{bad.name}").read() == bad.read_bytes()
+    # quarantined again: nothing is copied twice, nothing committed twice
+    (again,) = ingest_uploads([bad], backend.lake(), backend.quarantine(), SECRET)
+    assert again.status == "duplicate"
