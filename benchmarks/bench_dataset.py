@@ -1,21 +1,17 @@
-"""Dataset building: vectorised per-second features against a naive pandas baseline, and
-split assignment time as the lake grows.
+"""Dataset building: vectorised per-second features against a naive pandas baseline.
 
-    python benchmarks/bench_dataset.py            # 1 h of 50 Hz seconds; lakes of 1x/4x/16x
+    python benchmarks/bench_dataset.py            # 1 h of 50 Hz seconds
     python benchmarks/bench_dataset.py --quick
 
 Features: ``model.features.per_second`` against ``DataFrame.groupby(second).apply`` with
 ``scipy.stats`` on the same resampled samples, in the same run (target: >= 20x faster).
-Splits: ``pipeline.splits.assign`` (DuckDB over the catalog views) on synthetic lakes of
-1x, 4x and 16x trajectories (target: linear, i.e. time per window roughly constant).
+Split assignment as the lake grows: ``benchmarks/bench_lake.py``.
 """
 
 from __future__ import annotations
 
 import argparse
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -67,36 +63,11 @@ def bench_features(seconds: int) -> None:
     )
 
 
-def bench_splits(base: int) -> None:
-    import sys
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    from pipeline.splits import assign
-    from tests.pipeline.splits.conftest import make_lake
-
-    print("\nSplit assignment (trajectory split, 10 s windows)\n")
-    print("| lake | trajectories | windows | wall s | µs per window |")
-    print("|---|---|---|---|---|")
-    per = []
-    for scale in (1, 4, 16):
-        with tempfile.TemporaryDirectory() as d:
-            lake = make_lake(Path(d) / "lake", n_traj=base * scale, n_devices=50)
-            assign(lake, "trajectory", seed=0)  # warm-up: DuckDB and the page cache
-            t0 = time.perf_counter()
-            split = assign(lake, "trajectory", seed=1)
-            wall = time.perf_counter() - t0
-        n = split.table.num_rows
-        per.append(wall / n * 1e6)
-        print(f"| {scale}x | {base * scale} | {n:,} | {wall:.2f} | {per[-1]:.2f} |")
-    print(f"\ncost per window at 16x / at 1x: {per[-1] / per[0]:.2f} (linear means about 1)")
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
     bench_features(600 if args.quick else 3600)
-    bench_splits(25 if args.quick else 100)
 
 
 if __name__ == "__main__":

@@ -258,26 +258,6 @@ def arrow_table(table: str, columns: dict | pa.Table) -> pa.Table:
     return pa.table(arrays, schema=pa.schema(fields))
 
 
-def _writer_properties(table: str):
-    from deltalake import ColumnProperties, WriterProperties
-
-    stats = "CHUNK"  # row-group statistics: enough to prune, cheaper than per page
-    strings = {f.name for f in SCHEMAS[table] if pa.types.is_string(f.type)}
-    return WriterProperties(
-        compression="ZSTD",
-        compression_level=1,
-        max_row_group_size=1 << 20,
-        default_column_properties=ColumnProperties(
-            dictionary_enabled=False, statistics_enabled=stats
-        ),
-        # few distinct values over many rows: dictionary-encoded; floats are not
-        # (trying a dictionary on them costs time and saves nothing)
-        column_properties={
-            c: ColumnProperties(dictionary_enabled=True, statistics_enabled=stats) for c in strings
-        },
-    )
-
-
 @dataclass
 class UploadRows:
     """What one upload adds to the lake: its manifest row (``uploads``), and the rows of
@@ -539,7 +519,7 @@ class Lake:
             apps = [upload_app(h) for h in todo]
             apps += [content_app(u.content_id) for u in todo.values() if _claims(u)]
             try:
-                self._write(uploads, "uploads", rows, apps, {"dvse.uploads": str(len(todo))})
+                self._write(uploads, "uploads", rows, apps, {"dvse.uploads": len(todo)})
             except CommitFailedError:
                 continue  # another writer committed an overlapping upload or content
             for h, u in todo.items():
@@ -608,23 +588,22 @@ class Lake:
     def _write(
         self, dt, table: str, data: pa.Table, apps: list[str], meta: dict | None = None
     ) -> None:
-        from deltalake import CommitProperties, Transaction, write_deltalake
+        """Append ``data`` as one commit carrying the app transactions ``apps`` (version
+        1), a file per partition (pipeline.delta_files)."""
+        from pipeline import delta_files
 
-        write_deltalake(
-            dt,
-            data,
-            mode="append",
-            partition_by=PARTITIONS.get(table),
-            writer_properties=_writer_properties(table),
-            commit_properties=CommitProperties(
-                app_transactions=[Transaction(a, 1) for a in apps],
-                custom_metadata={"dvse.operation": "append", **(meta or {})},
-            ),
-        )
+        parts = PARTITIONS.get(table, [])
+        store = self.store.child(table)
+        data = arrow_table(table, data)
+        added = [
+            delta_files.write_file(store, rows, part, _parquet_options(table))
+            for part, rows in _by_partition(data, parts)
+        ]
+        delta_files.commit(dt, parts, added, [(a, 1) for a in apps], "append", meta=meta)
 
     def append_migrated(self, table: str, data: pa.Table, apps: list[str]) -> None:
         """Rows of the old layout (pipeline.lake_migrate), with their transactions."""
-        self._write(self.table(table), table, data, apps, {"dvse.operation": "migrate"})
+        self._write(self.table(table), table, data, apps, {"dvse.migrated": "v1"})
 
     def _retry(self, op) -> None:
         from deltalake.exceptions import CommitFailedError
@@ -779,20 +758,20 @@ class Lake:
     ) -> tuple[int, int]:
         """Replace the files ``choose(files)`` picks (rows of :meth:`files`) by
         ``transform`` of their rows, plus the rows ``add``, in one commit
-        (pipeline.delta_rewrite: files written by pyarrow, rewrites serialised against
+        (pipeline.delta_files: files written by pyarrow, rewrites serialised against
         each other, never against appends). Returns (files removed, files added)."""
         from deltalake.exceptions import CommitFailedError
 
-        from pipeline import delta_rewrite
+        from pipeline import delta_files
 
         parts = PARTITIONS.get(table, [])
         store = self.store.child(table)
         for _ in range(MAX_COMMIT_ATTEMPTS):
             dt = self.table(table)
-            chosen = choose(delta_rewrite.file_rows(dt))
+            chosen = choose(delta_files.file_rows(dt))
             if chosen.num_rows == 0 and (add is None or add.num_rows == 0):
                 return 0, 0
-            old = delta_rewrite.read_files(store, chosen, parts) if chosen.num_rows else None
+            old = delta_files.read_files(store, chosen, parts) if chosen.num_rows else None
             new = [t for t in (transform(old) if old is not None else None, add) if t is not None]
             data = (
                 pa.concat_tables([arrow_table(table, t) for t in new], promote_options="permissive")
@@ -801,9 +780,9 @@ class Lake:
             )
             added = []
             for part, rows in _by_partition(data, parts):
-                added.append(delta_rewrite.write_file(store, rows, part, _parquet_options(table)))
+                added.append(delta_files.write_file(store, rows, part, _parquet_options(table)))
             try:
-                delta_rewrite.commit_rewrite(dt, table, parts, chosen, added, op)
+                delta_files.commit_rewrite(dt, table, parts, chosen, added, op)
             except CommitFailedError:
                 continue  # another rewrite committed first: start again from its snapshot
             return chosen.num_rows, len(added)
@@ -879,7 +858,7 @@ class Lake:
 
 
 def _parquet_options(table: str) -> dict:
-    """How :mod:`pipeline.delta_rewrite` writes a file of ``table`` (as appends do)."""
+    """How :mod:`pipeline.delta_files` writes a file of ``table`` (as appends do)."""
     strings = [f.name for f in SCHEMAS[table] if pa.types.is_string(f.type)]
     return {
         "compression": "zstd",
@@ -949,7 +928,11 @@ def _by_partition(data: pa.Table | None, keys: list[str]):
     import pyarrow.compute as pc
 
     values = data.column(keys[0]).cast(pa.string())
-    for v in sorted(pc.unique(values).to_pylist()):
+    distinct = sorted(pc.unique(values).to_pylist())
+    if len(distinct) == 1:  # one upload's rows: one day, no copy
+        yield {keys[0]: distinct[0]}, data
+        return
+    for v in distinct:
         yield {keys[0]: v}, data.filter(pc.equal(values, v))
 
 

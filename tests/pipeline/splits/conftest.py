@@ -24,7 +24,7 @@ def make_lake(
     cut into pieces); trajectory ``i`` on device ``i % n_devices``, driver ``i % n_drivers``;
     ``commit_every`` uploads per commit, as ``dvse ingest`` batches them."""
     rng = np.random.default_rng(seed)
-    lake = Lake(root).init()
+    lake = (root if isinstance(root, Lake) else Lake(root)).init()
     drives: dict[str, tuple[dict, dict]] = {}
     for i in range(n_traj):
         h = f"{i // pieces:064x}"

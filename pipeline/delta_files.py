@@ -1,13 +1,18 @@
-"""Rewriting a Delta table's files: compaction, deletes, replacements, as one commit each.
+"""A Delta table's data files, written by ``pyarrow.parquet`` and committed by delta-rs.
 
-Why not delta-rs's own ``optimize``, ``delete``, ``update`` or ``overwrite`` with a
-predicate: those run on DataFusion and write their string columns as Arrow
-``string_view``; ``pyarrow.dataset`` (what DuckDB reads the lake through) cannot compare
-a ``string_view`` column with a string literal, so any filtered read of a table holding
-such a file fails (``Function 'equal' has no kernel matching input types (string,
-string_view)``). Here the files are written by ``pyarrow.parquet`` with the lake's types,
-and committed through ``DeltaTable.create_write_transaction``: the files they replace
-removed and the new ones added in one log entry.
+Every file of the lake is written here, and committed through
+``DeltaTable.create_write_transaction`` (add actions with their statistics; for a rewrite,
+the files it replaces removed in the same log entry):
+
+* Appends: ``pq.write_table`` writes a batch of uploads' rows about twice as fast as
+  delta-rs's writer here (``benchmarks/bench_lake.py``), dictionary-encoded strings as
+  they come.
+* Rewrites (compaction, deletes, replacements): delta-rs's own ``optimize``, ``delete``,
+  ``update`` and predicate ``overwrite`` run on DataFusion and write their string columns
+  as Arrow ``string_view``; ``pyarrow.dataset`` (what DuckDB reads the lake through)
+  cannot compare a ``string_view`` column with a string literal, so every filtered read
+  of a table holding such a file fails (``Function 'equal' has no kernel matching input
+  types (string, string_view)``).
 
 Every rewrite of a table carries the application transaction ``maintenance:<table>`` at
 the next version, so two rewrites (two ``dvse lake optimize``, an optimize and a delete)
@@ -111,43 +116,47 @@ def write_file(
     return AddAction(rel, size, dict(partition), int(time.time() * 1000), True, stats_json(data))
 
 
-def commit_rewrite(
-    dt_, table: str, partitions: list[str], removed: pa.Table, added: list, op: str, apps=()
+def commit(
+    dt_,
+    partitions: list[str],
+    added: list,
+    apps: list[tuple[str, int]],
+    op: str,
+    removed: pa.Table | None = None,
+    meta: dict | None = None,
 ) -> None:
-    """Remove ``removed`` (file rows of the snapshot ``dt_``) and add ``added`` in one
-    commit, serialised against every other rewrite of the table (``maintenance:``):
-    raises ``CommitFailedError`` if another rewrite committed since the snapshot."""
+    """Add ``added`` (and remove ``removed``, file rows of the snapshot ``dt_``) in one
+    log entry carrying the application transactions ``apps`` ((app id, version)):
+    raises ``CommitFailedError`` where a commit since the snapshot carried one of them."""
     from deltalake import CommitProperties, Transaction
     from deltalake.transaction import RemoveAction
 
     now = int(time.time() * 1000)
-    removes = [
-        RemoveAction(
-            path,
-            True,
-            now,
-            size,
-            {k: removed.column(f"partition.{k}")[i].as_py() for k in partitions} or None,
-        )
-        for i, (path, size) in enumerate(
-            zip(
-                removed.column("path").to_pylist(),
-                removed.column("size_bytes").to_pylist(),
-                strict=True,
-            )
-        )
-    ]
-    k = dt_.transaction_version(maintenance_app(table)) or 0
+    removes = []
+    if removed is not None:
+        sizes = removed.column("size_bytes").to_pylist()
+        for i, path in enumerate(removed.column("path").to_pylist()):
+            values = {k: removed.column(f"partition.{k}")[i].as_py() for k in partitions}
+            removes.append(RemoveAction(path, True, now, sizes[i], values or None))
     dt_.create_write_transaction(
         [*removes, *added],
         "append",
         dt_.schema(),
         partition_by=partitions or None,
         commit_properties=CommitProperties(
-            app_transactions=[Transaction(maintenance_app(table), k + 1), *apps],
-            custom_metadata={"dvse.operation": op},
+            app_transactions=[Transaction(a, v) for a, v in apps],
+            custom_metadata={"dvse.operation": op, **(meta or {})},
         ),
     )
+
+
+def commit_rewrite(
+    dt_, table: str, partitions: list[str], removed: pa.Table, added: list, op: str
+) -> None:
+    """:func:`commit` of a rewrite, serialised against every other rewrite of the table
+    (``maintenance:<table>`` at the next version)."""
+    k = dt_.transaction_version(maintenance_app(table)) or 0
+    commit(dt_, partitions, added, [(maintenance_app(table), k + 1)], op, removed)
 
 
 def select(files: pa.Table, keep: Callable[[int], bool]) -> pa.Table:
