@@ -1,6 +1,7 @@
-# The production stack: PostgreSQL (MLflow and Prefect metadata), MinIO (MLflow
-# artifacts, S3), the MLflow server, the Prefect server and a Prefect worker that runs the
-# flows of prefect.yaml from the `dvse-process` work pool.
+# The production stack: PostgreSQL (MLflow and Prefect metadata), MinIO (S3: the lake's
+# Delta tables and the quarantine, MLflow's artifacts), the MLflow server, the Prefect
+# server and a Prefect worker that runs the flows of prefect.yaml from the `dvse-process`
+# work pool.
 #
 #   cp .env.example .env   # fill in the passwords and DVSE_SECRET
 #   docker compose up -d
@@ -12,8 +13,9 @@
 # Security: every published port listens on ${DVSE_BIND:-127.0.0.1} only (put a TLS proxy
 # in front to serve a network); MLflow runs its basic-auth app and Prefect checks
 # PREFECT_SERVER_API_AUTH_STRING; MLflow and Prefect each have their own database user
-# (the PostgreSQL superuser only creates them); MLflow reaches MinIO with a key whose
-# policy covers its bucket alone, not the MinIO root keys.
+# (the PostgreSQL superuser only creates them); MLflow and the worker each reach MinIO
+# with a key whose policy covers their own bucket alone, not the MinIO root keys; the
+# analysts' key may read the lake's bucket and write nothing.
 
 x-platform: &platform
   image: dvse-platform:latest
@@ -47,7 +49,8 @@ services:
       MINIO_ROOT_PASSWORD: ${MINIO_ROOT_PASSWORD:?set MINIO_ROOT_PASSWORD in .env}
     volumes:
       - minio-data:/data
-    ports:
+    ports:  # 9000: S3, where analysts' tools read the lake (their read-only key); 9001: console
+      - "${DVSE_BIND:-127.0.0.1}:9000:9000"
       - "${DVSE_BIND:-127.0.0.1}:9001:9001"
     healthcheck:
       test: ["CMD", "mc", "ready", "local"]
@@ -66,10 +69,16 @@ services:
       MLFLOW_BUCKET: ${MLFLOW_BUCKET:-mlflow}
       MLFLOW_S3_ACCESS_KEY: ${MLFLOW_S3_ACCESS_KEY:-mlflow}
       MLFLOW_S3_SECRET_KEY: ${MLFLOW_S3_SECRET_KEY:?set MLFLOW_S3_SECRET_KEY in .env}
+      LAKE_BUCKET: ${DVSE_LAKE_BUCKET:-dvse-lake}
+      LAKE_S3_ACCESS_KEY: ${DVSE_LAKE_S3_ACCESS_KEY:-dvse-lake}
+      LAKE_S3_SECRET_KEY: ${DVSE_LAKE_S3_SECRET_KEY:?set DVSE_LAKE_S3_SECRET_KEY in .env}
+      READER_S3_ACCESS_KEY: ${DVSE_READER_S3_ACCESS_KEY:-dvse-reader}
+      READER_S3_SECRET_KEY: ${DVSE_READER_S3_SECRET_KEY:?set DVSE_READER_S3_SECRET_KEY in .env}
     volumes:
       - ./docker/minio:/policy:ro
-    # the bucket, and MLflow's own key with a policy on that bucket alone (attaching
-    # again on a restart fails harmlessly: the policy is attached already)
+    # the buckets, and a key per user with a policy on its bucket alone: MLflow's, the
+    # lake's writer (the worker), the lake's reader (analysts); attaching again on a
+    # restart fails harmlessly: the policy is attached already
     entrypoint: >-
       sh -c "mc alias set local http://minio:9000 $${MINIO_ROOT_USER} $${MINIO_ROOT_PASSWORD}
       && mc mb --ignore-existing local/$${MLFLOW_BUCKET}
@@ -77,6 +86,15 @@ services:
       && mc admin policy create local mlflow-bucket /tmp/policy.json
       && mc admin user add local $${MLFLOW_S3_ACCESS_KEY} $${MLFLOW_S3_SECRET_KEY}
       && (mc admin policy attach local mlflow-bucket --user $${MLFLOW_S3_ACCESS_KEY} || true)
+      && mc mb --ignore-existing local/$${LAKE_BUCKET}
+      && sed s/BUCKET/$${LAKE_BUCKET}/g /policy/mlflow-bucket.json > /tmp/lake.json
+      && mc admin policy create local lake-bucket /tmp/lake.json
+      && mc admin user add local $${LAKE_S3_ACCESS_KEY} $${LAKE_S3_SECRET_KEY}
+      && (mc admin policy attach local lake-bucket --user $${LAKE_S3_ACCESS_KEY} || true)
+      && sed s/BUCKET/$${LAKE_BUCKET}/g /policy/read-bucket.json > /tmp/read.json
+      && mc admin policy create local lake-read /tmp/read.json
+      && mc admin user add local $${READER_S3_ACCESS_KEY} $${READER_S3_SECRET_KEY}
+      && (mc admin policy attach local lake-read --user $${READER_S3_ACCESS_KEY} || true)
       && touch /tmp/ready && sleep 5"
     healthcheck:
       test: ["CMD-SHELL", "test -f /tmp/ready"]
@@ -158,6 +176,12 @@ services:
       DVSE_MLFLOW_TRACKING_URI: http://mlflow:5000
       DVSE_PREFECT_API_URL: http://prefect-server:4200/api
       DVSE_SECRET: ${DVSE_SECRET:?set DVSE_SECRET in .env}
+      # the lake's Delta tables (and, beside them, the quarantine) on MinIO: any worker or
+      # host with the key reads and writes the same lake; commits use conditional puts
+      DVSE_LAKE__URI: s3://${DVSE_LAKE_BUCKET:-dvse-lake}/lake
+      DVSE_LAKE__S3__ENDPOINT_URL: http://minio:9000
+      DVSE_LAKE__S3__ACCESS_KEY_ID: ${DVSE_LAKE_S3_ACCESS_KEY:-dvse-lake}
+      DVSE_LAKE__S3__SECRET_ACCESS_KEY: ${DVSE_LAKE_S3_SECRET_KEY:?set DVSE_LAKE_S3_SECRET_KEY in .env}
       DO_NOT_TRACK: "true"
     command: >-
       sh -c "prefect work-pool create dvse-process --type process --overwrite

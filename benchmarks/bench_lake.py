@@ -7,9 +7,10 @@ uploads one commit should take.
     python benchmarks/bench_lake.py --baseline HEAD~1     # + the previous commit, same run
     python benchmarks/bench_lake.py --only scale --backends local
 
-S3 is a real S3 server process on 127.0.0.1 (moto's, from PyPI; no MinIO here): a
-Python server, so its absolute latencies say little about MinIO or AWS; the local/S3
-ratios show what the object store's round trips cost. Sections:
+S3 is a real S3 server process on 127.0.0.1 (moto's, from PyPI; no MinIO here), in its
+own process: a Python server, so its absolute latencies say little about MinIO or AWS,
+and on 2 cores it competes with the benchmark for the CPU; the local/S3 ratios show an
+upper bound of what the object store's round trips cost. Sections:
 
 * scale: synthetic lakes of N trajectories (one upload each, committed 16 per commit as
   ``dvse ingest`` batches them); ``pipeline.splits.assign`` (the trajectory split, the
@@ -31,6 +32,7 @@ ratios show what the object store's round trips cost. Sections:
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import shutil
@@ -58,16 +60,25 @@ class Stores:
     def __init__(self, backends: list[str]) -> None:
         self.base = Path(tempfile.mkdtemp(prefix="dvse-bench-lake-"))
         self.server = None
-        if "s3" in backends:
-            import logging
+        if "s3" in backends:  # its own process: a server thread would share our GIL
+            import socket
+            import urllib.request
 
-            from moto.server import ThreadedMotoServer
-
-            logging.getLogger("werkzeug").setLevel(logging.ERROR)
-            self.server = ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
-            self.server.start()
-            host, port = self.server.get_host_and_port()
-            self.endpoint = f"http://{host}:{port}"
+            with socket.socket() as sock:
+                sock.bind(("127.0.0.1", 0))
+                port = sock.getsockname()[1]
+            self.endpoint = f"http://127.0.0.1:{port}"
+            self.server = subprocess.Popen(
+                [sys.executable, "-m", "moto.server", "-H", "127.0.0.1", "-p", str(port)],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+            for _ in range(100):
+                try:
+                    urllib.request.urlopen(self.endpoint, timeout=1)
+                    break
+                except OSError:
+                    time.sleep(0.1)
         self._n = 0
 
     def s3(self):
@@ -110,7 +121,8 @@ class Stores:
 
     def close(self) -> None:
         if self.server is not None:
-            self.server.stop()
+            self.server.terminate()
+            self.server.wait()
         shutil.rmtree(self.base, ignore_errors=True)
 
 
@@ -488,9 +500,15 @@ def report(out: dict) -> str:
                 if len(sel) > 1:
                     ratio = sel[-1]["split_us_per_window"] / sel[0]["split_us_per_window"]
                     goal = " (goal <= 1.2)" if state == "after" else ""
+                    # the cost of the windows each size adds: what a fixed cost cannot hide
+                    marginal = ", ".join(
+                        f"{(b['split_s'] - a['split_s']) / (b['windows'] - a['windows']) * 1e6:.1f}"
+                        for a, b in itertools.pairwise(sel)
+                    )
                     lines.append(
                         f"\n{backend}, {state} optimize: µs/window at {sel[-1]['trajectories']} "
-                        f"/ at {sel[0]['trajectories']} = {ratio:.2f}{goal}"
+                        f"/ at {sel[0]['trajectories']} = {ratio:.2f}{goal}; µs per window "
+                        f"added between consecutive sizes: {marginal}"
                     )
     if out.get("scale_baseline"):
         lines += ["", "The previous commit's split on its old layout (local)", ""]
@@ -568,8 +586,12 @@ def main() -> None:
         "--only", default="scale,ingest,writers,batching", help="comma-separated sections"
     )
     ap.add_argument("--baseline", metavar="REF", help="git ref of the code to compare with")
+    ap.add_argument("--report", type=Path, help="print the tables of a saved lake.json, no run")
     ap.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.report:
+        print(report(json.loads(args.report.read_text())))
+        return
     if args.child:
         if args.child[0] == "ingest":
             child_ingest(Path(args.child[1]), args.child[2], args.child[3])
@@ -582,18 +604,27 @@ def main() -> None:
     stores = Stores(backends)
     worktree = _worktree(args.baseline, stores.base) if args.baseline else None
     out: dict = {"backends": backends, "quick": args.quick, "baseline": args.baseline}
+    RESULTS.mkdir(exist_ok=True)
+
+    def save() -> None:  # after each section: a long run that stops keeps what it measured
+        (RESULTS / "lake.json").write_text(json.dumps(out, indent=2))
+
     try:
         if "scale" in sections:
             out["scale"] = bench_scale(stores, backends, scales)
+            save()
             if worktree is not None:
                 out["scale_baseline"] = bench_scale_baseline(worktree, scales[:3])
+                save()
         if "ingest" in sections:
             out["upload_minutes"] = 5.0 if args.quick else 60.0
             out["repeat"] = 1 if args.quick else 3
             upload = _upload(stores.base, out["upload_minutes"])
             out["ingest"] = bench_ingest(stores, backends, upload, worktree, out["repeat"])
+            save()
         if "writers" in sections:
             out["writers"] = bench_writers(stores, backends, 3 if args.quick else 10)
+            save()
         if "batching" in sections:
             from tests.pipeline.ingest.conftest import simulate
 
@@ -608,10 +639,9 @@ def main() -> None:
                 capture_output=True,
             )
         stores.close()
+    save()
     text = report(out)
     print(text)
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "lake.json").write_text(json.dumps(out, indent=2))
     (RESULTS / "lake.md").write_text(text + "\n")
 
 

@@ -102,8 +102,9 @@ def build(
                 on_trajectory(tid, False)
             continue
         by_upload.setdefault((h, day), []).append((tid, n))
+    tables = {t: lake.dataset(t) for t in ("imu", "gnss")} if by_upload else {}
     for (h, day), trajs in by_upload.items():
-        imu, gnss = (lake.read(t, _of_upload(h, day)) for t in ("imu", "gnss"))
+        imu, gnss = (tables[t].to_table(filter=_of_upload(h, day)) for t in ("imu", "gnss"))
         for tid, n in trajs:
             raw = np.concatenate([_sensor(imu, tid, s, n, rate) for s in ("acc", "gyro")], axis=-1)
             mag = _sensor(imu, tid, "mag", n, 1)[:, 0]

@@ -50,6 +50,8 @@ def stats_json(t: pa.Table) -> str:
     for name in t.column_names:
         col = t.column(name)
         nulls[name] = col.null_count
+        if pa.types.is_dictionary(col.type):  # bounds from the dictionaries: no decoding
+            col = pa.chunked_array([c.dictionary for c in col.chunks], col.type.value_type)
         typ = col.type
         if not (pa.types.is_string(typ) or pa.types.is_integer(typ) or pa.types.is_timestamp(typ)):
             continue

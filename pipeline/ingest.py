@@ -188,7 +188,7 @@ def _truth_sidecar(path: Path) -> tuple[Stream, Stream] | None:
 
 
 SENSORS = ("acc", "gyro", "mag")
-TRAJECTORY_GNSS = (  # the columns of pipeline.segment.labels, as the gnss table has them
+GNSS_COLUMNS = (  # the columns of pipeline.segment.labels, as the gnss table has them
     "sec",
     "labeled",
     "speed_mps",
@@ -258,8 +258,8 @@ def _tables(
                     "z": stream.xyz[idx, 2].astype(np.float32),
                 }
             )
-        lab = {k: np.asarray(lab[k]) for k in TRAJECTORY_GNSS}
-        for k in TRAJECTORY_GNSS[2:]:
+        lab = {k: np.asarray(lab[k]) for k in GNSS_COLUMNS}
+        for k in GNSS_COLUMNS[2:]:
             if k != "fix_offset_ms":
                 lab[k] = lab[k].astype(np.float32)
         lab["trajectory_id"] = np.full(piece.n_seconds, pos, dtype=np.int32)
@@ -279,7 +279,7 @@ def _tables(
         return arrow_table(table, out)
 
     imu = concat("imu", imu_parts, ("sensor", "t_ns", "sec", "x", "y", "z"))
-    gnss = concat("gnss", gnss_parts, TRAJECTORY_GNSS)
+    gnss = concat("gnss", gnss_parts, GNSS_COLUMNS)
     trajectories = arrow_table(
         "trajectories", {k: [t[k] for t in traj] for k in SCHEMAS["trajectories"].names}
     )

@@ -456,15 +456,6 @@ class Lake:
         duplicate): a lookup in the log, no data read."""
         return self.table("uploads").transaction_version(upload_app(upload_hash)) is not None
 
-    def status(self, upload_hash: str) -> str | None:
-        """The committed status of an upload, or ``None`` if it was never committed."""
-        if not self.committed(upload_hash):
-            return None
-        import pyarrow.compute as pc
-
-        rows = self.read("uploads", pc.field("upload_hash") == upload_hash, ["status"])
-        return rows.column(0)[0].as_py() if rows.num_rows else None
-
     def content_owner(self, content_id: str) -> str | None:
         """The ingested upload that holds this recording content, if any."""
         if self.table("uploads").transaction_version(content_app(content_id)) is None:
@@ -528,8 +519,8 @@ class Lake:
         raise DvseError(f"{self.uri}: the manifest commit kept conflicting; try again")
 
     def _claim_content(self, uploads, todo: dict[str, UploadRows]) -> dict[str, str]:
-        """The ingested uploads of ``todo`` whose content another upload holds (committed,
-        or earlier in this batch): upload -> owner."""
+        """The ingested uploads of ``todo`` whose content another upload holds (committed
+        at the snapshot ``uploads``, or earlier in this batch): upload -> owner."""
         import pyarrow.compute as pc
 
         lost, seen = {}, {}
@@ -537,11 +528,16 @@ class Lake:
             if not _claims(u):
                 continue
             if uploads.transaction_version(content_app(u.content_id)) is not None:
-                owner = self.read(
-                    "uploads",
-                    (pc.field("content_id") == u.content_id) & (pc.field("status") == "ingested"),
-                    ["upload_hash"],
-                ).column(0)
+                # read at the same snapshot: the commit's conflict check starts from it
+                owner = (
+                    uploads.to_pyarrow_dataset()
+                    .to_table(
+                        filter=(pc.field("content_id") == u.content_id)
+                        & (pc.field("status") == "ingested"),
+                        columns=["upload_hash"],
+                    )
+                    .column(0)
+                )
                 lost[h] = owner[0].as_py() if len(owner) else "(unknown)"
             elif u.content_id in seen:
                 lost[h] = seen[u.content_id]

@@ -61,7 +61,7 @@ def test_the_worker_gets_the_settings_the_code_reads(compose):
     env = _env(compose["services"]["worker"])
     fields = {f"DVSE_{name.upper()}" for name in Settings.model_fields}
     dvse = {k for k in env if k.startswith("DVSE_")}
-    assert dvse <= fields, dvse - fields
+    assert {k.split("__")[0] for k in dvse} <= fields, dvse - fields
     assert {"DVSE_MLFLOW_TRACKING_URI", "DVSE_PREFECT_API_URL", "DVSE_SECRET"} <= dvse
     assert env["DVSE_MLFLOW_TRACKING_URI"] == "http://mlflow:5000"
     assert env["PREFECT_API_URL"] == env["DVSE_PREFECT_API_URL"]
@@ -75,6 +75,71 @@ def test_mlflow_and_prefect_servers_use_postgres_and_s3(compose):
     assert env["MLFLOW_S3_ENDPOINT_URL"] == "http://minio:9000"
     prefect = _env(compose["services"]["prefect-server"])
     assert prefect["PREFECT_API_DATABASE_CONNECTION_URL"].startswith("postgresql+asyncpg://")
+
+
+def _substituted(value: str, given: dict[str, str]) -> str:
+    """A compose value with its ``${NAME:-default}`` / ``${NAME:?...}`` filled in as
+    compose does: from ``given`` (the .env), else the default."""
+
+    def one(m):
+        name, op, rest = m.group(1), m.group(2), m.group(3)
+        if name in given:
+            return given[name]
+        assert op == ":-", f"{name} must be given in .env"
+        return rest
+
+    return re.sub(r"\$\{(\w+)(:[-?])([^}]*)\}", one, value)
+
+
+def test_the_workers_lake_lives_on_minio_with_its_own_key(compose):
+    s = compose["services"]
+    env = _env(s["worker"])
+    assert env["DVSE_LAKE__URI"].startswith("s3://${DVSE_LAKE_BUCKET:-dvse-lake}/")
+    assert env["DVSE_LAKE__S3__ENDPOINT_URL"] == "http://minio:9000"
+    assert env["DVSE_LAKE__S3__SECRET_ACCESS_KEY"].startswith("${DVSE_LAKE_S3_SECRET_KEY:?")
+    assert "MINIO_ROOT" not in env["DVSE_LAKE__S3__ACCESS_KEY_ID"]
+    init = s["minio-init"]["entrypoint"]
+    assert "mc mb --ignore-existing local/$${LAKE_BUCKET}" in init
+    assert "mc admin policy attach local lake-bucket --user $${LAKE_S3_ACCESS_KEY}" in init
+    assert "mc admin policy attach local lake-read --user $${READER_S3_ACCESS_KEY}" in init
+    read = json.loads((ROOT / "docker" / "minio" / "read-bucket.json").read_text())
+    actions = {a for st in read["Statement"] for a in st["Action"]}
+    assert actions == {"s3:GetBucketLocation", "s3:ListBucket", "s3:GetObject"}  # no writes
+    assert any(p.endswith(":9000:9000") for p in s["minio"]["ports"])  # analysts reach S3
+
+
+def test_the_workers_lake_settings_ingest_and_query_on_an_s3_server(compose, s3_server, tmp_path):
+    """The worker's DVSE_LAKE__* environment, with .env's values filled in and MinIO's
+    address replaced by the test's S3 server, resolves to an s3:// lake that ingests and
+    answers `dvse query`."""
+    from flows.cli import main
+    from pipeline.settings import load_settings
+    from tests.pipeline.ingest.conftest import SECRET, simulate
+
+    env = _env(compose["services"]["worker"])
+    bucket = s3_server.bucket()
+    given = {
+        "DVSE_LAKE_BUCKET": bucket,
+        "DVSE_LAKE_S3_ACCESS_KEY": s3_server.KEY,
+        "DVSE_LAKE_S3_SECRET_KEY": s3_server.SECRET,
+    }
+    lake_env = {k: _substituted(v, given) for k, v in env.items() if k.startswith("DVSE_LAKE__")}
+    lake_env["DVSE_LAKE__S3__ENDPOINT_URL"] = s3_server.endpoint  # minio:9000 in the stack
+    inbox = simulate(tmp_path / "inbox", "canonical", drivers=1, hours=0.08, seed=2)
+    old = dict(os.environ)
+    try:
+        os.environ.update(
+            lake_env | {"DVSE_SECRET": SECRET.decode(), "DVSE_WORKDIR": str(tmp_path / "w")}
+        )
+        settings = load_settings()
+        assert settings.lake_store().uri == f"s3://{bucket}/lake"
+        assert settings.quarantine_store().uri == f"s3://{bucket}/quarantine"
+        assert main(["ingest", "-q", "--json", str(inbox)]) == 0
+        assert main(["query", "SELECT count(*) FROM trajectories"]) == 0
+        assert settings.open_lake().count("uploads") == 1
+    finally:
+        os.environ.clear()
+        os.environ.update(old)
 
 
 def test_prefect_yaml_deploys_every_flow_with_the_schedules(compose):

@@ -119,3 +119,29 @@ def test_a_quarantined_upload_keeps_its_bytes_on_either_store(backend, tmp_path)
     # quarantined again: nothing is copied twice, nothing committed twice
     (again,) = ingest_uploads([bad], backend.lake(), backend.quarantine(), SECRET)
     assert again.status == "duplicate"
+
+
+def test_the_lake_commands(lake_of_small_commits, backend, capsys, monkeypatch, tmp_path):
+    """dvse lake status / optimize / vacuum on the settings' lake (either backend)."""
+    from flows.cli import main
+
+    for key, value in backend.env().items():
+        monkeypatch.setenv(key, value)
+    monkeypatch.setenv("DVSE_WORKDIR", str(tmp_path / "ws"))
+    assert main(["lake", "status", "--json"]) == 0
+    status = json.loads(capsys.readouterr().out)
+    assert status["lake"] == backend.lake_uri and status["uncommitted"] == {}
+    files = {t["table"]: t["files"] for t in status["tables"]}
+    assert files["uploads"] >= 3
+    assert main(["lake", "optimize", "--json", "--table", "uploads"]) == 0
+    (report,) = json.loads(capsys.readouterr().out)
+    assert report["files_before"] == files["uploads"] and report["files_after"] == 1
+    assert main(["lake", "vacuum", "--dry-run", "--retention-hours", "0", "--json"]) == 0
+    dry = {r["table"]: r["files_deleted"] for r in json.loads(capsys.readouterr().out)}
+    assert dry["uploads"] == files["uploads"]  # the compacted ones; nothing deleted yet
+    assert main(["lake", "status", "--json"]) == 0
+    assert {t["table"]: t["files"] for t in json.loads(capsys.readouterr().out)["tables"]}[
+        "uploads"
+    ] == 1
+    assert main(["lake", "vacuum", "--table", "nope"]) == 2
+    assert "nope" in capsys.readouterr().err
