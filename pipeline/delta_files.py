@@ -100,6 +100,7 @@ def write_file(
     data: pa.Table,
     partition: dict[str, str],
     write_options: dict,
+    data_change: bool = True,
 ):
     """One data file (partition columns left out, as Delta keeps them in the path) and
     its add action."""
@@ -115,7 +116,8 @@ def write_file(
     with fs.open_output_stream(f"{base}/{rel}") as out:
         pq.write_table(data, out, **write_options)
     size = fs.get_file_info(f"{base}/{rel}").size
-    return AddAction(rel, size, dict(partition), int(time.time() * 1000), True, stats_json(data))
+    now = int(time.time() * 1000)
+    return AddAction(rel, size, dict(partition), now, data_change, stats_json(data))
 
 
 def commit(
@@ -126,6 +128,7 @@ def commit(
     op: str,
     removed: pa.Table | None = None,
     meta: dict | None = None,
+    data_change: bool = True,
 ) -> None:
     """Add ``added`` (and remove ``removed``, file rows of the snapshot ``dt_``) in one
     log entry carrying the application transactions ``apps`` ((app id, version)):
@@ -139,7 +142,7 @@ def commit(
         sizes = removed.column("size_bytes").to_pylist()
         for i, path in enumerate(removed.column("path").to_pylist()):
             values = {k: removed.column(f"partition.{k}")[i].as_py() for k in partitions}
-            removes.append(RemoveAction(path, True, now, sizes[i], values or None))
+            removes.append(RemoveAction(path, data_change, now, sizes[i], values or None))
     dt_.create_write_transaction(
         [*removes, *added],
         "append",
@@ -153,12 +156,19 @@ def commit(
 
 
 def commit_rewrite(
-    dt_, table: str, partitions: list[str], removed: pa.Table, added: list, op: str
+    dt_,
+    table: str,
+    partitions: list[str],
+    removed: pa.Table,
+    added: list,
+    op: str,
+    data_change: bool = True,
 ) -> None:
     """:func:`commit` of a rewrite, serialised against every other rewrite of the table
-    (``maintenance:<table>`` at the next version)."""
+    (``maintenance:<table>`` at the next version); a compaction changes no data."""
     k = dt_.transaction_version(maintenance_app(table)) or 0
-    commit(dt_, partitions, added, [(maintenance_app(table), k + 1)], op, removed)
+    apps = [(maintenance_app(table), k + 1)]
+    commit(dt_, partitions, added, apps, op, removed, data_change=data_change)
 
 
 def select(files: pa.Table, keep: Callable[[int], bool]) -> pa.Table:

@@ -25,6 +25,7 @@ import contextlib
 import importlib.resources
 import json
 import re
+import threading
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -183,9 +184,9 @@ UPLOAD_TABLES = (*DATA_TABLES, "quarantine")
 PARTITIONS: dict[str, list[str]] = {"imu": ["day"], "gnss": ["day"]}
 # Compaction sorts each file it writes by what readers filter on, so row groups prune
 # (a sort within each compacted file, not a global Z-order: memory stays one file's).
-SORTED_BY: dict[str, list[str]] = {
-    "imu": ["trajectory_id"],
-    "gnss": ["trajectory_id"],
+SORTED_BY: dict[str, list[str]] = {  # upload first: a file then spans few uploads' hashes
+    "imu": ["upload_hash", "trajectory_id"],
+    "gnss": ["upload_hash", "trajectory_id"],
     "splits": ["digest"],
     "window_errors": ["run_id"],
 }
@@ -310,7 +311,9 @@ class Lake:
         self.store = Store.of(root, s3)
         self.pinned = dict(versions or {})  # table -> version: a lake as of then
         self.migrating = migrating  # pipeline.lake_migrate: the old layout is beside it
-        self._open: dict[str, object] = {}
+        # one DeltaTable per table and thread: a snapshot that one operation checks and
+        # commits from is never moved by another thread's refresh
+        self._threads = threading.local()
 
     # ------------------------------------------------------------------ identity
     @property
@@ -369,12 +372,13 @@ class Lake:
         at the version this lake is pinned to."""
         if table not in SCHEMAS:
             raise DvseError(f"no lake table {table!r}; the tables are {', '.join(TABLES)}")
-        dt = self._open.get(table)
+        opened = self._threads.__dict__.setdefault("open", {})
+        dt = opened.get(table)
         if dt is None:
             dt = self._load_or_create(table)
             if table in self.pinned and dt.version() != self.pinned[table]:
                 dt.load_as_version(self.pinned[table])
-            self._open[table] = dt
+            opened[table] = dt
         elif fresh and table not in self.pinned:
             dt.update_incremental()
         return dt
@@ -471,7 +475,9 @@ class Lake:
 
     def commit_uploads(self, batch: list[UploadRows]) -> dict[str, Committed]:
         """Commit a batch of uploads exactly once: one append per table, then one to the
-        manifest (the commit point). Returns how each upload ended."""
+        manifest (the commit point), then the rows of every upload of the batch whose
+        manifest says other than ``ingested`` (a copy that lost to another, a quarantined
+        one a killed run had started) leave the data tables. Returns how each ended."""
         from deltalake.exceptions import CommitFailedError
 
         todo = {u.upload_hash: u for u in batch}
@@ -485,8 +491,7 @@ class Lake:
             for h in [h for h in todo if uploads.transaction_version(upload_app(h)) is not None]:
                 out[h] = Committed("duplicate", "committed by another writer meanwhile")
                 del todo[h]
-            claims = self._claim_content(uploads, todo)
-            for h, owner in claims.items():  # the same recording committed first
+            for h, owner in self._claim_content(uploads, todo).items():  # a copy, first
                 u = todo[h]
                 u.manifest = {
                     **u.manifest,
@@ -499,11 +504,8 @@ class Lake:
                 }
                 u.tables = {}
                 out[h] = Committed("duplicate", duplicate_reason(owner), owner)
-            losers = [h for h, u in todo.items() if u.status != "ingested"]
-            if losers:  # a loser's rows, or a killed loser's, leave the data tables
-                self._remove_rows(losers)
             if not todo:
-                return out
+                break
             rows = pa.concat_tables(
                 [arrow_table("uploads", _row(u.manifest)) for u in todo.values()]
             )
@@ -515,8 +517,28 @@ class Lake:
                 continue  # another writer committed an overlapping upload or content
             for h, u in todo.items():
                 out.setdefault(h, Committed(u.status))
-            return out
-        raise DvseError(f"{self.uri}: the manifest commit kept conflicting; try again")
+            break
+        else:
+            raise DvseError(f"{self.uri}: the manifest commit kept conflicting; try again")
+        # after the commit point: a manifest never changes, so rows removed now cannot
+        # belong to an upload that another writer commits as ingested later
+        self._remove_rows(self._not_ingested(out))
+        return out
+
+    def _not_ingested(self, hashes: Iterable[str]) -> dict[str, str]:
+        """Of these committed uploads, those whose manifest row says other than
+        ``ingested``: upload -> its day."""
+        import pyarrow.compute as pc
+
+        hashes = list(hashes)
+        if not hashes:
+            return {}
+        rows = self.read(
+            "uploads",
+            pc.field("upload_hash").isin(hashes) & (pc.field("status") != "ingested"),
+            ["upload_hash", "day"],
+        )
+        return dict(zip(*(rows.column(c).to_pylist() for c in ("upload_hash", "day")), strict=True))
 
     def _claim_content(self, uploads, todo: dict[str, UploadRows]) -> dict[str, str]:
         """The ingested uploads of ``todo`` whose content another upload holds (committed
@@ -545,21 +567,51 @@ class Lake:
                 seen[u.content_id] = h
         return lost
 
-    def _remove_rows(self, hashes: list[str]) -> None:
-        """Delete the uploads' rows from each data table that holds them (the upload's
-        transaction is in its log): one rewrite of the files they are in per table."""
+    def _remove_rows(self, days: dict[str, str]) -> None:
+        """Delete the rows of the uploads ``days`` names (upload -> day) from each data
+        table that holds them (the upload's transaction is in its log): one rewrite per
+        table, of the files of those days whose statistics admit those uploads; nothing
+        where none of their rows is left (removed already)."""
         import pyarrow.compute as pc
 
-        for table in DATA_TABLES:
+        for table in DATA_TABLES if days else ():
             dt = self.table(table)
-            held = [h for h in hashes if dt.transaction_version(upload_app(h)) is not None]
-            if held:
-                self.rewrite(
-                    table,
-                    lambda files, held=held: _files_holding(files, "upload_hash", held),
-                    lambda t, held=held: t.filter(~pc.field("upload_hash").isin(held)),
-                    op="delete",
-                )
+            held = sorted(h for h in days if dt.transaction_version(upload_app(h)) is not None)
+            if not held:
+                continue
+            wanted = {days[h] for h in held}
+
+            def choose(files, held=held, table=table, wanted=wanted):
+                if table in PARTITIONS:
+                    files = files.filter(pc.field("partition.day").isin(list(wanted)))
+                return _files_holding(files, "upload_hash", held)
+
+            self.rewrite(
+                table,
+                choose,
+                lambda t, held=held: t.filter(~pc.field("upload_hash").isin(held)),
+                op="delete",
+                only_if_changed=True,
+            )
+
+    def stray_rows(self) -> dict[str, dict[str, list[str]]]:
+        """Rows in a data table that the catalog does not show: ``waiting`` (no manifest
+        row: an ingestion in flight, or killed before its commit point; its rerun
+        completes it) and ``not_ingested`` (the manifest says duplicate or quarantined: a
+        run killed before removing them; optimize does)."""
+        con = self.connect()
+        out: dict[str, dict[str, list[str]]] = {"waiting": {}, "not_ingested": {}}
+        for table in DATA_TABLES:
+            rows = con.sql(
+                f"SELECT DISTINCT r.upload_hash, u.status FROM {RAW}{table} AS r "
+                "LEFT JOIN uploads AS u USING (upload_hash) ORDER BY 1"
+            ).fetchall()
+            for h, status in rows:
+                if status is None:
+                    out["waiting"].setdefault(table, []).append(h)
+                elif status != "ingested":
+                    out["not_ingested"].setdefault(table, []).append(h)
+        return out
 
     def _append_once(self, table: str, rows: dict[str, pa.Table]) -> None:
         """Append each upload's rows unless the table holds them already (its app
@@ -658,7 +710,7 @@ class Lake:
         self.rewrite(
             table,
             lambda files: _files_holding(files, key, [value]),
-            lambda t: t.filter(~match),
+            lambda t: t.filter(~match | match.is_null()),  # NULL is no match: kept
             add=arrow_table(table, columns),
             op="replace",
         )
@@ -716,6 +768,10 @@ class Lake:
         import time
 
         target = int(target_mb * (1 << 20))
+        tables = list(tables)
+        if set(tables) & set(DATA_TABLES):  # rows a killed run left to remove
+            stray = self.stray_rows()["not_ingested"]
+            self._remove_rows(self._not_ingested({h for hs in stray.values() for h in hs}))
         reports = []
         for table in tables:
             t0 = time.perf_counter()
@@ -750,35 +806,53 @@ class Lake:
         return reports
 
     def rewrite(
-        self, table: str, choose, transform, add: pa.Table | None = None, op: str = "rewrite"
+        self,
+        table: str,
+        choose,
+        transform,
+        add: pa.Table | None = None,
+        op: str = "rewrite",
+        only_if_changed: bool = False,
     ) -> tuple[int, int]:
         """Replace the files ``choose(files)`` picks (rows of :meth:`files`) by
         ``transform`` of their rows, plus the rows ``add``, in one commit
         (pipeline.delta_files: files written by pyarrow, rewrites serialised against
-        each other, never against appends). Returns (files removed, files added)."""
+        each other, never against appends); with ``only_if_changed``, nothing is
+        committed where ``transform`` keeps every row. An ``optimize`` changes no data
+        (its actions say so: ``dataChange`` false). Returns (files removed, added)."""
         from deltalake.exceptions import CommitFailedError
 
         from pipeline import delta_files
 
         parts = PARTITIONS.get(table, [])
         store = self.store.child(table)
+        data_change = op != "optimize"
         for _ in range(MAX_COMMIT_ATTEMPTS):
             dt = self.table(table)
             chosen = choose(delta_files.file_rows(dt))
             if chosen.num_rows == 0 and (add is None or add.num_rows == 0):
                 return 0, 0
             old = delta_files.read_files(store, chosen, parts) if chosen.num_rows else None
-            new = [t for t in (transform(old) if old is not None else None, add) if t is not None]
+            kept = transform(old) if old is not None else None
+            if (
+                only_if_changed
+                and add is None
+                and kept is not None
+                and kept.num_rows == old.num_rows
+            ):
+                return 0, 0
+            new = [t for t in (kept, add) if t is not None]
             data = (
                 pa.concat_tables([arrow_table(table, t) for t in new], promote_options="permissive")
                 if new
                 else None
             )
-            added = []
-            for part, rows in _by_partition(data, parts):
-                added.append(delta_files.write_file(store, rows, part, _parquet_options(table)))
+            added = [
+                delta_files.write_file(store, rows, part, _parquet_options(table), data_change)
+                for part, rows in _by_partition(data, parts)
+            ]
             try:
-                delta_files.commit_rewrite(dt, table, parts, chosen, added, op)
+                delta_files.commit_rewrite(dt, table, parts, chosen, added, op, data_change)
             except CommitFailedError:
                 continue  # another rewrite committed first: start again from its snapshot
             return chosen.num_rows, len(added)
@@ -795,7 +869,13 @@ class Lake:
         for table in tables:
             dt = self.table(table)
             gone = dt.vacuum(
-                retention_hours=retention_hours, dry_run=dry_run, enforce_retention_duration=False
+                retention_hours=retention_hours,
+                dry_run=dry_run,
+                enforce_retention_duration=False,
+                # full: also the files no commit references (a lost race's, a killed
+                # writer's), but never with no retention: an ingestion in flight writes
+                # its files before its commit references them
+                full=retention_hours >= 1,
             )
             if not dry_run:
                 dt.cleanup_metadata()
@@ -822,20 +902,6 @@ class Lake:
                     "last_operation": last.get("operation", ""),
                 }
             )
-        return out
-
-    def uncommitted(self) -> dict[str, list[str]]:
-        """Uploads whose rows sit in a data table without a manifest row: an ingestion in
-        flight, or one killed before its commit point (its rerun completes it)."""
-        con = self.connect()
-        out = {}
-        for table in DATA_TABLES:
-            rows = con.sql(
-                f"SELECT DISTINCT r.upload_hash FROM {RAW}{table} AS r "
-                "ANTI JOIN uploads AS u ON u.upload_hash = r.upload_hash ORDER BY 1"
-            ).fetchall()
-            if rows:
-                out[table] = [r[0] for r in rows]
         return out
 
     # ------------------------------------------------------------------ reading

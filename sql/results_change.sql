@@ -4,19 +4,22 @@
 -- set are not compared (a model that learns nothing "changes" when the windows do): where
 -- the evaluation right before the latest was on another test set, the row says so in
 -- `note`, and where no earlier evaluation shares the test set, a row with only that note.
+-- An evaluation without a split digest (rows from before it was recorded) shares no test
+-- set: "unknown".
 WITH latest AS (
     SELECT * FROM test_evaluations WHERE n = 1
 ),
 earlier AS (
     SELECT l.model, l.split_kind, l.run_id, p.run_id AS previous_run_id,
-           p.dataset_digest = l.dataset_digest AS same_test_set,
+           coalesce(p.dataset_digest = l.dataset_digest, false) AS same_test_set,
            row_number() OVER (
-               PARTITION BY l.model, l.split_kind, p.dataset_digest = l.dataset_digest
+               PARTITION BY l.model, l.split_kind,
+                            coalesce(p.dataset_digest = l.dataset_digest, false)
                ORDER BY p.n
            ) AS k,
            p.n AS previous_n,
-           left(l.dataset_digest, 16) AS test_set,
-           left(p.dataset_digest, 16) AS previous_test_set
+           coalesce(left(l.dataset_digest, 16), 'unknown') AS test_set,
+           coalesce(left(p.dataset_digest, 16), 'unknown') AS previous_test_set
     FROM latest AS l
     JOIN test_evaluations AS p
         ON p.model = l.model AND coalesce(p.split_kind, '') = coalesce(l.split_kind, '')

@@ -35,23 +35,30 @@ tables_option = click.option(
 @click.pass_obj
 def status(state: State, as_json: bool) -> None:
     """Each table's Delta version, files, rows and size, its last operation, and the
-    uploads whose rows wait for their manifest (an ingestion in flight, or killed: the
-    next ingest of the upload completes it)."""
+    uploads whose rows the catalog does not show: waiting for their manifest (an
+    ingestion in flight, or killed: the next ingest of the upload completes it), or of a
+    duplicate or quarantined upload (optimize removes them)."""
     settings = state.settings()
     lk = settings.open_lake().init()
     tables = lk.describe()
-    waiting = lk.uncommitted()
+    stray = lk.stray_rows()
     if as_json:
-        click.echo(json.dumps({"lake": lk.uri, "tables": tables, "uncommitted": waiting}, indent=2))
+        click.echo(json.dumps({"lake": lk.uri, "tables": tables, **stray}, indent=2))
         return
     print_records(f"lake {lk.uri}", tables)
-    for table, hashes in waiting.items():
-        click.echo(
-            f"{table}: rows of {len(hashes)} upload(s) without a manifest row (an ingestion in "
-            "flight or interrupted; ingesting the upload again completes it): "
-            + ", ".join(h[:12] for h in hashes[:5])
-            + (" ..." if len(hashes) > 5 else "")
-        )
+    why = {
+        "waiting": "without a manifest row (an ingestion in flight or interrupted; "
+        "ingesting the upload again completes it)",
+        "not_ingested": "whose manifest says duplicate or quarantined (a run killed before "
+        "removing them; `dvse lake optimize` removes them)",
+    }
+    for kind, by_table in stray.items():
+        for table, hashes in by_table.items():
+            click.echo(
+                f"{table}: rows of {len(hashes)} upload(s) {why[kind]}: "
+                + ", ".join(h[:12] for h in hashes[:5])
+                + (" ..." if len(hashes) > 5 else "")
+            )
 
 
 @lake.command("optimize", context_settings=CONTEXT)
@@ -67,10 +74,11 @@ def status(state: State, as_json: bool) -> None:
 @click.pass_obj
 def optimize(state: State, tables: tuple[str, ...], target_mb: float, as_json: bool) -> None:
     """Compact each table's small files (one per ingest batch) into few large ones,
-    each compacted file sorted by what readers filter on (imu and gnss by trajectory,
-    splits by digest, window_errors by run), so that a reader of one skips the rest.
-    Files of half the target size or more stay as they are. Safe while ingestion runs;
-    the nightly flow runs it too."""
+    each compacted file sorted by what readers filter on (imu and gnss by upload and
+    trajectory, splits by digest, window_errors by run), so that a reader of one skips
+    the rest. Files of half the target size or more stay as they are. First removes the
+    rows a killed run left of duplicate or quarantined uploads. Safe while ingestion
+    runs; the nightly flow runs it too."""
     lk = state.settings().open_lake().init()
     reports = lk.optimize(tables or TABLES, target_mb)
     if as_json:

@@ -41,6 +41,9 @@ def main() -> None:
         settings.ingest,
         batching=Batching(per_commit),
     )
+    for r in results:  # why, for a test that fails
+        if r.status not in ("ingested", "duplicate"):
+            print(f"{r.path.name}: {r.status}: {r.reason}", file=sys.stderr)
     print(json.dumps({r.path.name: r.status for r in results}))
 
 

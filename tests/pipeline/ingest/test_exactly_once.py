@@ -100,11 +100,13 @@ def test_kill_after_every_commit_then_rerun_equals_a_clean_run(backend, inbox, c
 def test_ingestions_at_once_agree_with_a_clean_run(backend, inbox, clean, writers):
     procs = [_run(backend, inbox, per_commit=16) for _ in range(writers)]
     outs = [p.communicate(timeout=600) for p in procs]
-    assert all(p.returncode == 0 for p in procs), [o[1].decode()[-1500:] for o in outs]
-    assert lake_content(backend.lake()) == clean
-    statuses = [json.loads(o[0]) for o in outs]
+    errs = [o[1].decode()[-3000:] for o in outs]
+    assert all(p.returncode == 0 for p in procs), errs
+    statuses = [json.loads(o[0].decode().strip().splitlines()[-1]) for o in outs]
+    assert lake_content(backend.lake()) == clean, (statuses, errs)
     for name in statuses[0]:  # each upload ingested by exactly one of them
-        assert sorted(s[name] for s in statuses) == ["duplicate"] * (writers - 1) + ["ingested"]
+        got = sorted(s[name] for s in statuses)
+        assert got == ["duplicate"] * (writers - 1) + ["ingested"], (name, statuses, errs)
 
 
 def test_copies_of_one_recording_at_once_land_once(backend, inbox, tmp_path):
@@ -134,4 +136,45 @@ def test_copies_of_one_recording_at_once_land_once(backend, inbox, tmp_path):
         stored = con.sql(f"SELECT DISTINCT upload_hash FROM _raw_{table}").fetchall()
         ingested = con.sql("SELECT upload_hash FROM uploads WHERE status = 'ingested'")
         assert {h for (h,) in stored} <= {h for (h,) in ingested.fetchall()}
-    assert lake.uncommitted() == {}
+    assert lake.stray_rows() == {"waiting": {}, "not_ingested": {}}
+
+
+def test_a_duplicate_committed_while_another_writer_appends_it_leaves_no_rows(
+    backend, inbox, monkeypatch
+):
+    """Writer A has appended an upload's rows and not yet its manifest; writer B commits
+    the same upload as a duplicate (of a copy earlier in its batch) and is killed before
+    removing rows; A then finds the upload committed. The rows go once a manifest says
+    duplicate: A removes what it appended, and optimize what B left."""
+    from pipeline.ingest import discover, prepare
+    from pipeline.lake import UPLOAD_TABLES, Lake, UploadRows
+
+    a, b = backend.lake(), backend.lake()
+    prepared = [prepare(u, a, backend.quarantine(), SECRET) for u in discover([inbox])]
+    p, q = [p for p in prepared if p.rows.tables["trajectories"].num_rows][:2]
+    h = p.rows.upload_hash
+    for table in UPLOAD_TABLES:  # A's data phase
+        if table in p.rows.tables:
+            a._append_once(table, {h: p.rows.tables[table]})
+    monkeypatch.setattr(Lake, "_remove_rows", lambda self, days: None)  # B is killed there
+    dup = {**p.rows.manifest, "status": "duplicate", "n_trajectories": 0, "n_seconds": 0}
+    assert b.commit_uploads([UploadRows(h, dup)])[h].status == "duplicate"
+    stray = b.stray_rows()
+    assert stray["not_ingested"] == {t: [h] for t in ("imu", "gnss", "trajectories")}
+    monkeypatch.undo()
+    assert a.commit_uploads([p.rows])[h].status == "duplicate"  # B's manifest stands
+    assert a.stray_rows() == {"waiting": {}, "not_ingested": {}}  # A removed them
+    # the same, with optimize as the one to remove what a killed run left
+    k = q.rows.upload_hash
+    for table in UPLOAD_TABLES:
+        if table in q.rows.tables:
+            a._append_once(table, {k: q.rows.tables[table]})
+    monkeypatch.setattr(Lake, "_remove_rows", lambda self, days: None)
+    dup = {**q.rows.manifest, "status": "duplicate", "n_trajectories": 0, "n_seconds": 0}
+    b.commit_uploads([UploadRows(k, dup)])
+    monkeypatch.undo()
+    assert b.stray_rows()["not_ingested"]
+    b.optimize()
+    assert b.stray_rows() == {"waiting": {}, "not_ingested": {}}
+    con = b.connect()
+    assert con.sql("SELECT count(*) FROM _raw_imu").fetchall() == [(0,)]

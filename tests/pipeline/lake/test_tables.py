@@ -130,7 +130,8 @@ def test_the_lake_commands(lake_of_small_commits, backend, capsys, monkeypatch, 
     monkeypatch.setenv("DVSE_WORKDIR", str(tmp_path / "ws"))
     assert main(["lake", "status", "--json"]) == 0
     status = json.loads(capsys.readouterr().out)
-    assert status["lake"] == backend.lake_uri and status["uncommitted"] == {}
+    assert status["lake"] == backend.lake_uri
+    assert status["waiting"] == {} and status["not_ingested"] == {}
     files = {t["table"]: t["files"] for t in status["tables"]}
     assert files["uploads"] >= 3
     assert main(["lake", "optimize", "--json", "--table", "uploads"]) == 0
