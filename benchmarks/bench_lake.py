@@ -13,8 +13,9 @@ and on 2 cores it competes with the benchmark for the CPU; the local/S3 ratios s
 upper bound of what the object store's round trips cost. Sections:
 
 * scale: synthetic lakes of N trajectories (one upload each, committed 16 per commit as
-  ``dvse ingest`` batches them); ``pipeline.splits.assign`` (the trajectory split, the
-  catalog views over the Delta tables) and a ``dvse query`` (the sandboxed connection, a
+  ``dvse ingest`` batches them; on S3 made on disk and copied, files and log);
+  ``pipeline.splits.assign`` (the trajectory split, the catalog views over the Delta
+  tables) and a ``dvse query`` (the sandboxed connection, a
   join of gnss and trajectories), best of 3 with a fresh ``Lake`` each (the snapshot
   load counts), before and after ``Lake.optimize``. Goal: the split's cost per window at
   6400 within 1.2x of its cost at 100 after optimize. With ``--baseline``, the same
@@ -114,6 +115,15 @@ class Stores:
         ).create_bucket(Bucket=bucket)
         return f"s3://{bucket}/lake", f"s3://{bucket}/quarantine"
 
+    def upload(self, local: str, uri: str) -> None:
+        """Copy a local folder (a lake) to an s3:// URI, file for file."""
+        import pyarrow.fs as pafs
+
+        from pipeline.storage import Store
+
+        fs, base = Store(uri, self.s3()).filesystem()
+        pafs.copy_files(local, base, pafs.LocalFileSystem(), fs)
+
     def lake(self, uri: str):
         from pipeline.lake import Lake
 
@@ -146,7 +156,13 @@ def bench_scale(stores: Stores, backends: list[str], scales: list[int]) -> list[
         for n in scales:
             uri, _ = stores.new(backend)
             t0 = time.perf_counter()
-            make_lake(uri if backend == "local" else stores.lake(uri), n_traj=n, n_devices=50)
+            if backend == "local":
+                make_lake(uri, n_traj=n, n_devices=50)
+            else:  # made on disk, then copied: the same files and log, without moto's
+                # listing (a Python scan of every key) slowing 400 commits to an hour
+                local, _ = stores.new("local")
+                make_lake(local, n_traj=n, n_devices=50)
+                stores.upload(local, uri)
             build = time.perf_counter() - t0
 
             def split(uri=uri):

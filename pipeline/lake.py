@@ -482,6 +482,7 @@ class Lake:
 
         todo = {u.upload_hash: u for u in batch}
         out: dict[str, Committed] = {}
+        by_others: list[str] = []  # committed by another writer: their status is read
         for table in UPLOAD_TABLES:
             self._append_once(
                 table, {h: u.tables[table] for h, u in todo.items() if table in u.tables}
@@ -490,6 +491,7 @@ class Lake:
             uploads = self.table("uploads")
             for h in [h for h in todo if uploads.transaction_version(upload_app(h)) is not None]:
                 out[h] = Committed("duplicate", "committed by another writer meanwhile")
+                by_others.append(h)
                 del todo[h]
             for h, owner in self._claim_content(uploads, todo).items():  # a copy, first
                 u = todo[h]
@@ -522,7 +524,8 @@ class Lake:
             raise DvseError(f"{self.uri}: the manifest commit kept conflicting; try again")
         # after the commit point: a manifest never changes, so rows removed now cannot
         # belong to an upload that another writer commits as ingested later
-        self._remove_rows(self._not_ingested(out))
+        days = {h: u.manifest.get("day") for h, u in todo.items() if u.status != "ingested"}
+        self._remove_rows(days | self._not_ingested(by_others))
         return out
 
     def _not_ingested(self, hashes: Iterable[str]) -> dict[str, str]:
@@ -927,7 +930,9 @@ def _parquet_options(table: str) -> dict:
         "compression_level": 1,
         "row_group_size": 1 << 20,
         "use_dictionary": strings,
-        "write_statistics": True,
+        # row-group statistics where readers prune (ids, seconds, times), not on the
+        # floats: nothing filters on a sample's x, and writing them costs time
+        "write_statistics": [f.name for f in SCHEMAS[table] if not pa.types.is_floating(f.type)],
     }
 
 
