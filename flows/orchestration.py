@@ -23,6 +23,8 @@ prefect.yaml. Importing this module resolves nothing (no settings, no environmen
 
 from __future__ import annotations
 
+import os
+import time
 from pathlib import Path
 
 from prefect import flow, get_run_logger, task
@@ -77,9 +79,24 @@ def ingest_upload(path: str, settings: Settings) -> dict:
     }
 
 
+@task(name="ingest-service-upload", cache_policy=NONE, retries=2, retry_delay_seconds=5)
+def ingest_service_upload(upload_id: str, settings: Settings) -> dict:
+    """One upload of the upload service, by its id (flows/upload_service/ingestion.py)."""
+    from flows.upload_service.ingestion import ingest_upload_id
+
+    worker_threads(settings)
+    return ingest_upload_id(upload_id, settings)
+
+
 @flow(name="ingest", task_runner=ThreadPoolTaskRunner(max_workers=4))
-def ingest_flow(paths: list[str] | None = None, workdir: str | None = None) -> dict:
-    """Ingest the inbox (or ``paths``): one task per upload, with retries."""
+def ingest_flow(
+    paths: list[str] | None = None, workdir: str | None = None, uploads: list[str] | None = None
+) -> dict:
+    """Ingest ``uploads`` (the upload service's ids: what completing an upload triggers),
+    else ``paths``, else what is new: the service's queue and ``incoming/`` (one listing,
+    keys and ETags, nothing hashed) and the inbox, whose decided entries then move out to
+    ``ingested/`` (or are removed: ``uploads.keep_originals_hours``). One task per upload,
+    with retries, mapped over the task runner (a Dask cluster: orchestration.task_runner)."""
     from pipeline.anonymize import key_fingerprint
     from pipeline.ingest import discover, stale_uploads
 
@@ -87,23 +104,42 @@ def ingest_flow(paths: list[str] | None = None, workdir: str | None = None) -> d
     ws = settings.workspace.ensure()
     lake = settings.open_lake().init()
     lake.check_key(key_fingerprint(settings.secret_bytes()))
-    uploads = discover([Path(p) for p in paths] if paths else [ws.inbox])
+    log = get_run_logger()
+    drain = not paths and uploads is None
+    if uploads is not None:
+        service, files = list(uploads), []
+    elif paths:
+        service, files = [], discover([Path(p) for p in paths])
+    else:
+        from flows.upload_service.ingestion import scan
+
+        found = scan(settings)
+        for name in found.unknown[:20]:
+            log.warning("incoming/%s: no upload of the service has this id (left alone)", name)
+        service, files = found.queued, discover([ws.inbox])
     o = settings.orchestration
     one = ingest_upload.with_options(retries=o.retries, retry_delay_seconds=o.retry_delay_s)
-    futures = [one.submit(str(u), settings) for u in uploads]
+    by_id = ingest_service_upload.with_options(
+        retries=o.retries, retry_delay_seconds=o.retry_delay_s
+    )
+    jobs = [(u.name, one.submit(str(u), settings), u) for u in files]
+    jobs += [(i, by_id.submit(i, settings), None) for i in service]
     rows = []
-    for u, f in zip(uploads, futures, strict=True):
+    for name, f, path in jobs:
         try:
             rows.append(f.result())
         except Exception as exc:  # retries exhausted: report it with the others, then fail
             rows.append(
                 {
-                    "upload": u.name,
+                    "upload": name,
                     "status": "failed",
                     "reason_code": "task_failed",
                     "reason": f"{type(exc).__name__}: {exc}"[:200],
                 }
             )
+            continue
+        if drain and path is not None and rows[-1]["status"] != "waiting":
+            _move_out_of_inbox(path, ws, settings.uploads.keep_originals_hours)
     counts = {
         s: sum(r["status"] == s for r in rows)
         for s in ("ingested", "duplicate", "quarantined", "waiting", "failed")
@@ -115,15 +151,58 @@ def ingest_flow(paths: list[str] | None = None, workdir: str | None = None) -> d
             description=f"{len(rows)} uploads: " + ", ".join(f"{n} {s}" for s, n in counts.items()),
         )
     _log_counts(settings, counts, len(rows))
-    get_run_logger().info("ingest: %s", counts)
+    log.info("ingest: %s", counts)
     for stale in stale_uploads(lake):
-        get_run_logger().warning(stale.message())
+        log.warning(stale.message())
     if counts["failed"]:
         raise RuntimeError(
             f"{counts['failed']} of {len(rows)} uploads failed after retries (the lake holds "
             "none of them half-written; the next run retries them)"
         )
     return {"uploads": len(rows), **counts}
+
+
+def _move_out_of_inbox(path: Path, ws, keep_hours: int | None) -> None:
+    """A decided inbox entry and its side files: to ``<workdir>/ingested/inbox/`` (the
+    next scan does not read them again), or removed where originals are not kept."""
+    import shutil
+
+    from pipeline.formats.source import SIDE_SUFFIXES, side_file
+
+    entries = [path, *(side_file(path, s) for s in SIDE_SUFFIXES)]
+    kept = ws.root / "ingested" / "inbox"
+    for entry in entries:
+        if not entry.exists() and not entry.is_symlink():
+            continue
+        if keep_hours == 0:
+            if entry.is_dir() and not entry.is_symlink():
+                shutil.rmtree(entry, ignore_errors=True)
+            else:
+                entry.unlink(missing_ok=True)
+            continue
+        kept.mkdir(parents=True, exist_ok=True)
+        target = kept / entry.name
+        if target.exists():  # the same name again: keep both
+            target = kept / f"{entry.name}.{time.time_ns()}"
+        os.replace(entry, target)
+
+
+def worker_threads(settings: Settings) -> None:
+    """On a Dask worker, torch's threads are the cores shared out among the workers (a
+    worker process per core by default: one thread each), never one pool per core each."""
+    try:
+        from distributed import get_worker
+
+        get_worker()
+    except (ImportError, ValueError):
+        return
+    import torch
+
+    n = settings.orchestration.torch_threads or max(
+        1, (os.cpu_count() or 1) // max(1, settings.orchestration.max_workers)
+    )
+    if torch.get_num_threads() != n:
+        torch.set_num_threads(n)
 
 
 def _log_counts(settings: Settings, counts: dict, n: int) -> None:
@@ -220,7 +299,9 @@ def evaluate_flow(run: str = "latest", selection: str = "test", workdir: str | N
 
 # -------------------------------------------------------------------------- benchmark
 @task(name="benchmark-entry", cache_policy=NONE)
-def benchmark_entry(runner, entry, train_cfg, digest):
+def benchmark_entry(runner, entry, train_cfg, digest, settings=None):
+    if settings is not None:
+        worker_threads(settings)
     return runner(entry, train_cfg, digest)
 
 
@@ -248,7 +329,7 @@ def benchmark_flow(
     cfg = BenchmarkConfig.quick(**kw) if quick else BenchmarkConfig(**kw)
 
     def parallel(runner, jobs):
-        futures = [benchmark_entry.submit(runner, *job) for job in jobs]
+        futures = [benchmark_entry.submit(runner, *job, settings) for job in jobs]
         out = []
         for f in futures:
             try:

@@ -54,6 +54,10 @@ class Provenance:
     evaluation_only: bool = False  # no split ever puts these trajectories in train or val
     training_only: bool = False  # every split puts these in train (real labelled drives)
     published: bool = False  # a published data set: no privacy zones (they eat short drives)
+    # the pseudonyms of the driver and device that sent it, where the sender is known (the
+    # upload service's device token): they replace whatever ids the files carry
+    driver_pseudonym: str | None = None
+    device_pseudonym: str | None = None
 
     def __post_init__(self) -> None:
         if self.evaluation_only and self.training_only:
@@ -216,8 +220,8 @@ def _tables(
     column order from ``pipeline.lake.SCHEMAS``)."""
     pieces = segment(rec, cfg)
     rate = rec.acc.rate_hz()
-    driver = pseudonym(secret, "driver", rec.driver_id)
-    device = pseudonym(secret, "device", rec.device_id)
+    driver = provenance.driver_pseudonym or pseudonym(secret, "driver", rec.driver_id)
+    device = provenance.device_pseudonym or pseudonym(secret, "device", rec.device_id)
     traj: list[dict] = []
     imu_parts, gnss_parts, tids = [], [], []
     for pos, piece in enumerate(pieces):

@@ -460,6 +460,19 @@ class Lake:
         duplicate): a lookup in the log, no data read."""
         return self.table("uploads").transaction_version(upload_app(upload_hash)) is not None
 
+    def upload_row(self, upload_hash: str) -> dict | None:
+        """The manifest's row of an upload (status, reason code, trajectories), if any."""
+        if not self.committed(upload_hash):
+            return None
+        import pyarrow.compute as pc
+
+        rows = self.read(
+            "uploads",
+            pc.field("upload_hash") == upload_hash,
+            ["status", "reason_code", "n_trajectories"],
+        ).to_pylist()
+        return rows[0] if rows else None
+
     def content_owner(self, content_id: str) -> str | None:
         """The ingested upload that holds this recording content, if any."""
         if self.table("uploads").transaction_version(content_app(content_id)) is None:

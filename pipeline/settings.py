@@ -56,6 +56,9 @@ class OrchestrationSettings(BaseModel):
     dask_address: str | None = Field(
         None, description="scheduler of an existing Dask cluster; default: a local cluster"
     )
+    torch_threads: int | None = Field(
+        None, ge=1, description="torch threads per Dask worker; default: cores / max_workers"
+    )
     retries: int = Field(2, ge=0, description="retries of a failed ingestion task")
     retry_delay_s: float = Field(5.0, ge=0)
     nightly_metric: str = Field(
@@ -97,6 +100,45 @@ class LakeSettings(BaseModel):
     )
 
 
+class UploadSettings(BaseModel):
+    """The upload service (``dvse api``, flows/upload_service): where phones' uploads land
+    before ingestion, the service's own database, and every device's limits."""
+
+    incoming_uri: str | None = Field(
+        None, description="a folder or s3://bucket/prefix; default: <workdir>/incoming"
+    )
+    s3: S3Settings = Field(
+        default_factory=S3Settings, description="its S3 server and key; unset fields: lake.s3's"
+    )
+    database_url: str | None = Field(
+        None, description="devices and uploads (SQLAlchemy URL); default: <workdir>/uploads.db"
+    )
+    public_url: str = Field(
+        "http://127.0.0.1:8000", description="the service as phones reach it (local store's URLs)"
+    )
+    public_s3_url: str | None = Field(
+        None, description="the S3 endpoint as phones reach it (presigned URLs); default: s3's"
+    )
+    max_megabytes: float = Field(512.0, gt=0, description="largest upload a device may send")
+    uploads_per_hour: int = Field(60, ge=1, description="uploads a device may start per hour")
+    requests_per_minute: int = Field(300, ge=1, description="requests a device may make a minute")
+    part_megabytes: float = Field(
+        8.0, ge=5.0, description="part size of an upload: what a dropped connection re-sends"
+    )
+    url_expiry_s: int = Field(3600, ge=10, description="how long an upload's URLs are valid")
+    trigger: Literal["inline", "deployment", "none"] = Field(
+        "inline",
+        description="on complete: ingest in the service (inline), run the Prefect deployment "
+        "ingest/ingest-uploads, or wait for the scheduled ingest (none)",
+    )
+    keep_originals_hours: int | None = Field(
+        None,
+        ge=0,
+        description="originals move to ingested/ after ingestion and stay this long (unset: "
+        "for good, to read them again when a reader changes; 0: removed at once)",
+    )
+
+
 class Settings(BaseSettings):
     """Resolved platform settings."""
 
@@ -124,6 +166,7 @@ class Settings(BaseSettings):
     ingest: SegmentConfig = Field(default_factory=SegmentConfig)
     orchestration: OrchestrationSettings = Field(default_factory=OrchestrationSettings)
     lake: LakeSettings = Field(default_factory=LakeSettings)
+    uploads: UploadSettings = Field(default_factory=UploadSettings)
 
     @field_validator("workdir")
     @classmethod
@@ -155,10 +198,10 @@ class Settings(BaseSettings):
         raw = self.secret.get_secret_value() if self.secret else None
         return load_secret(raw, self.profile, self.workspace.secret_file)
 
-    def s3_options(self):
+    def s3_options(self, s3: S3Settings | None = None):
         from pipeline.storage import S3Options
 
-        o = self.lake.s3
+        o = s3 or self.lake.s3
         secret = o.secret_access_key.get_secret_value() if o.secret_access_key else None
         return S3Options(o.endpoint_url, o.region, o.access_key_id, secret, o.allow_http)
 
@@ -183,6 +226,21 @@ class Settings(BaseSettings):
         from pipeline.lake import Lake
 
         return Lake(self.lake_store())
+
+    def incoming_store(self):
+        """Where uploads wait for ingestion: ``uploads.incoming_uri``, else the workspace's."""
+        from pipeline.storage import Store
+
+        own, lake = self.uploads.s3, self.lake.s3
+        merged = S3Settings(  # a field the uploads' server leaves unset is the lake's
+            **{k: v if v is not None else getattr(lake, k) for k, v in own}
+        )
+        uri = self.uploads.incoming_uri or str(self.workspace.incoming)
+        return Store(uri, self.s3_options(merged))
+
+    @property
+    def resolved_uploads_db(self) -> str:
+        return self.uploads.database_url or f"sqlite:///{self.workspace.uploads_db.resolve()}"
 
     def batching(self):
         from pipeline.ingest import Batching
@@ -258,6 +316,15 @@ class Workspace:
     @property
     def quarantine(self) -> Path:
         return self.root / "quarantine"
+
+    @property
+    def incoming(self) -> Path:
+        """Uploads through the service (``dvse api``) before ingestion."""
+        return self.root / "incoming"
+
+    @property
+    def uploads_db(self) -> Path:
+        return self.root / "uploads.db"
 
     @property
     def runs(self) -> Path:
