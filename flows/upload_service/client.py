@@ -23,8 +23,9 @@ class UploadError(Exception):
             detail = response.json().get("detail")
         except ValueError:
             detail = response.text[:200]
-        super().__init__(f"{response.request.method} {response.url.path}: "
-                         f"{response.status_code} {detail}")
+        super().__init__(
+            f"{response.request.method} {response.url.path}: {response.status_code} {detail}"
+        )
         self.status = response.status_code
 
 
@@ -98,8 +99,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("file", type=Path)
     ap.add_argument("--url", default=os.environ.get("DVSE_API_URL", "http://127.0.0.1:8000"))
-    ap.add_argument("--token", default=os.environ.get("DVSE_DEVICE_TOKEN"),
-                    help="the device token (dvse devices add) [env DVSE_DEVICE_TOKEN]")
+    ap.add_argument(
+        "--token",
+        default=os.environ.get("DVSE_DEVICE_TOKEN"),
+        help="the device token (dvse devices add) [env DVSE_DEVICE_TOKEN]",
+    )
     ap.add_argument("--no-wait", action="store_true", help="do not wait for ingestion")
     args = ap.parse_args(argv)
     if not args.token:

@@ -55,6 +55,16 @@ def test_ingest_flow_retries_a_task_that_fails_once(prefect_harness, fleet, tmp_
         "failed": 0,
     }
     assert len(calls) == len(uploads) + 1  # one retry
+    # the inbox is drained: decided entries move to ingested/inbox/, the next scan reads
+    # nothing again
+    inbox = tmp_path / "w" / "inbox"
+    assert list(inbox.iterdir()) == []
+    kept = sorted(p.name for p in (tmp_path / "w" / "ingested" / "inbox").iterdir())
+    assert kept == sorted(p.name for p in fleet.iterdir())  # side files too
+    assert run_flow("ingest", settings, workdir=str(tmp_path / "w"))["uploads"] == 0
+    _uploads(fleet, tmp_path / "w" / "inbox2")
+    shutil.rmtree(inbox)
+    (tmp_path / "w" / "inbox2").rename(inbox)  # the same drives dropped again
     again = run_flow("ingest", settings, workdir=str(tmp_path / "w"))
     assert again["duplicate"] == len(uploads) and again["ingested"] == 0
 
@@ -100,6 +110,42 @@ def test_ingest_flow_on_a_local_dask_cluster(prefect_harness, fleet, tmp_path, m
 
     con = Lake(settings.workspace.lake).connect()
     assert con.sql("SELECT count(*) FROM uploads").fetchall()[0][0] == len(uploads)
+
+
+def test_service_uploads_fan_out_on_a_dask_cluster_of_two_processes(
+    prefect_harness, fleet, tmp_path, monkeypatch
+):
+    """Uploads completed through the service with no trigger (lost, say): the scheduled
+    ingest finds them in the queue and maps them over a LocalCluster of 2 processes."""
+    from flows.orchestration import run_flow
+    from flows.upload_service.app import Running, free_port
+    from flows.upload_service.client import Phone
+    from flows.upload_service.ingestion import open_registry
+    from pipeline.lake import Lake
+
+    port = free_port()
+    settings = _settings(
+        tmp_path / "w",
+        monkeypatch,
+        DVSE_ORCHESTRATION__TASK_RUNNER="dask",
+        DVSE_ORCHESTRATION__MAX_WORKERS="2",
+        DVSE_UPLOADS__TRIGGER="none",
+        DVSE_UPLOADS__PUBLIC_URL=f"http://127.0.0.1:{port}",
+    )
+    token = open_registry(settings).add_device("drv_x", "dev_x", "dev-x")
+    logs = sorted(fleet.glob("*_gnss_log_*.txt"))
+    assert len(logs) >= 2
+    with Running(settings, port=port) as svc:
+        phone = Phone(svc.url, token)
+        ids = [phone.upload(p) for p in logs]
+        out = run_flow("ingest", settings, workdir=str(tmp_path / "w"))
+        assert out["ingested"] == len(ids) and out["uploads"] == len(ids)
+        assert {phone.status(i)["status"] for i in ids} == {"ingested"}
+        phone.close()
+    con = Lake(settings.workspace.lake).connect()
+    assert con.sql("SELECT count(*) FROM uploads").fetchall()[0][0] == len(ids)
+    drivers = con.sql("SELECT DISTINCT driver_pseudonym FROM trajectories").fetchall()
+    assert drivers == [("drv_x",)]
 
 
 def test_nightly_keeps_the_champion_when_the_challenger_is_worse(

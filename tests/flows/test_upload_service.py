@@ -105,9 +105,7 @@ def _incoming(settings) -> dict:
     return open_incoming(settings).objects()
 
 
-def test_a_phone_uploads_three_drives_and_the_lake_holds_exactly_the_good_ones(
-    service, drives
-):
+def test_a_phone_uploads_three_drives_and_the_lake_holds_exactly_the_good_ones(service, drives):
     svc, settings, registry, tokens = service()
     phone = Phone(svc.url, tokens["a"])
     ids = {name: phone.upload(path) for name, path in drives.items()}
@@ -118,8 +116,13 @@ def test_a_phone_uploads_three_drives_and_the_lake_holds_exactly_the_good_ones(
     assert st["canonical"]["status"] == "ingested" and st["canonical"]["trajectories"] >= 1
     assert st["gnsslogger"]["status"] == "ingested" and st["gnsslogger"]["trajectories"] >= 1
     assert st["bad"]["status"] == "quarantined" and st["bad"]["reason_code"]
-    assert set(st["bad"]) == {"upload_id", "status", "reason_code", "trajectories",
-                              "parts_received"}  # no content, no coordinates
+    assert set(st["bad"]) == {
+        "upload_id",
+        "status",
+        "reason_code",
+        "trajectories",
+        "parts_received",
+    }  # no content, no coordinates
     assert phone.complete(ids["canonical"])["status"] == "ingested"  # still a no-op
 
     lake = settings.open_lake().init()
@@ -177,8 +180,9 @@ def test_refusals_write_nothing(service, drives, backend):
     anon = httpx.Client(timeout=30)
     # no token, a malformed one, an unknown one: 401 on every endpoint
     for headers in ({}, {"Authorization": "Basic x"}, {"Authorization": "Bearer dvse_nope"}):
-        r = anon.post(f"{svc.url}/v1/uploads", json={"size": 10, "filename": "a.zip"},
-                      headers=headers)
+        r = anon.post(
+            f"{svc.url}/v1/uploads", json={"size": 10, "filename": "a.zip"}, headers=headers
+        )
         assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer"
         assert anon.get(f"{svc.url}/v1/uploads/x", headers=headers).status_code == 401
         assert anon.post(f"{svc.url}/v1/uploads/x/complete", headers=headers).status_code == 401
@@ -198,8 +202,9 @@ def test_refusals_write_nothing(service, drives, backend):
     assert r.status_code == 413
     # a part larger than declared (a phone lying about the size): the local store stops
     # it at the PUT; on S3 the service refuses it at complete and drops the parts
-    small = phone._ok(phone.http.post(f"{svc.url}/v1/uploads",
-                                      json={"size": 100, "filename": "a.zip"}))
+    small = phone._ok(
+        phone.http.post(f"{svc.url}/v1/uploads", json={"size": 100, "filename": "a.zip"})
+    )
     r = phone.parts.put(small["parts"][0]["url"], content=path.read_bytes())
     if backend.s3 is None:
         assert r.status_code == 413
@@ -239,8 +244,10 @@ def test_an_expired_url_is_refused(service, drives, backend):
         # the URL as the service signed it an hour ago: its expiry is part of the signature
         incoming = open_incoming(settings)
         past = int(time.time()) - 3600
-        url = (f"{svc.url}/v1/uploads/{upload_id}/parts/1?expires={past}"
-               f"&signature={incoming.signature(upload_id, 1, past)}")
+        url = (
+            f"{svc.url}/v1/uploads/{upload_id}/parts/1?expires={past}"
+            f"&signature={incoming.signature(upload_id, 1, past)}"
+        )
         assert phone.parts.put(url, content=path.read_bytes()).status_code == 403
         forged = started["parts"][0]["url"].replace("expires=", "expires=9")
         assert phone.parts.put(forged, content=path.read_bytes()).status_code == 403
@@ -249,11 +256,74 @@ def test_an_expired_url_is_refused(service, drives, backend):
         # does, at complete, from when each part arrived
         phone.send_parts(path, started)
         with registry.engine.begin() as c:
-            c.execute(UPLOADS.update().where(UPLOADS.c.upload_id == upload_id)
-                      .values(expires_at=time.time() - 60))
+            c.execute(
+                UPLOADS.update()
+                .where(UPLOADS.c.upload_id == upload_id)
+                .values(expires_at=time.time() - 60)
+            )
         with pytest.raises(UploadError) as err:
             phone.complete(upload_id)
         assert err.value.status == 403 and "expired" in str(err.value)
     assert _lake_uploads(settings) == 0
     assert _incoming(settings) == {}
     phone.close()
+
+
+def test_ingestion_killed_after_the_lake_commit_ends_as_ingested_on_the_rerun(
+    service, drives, monkeypatch
+):
+    """Killed between the lake's commit and the service's record: the rerun finds the
+    hash committed, and these bytes are this upload's: ingested, not a duplicate; a
+    second upload of the same bytes is the duplicate."""
+    from flows.upload_service import ingestion
+    from flows.upload_service.registry import Registry
+
+    svc, settings, _, tokens = service(trigger="none")
+    phone = Phone(svc.url, tokens["a"])
+    first = phone.upload(drives["canonical"])
+    real = Registry.finish
+
+    def killed(self, *a, **k):
+        raise SystemExit("killed")
+
+    monkeypatch.setattr(Registry, "finish", killed)
+    with pytest.raises(SystemExit):
+        ingestion.ingest_upload_id(first, settings)
+    monkeypatch.setattr(Registry, "finish", real)
+    assert _lake_uploads(settings) == 1  # committed before the kill
+    assert phone.status(first)["status"] == "pending"
+    assert ingestion.ingest_upload_id(first, settings)["status"] == "ingested"
+    second = phone.upload(drives["canonical"])
+    assert ingestion.ingest_upload_id(second, settings)["status"] == "duplicate"
+    assert phone.status(first)["trajectories"] >= 1
+    assert _lake_uploads(settings) == 1
+    phone.close()
+
+
+def test_dvse_devices_add_list_revoke(tmp_path, capsys, monkeypatch):
+    import json
+    import sqlite3
+
+    from flows.cli import main
+
+    monkeypatch.setenv("DVSE_WORKDIR", str(tmp_path / "ws"))
+    assert (
+        main(
+            ["devices", "add", "--driver", "kweber@example.org", "--label", "test phone", "--json"]
+        )
+        == 0
+    )
+    added = json.loads(capsys.readouterr().out)
+    assert added["token"].startswith("dvse_") and added["device_id"].startswith("dev-")
+    assert main(["devices", "list", "--json"]) == 0
+    (row,) = json.loads(capsys.readouterr().out)
+    assert row["device_id"] == added["device_id"] and row["driver_pseudonym"].startswith("dri_")
+    assert row["revoked_at"] is None and row["uploads"] == 0
+    # neither the account id nor the token is stored
+    dump = "\n".join(sqlite3.connect(tmp_path / "ws" / "uploads.db").iterdump())
+    assert "kweber" not in dump and added["token"] not in dump
+    assert main(["devices", "revoke", added["device_id"]]) == 0
+    assert main(["devices", "revoke", added["device_id"]]) == 1
+    assert "no such device, or revoked already" in capsys.readouterr().err
+    assert main(["api", "--help"]) == 0
+    assert "/docs" in capsys.readouterr().out
