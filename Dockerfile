@@ -1,5 +1,5 @@
-# One image for the platform's services: the MLflow server, the Prefect server and the
-# Prefect worker that runs the flows. CPU PyTorch (see README: install it first).
+# One image for the platform's services: the MLflow server, the Prefect server, the upload
+# service, the Dask scheduler and workers, and the Prefect worker that runs the flows. CPU PyTorch (see README: install it first).
 FROM python:3.11-slim
 
 ENV PIP_NO_CACHE_DIR=1 PYTHONDONTWRITEBYTECODE=1 \
@@ -13,6 +13,7 @@ COPY flows flows
 COPY sql sql
 COPY prefect.yaml ./
 COPY docker/healthcheck.py docker/healthcheck.py
+COPY docker/seaweedfs/s3_config.py docker/seaweedfs/s3_config.py
 # Not editable: the queries of sql/ are package data of the wheel (tests/test_wheel.py).
 # The sources stay in /app for the worker, which loads prefect.yaml's entrypoints from there.
 RUN pip install ".[production]"

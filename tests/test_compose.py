@@ -29,9 +29,18 @@ def _env(service: dict) -> dict[str, str]:
 
 def test_every_service_has_an_image_and_a_health_check(compose):
     services = compose["services"]
-    assert {"postgres", "minio", "minio-init", "mlflow", "prefect-server", "worker"} <= set(
-        services
-    )
+    assert {
+        "postgres",
+        "s3-config",
+        "seaweedfs",
+        "s3-init",
+        "mlflow",
+        "prefect-server",
+        "api",
+        "dask-scheduler",
+        "dask-worker",
+        "worker",
+    } <= set(services)
     for name, svc in services.items():
         assert svc.get("image"), f"{name}: no image"
         test = svc.get("healthcheck", {}).get("test")
@@ -72,7 +81,7 @@ def test_mlflow_and_prefect_servers_use_postgres_and_s3(compose):
     env = _env(mlflow)
     assert env["MLFLOW_BACKEND_URI"].startswith("postgresql://")
     assert "--allowed-hosts" in mlflow["command"] and "s3://" in mlflow["command"]
-    assert env["MLFLOW_S3_ENDPOINT_URL"] == "http://minio:9000"
+    assert env["MLFLOW_S3_ENDPOINT_URL"] == "http://seaweedfs:8333"
     prefect = _env(compose["services"]["prefect-server"])
     assert prefect["PREFECT_API_DATABASE_CONNECTION_URL"].startswith("postgresql+asyncpg://")
 
@@ -91,21 +100,69 @@ def _substituted(value: str, given: dict[str, str]) -> str:
     return re.sub(r"\$\{(\w+)(:[-?])([^}]*)\}", one, value)
 
 
-def test_the_workers_lake_lives_on_minio_with_its_own_key(compose):
+def _identities() -> dict[str, dict]:
+    """docker/seaweedfs/s3_config.py's S3 users, with placeholder keys."""
+    import importlib.util
+
+    path = ROOT / "docker" / "seaweedfs" / "s3_config.py"
+    spec = importlib.util.spec_from_file_location("s3_config", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    keys = ("S3_ADMIN", "MLFLOW_S3", "LAKE_S3", "API_S3", "READER_S3")
+    env = {"LAKE_BUCKET": "dvse-lake", "MLFLOW_BUCKET": "mlflow"}
+    env |= {f"{k}_{w}_KEY": f"{k}-{w}".lower() for k in keys for w in ("ACCESS", "SECRET")}
+    return {i["name"]: i for i in mod.identities(env)["identities"]}
+
+
+def test_each_s3_user_may_do_only_its_own_part(compose):
+    ids = _identities()
+    assert set(ids) == {"admin", "mlflow", "lake", "api", "reader"}
+    assert ids["api"]["actions"] == ["Write:dvse-lake/incoming/*", "Read:dvse-lake/incoming/*"]
+    assert ids["reader"]["actions"] == ["Read:dvse-lake", "List:dvse-lake"]  # no writes
+    assert all(a.endswith(":mlflow") for a in ids["mlflow"]["actions"])
+    assert all(a.endswith(":dvse-lake") for a in ids["lake"]["actions"])
+    keys = [c["accessKey"] for i in ids.values() for c in i["credentials"]]
+    assert len(set(keys)) == len(keys)  # one key per user
+    cfg = compose["services"]["s3-config"]
+    env = _env(cfg)
+    for key in ("S3_ADMIN", "MLFLOW_S3", "LAKE_S3", "API_S3", "READER_S3"):
+        assert ":?" in env[f"{key}_SECRET_KEY"], key  # from .env, no default
+    assert "s3_config.py" in cfg["command"] and "s3_config.py" in (ROOT / "Dockerfile").read_text()
+    weed = compose["services"]["seaweedfs"]
+    assert "-s3.config=/config/s3.json" in weed["command"]
+    assert weed["image"].startswith("chrislusf/seaweedfs:")
+    assert any(p.endswith(":8333:8333") for p in weed["ports"])  # phones and analysts reach S3
+
+
+def test_the_workers_lake_lives_on_seaweedfs_with_its_own_key(compose):
     s = compose["services"]
-    env = _env(s["worker"])
-    assert env["DVSE_LAKE__URI"].startswith("s3://${DVSE_LAKE_BUCKET:-dvse-lake}/")
-    assert env["DVSE_LAKE__S3__ENDPOINT_URL"] == "http://minio:9000"
-    assert env["DVSE_LAKE__S3__SECRET_ACCESS_KEY"].startswith("${DVSE_LAKE_S3_SECRET_KEY:?")
-    assert "MINIO_ROOT" not in env["DVSE_LAKE__S3__ACCESS_KEY_ID"]
-    init = s["minio-init"]["entrypoint"]
-    assert "mc mb --ignore-existing local/$${LAKE_BUCKET}" in init
-    assert "mc admin policy attach local lake-bucket --user $${LAKE_S3_ACCESS_KEY}" in init
-    assert "mc admin policy attach local lake-read --user $${READER_S3_ACCESS_KEY}" in init
-    read = json.loads((ROOT / "docker" / "minio" / "read-bucket.json").read_text())
-    actions = {a for st in read["Statement"] for a in st["Action"]}
-    assert actions == {"s3:GetBucketLocation", "s3:ListBucket", "s3:GetObject"}  # no writes
-    assert any(p.endswith(":9000:9000") for p in s["minio"]["ports"])  # analysts reach S3
+    for name in ("worker", "dask-worker"):
+        env = _env(s[name])
+        assert env["DVSE_LAKE__URI"].startswith("s3://${DVSE_LAKE_BUCKET:-dvse-lake}/")
+        assert env["DVSE_LAKE__S3__ENDPOINT_URL"] == "http://seaweedfs:8333"
+        assert env["DVSE_LAKE__S3__SECRET_ACCESS_KEY"].startswith("${DVSE_LAKE_S3_SECRET_KEY:?")
+        assert env["DVSE_ORCHESTRATION__TASK_RUNNER"] == "dask"
+        assert env["DVSE_ORCHESTRATION__DASK_ADDRESS"] == "tcp://dask-scheduler:8786"
+        assert env["DVSE_UPLOADS__INCOMING_URI"] == "s3://${DVSE_LAKE_BUCKET:-dvse-lake}/incoming"
+    assert "tcp://dask-scheduler:8786" in s["dask-worker"]["command"]
+    assert s["dask-worker"]["deploy"]["replicas"] >= 2
+
+
+def test_the_upload_service_writes_incoming_with_its_own_key(compose):
+    from pipeline.settings import Settings
+
+    api = compose["services"]["api"]
+    env = _env(api)
+    assert api["command"].startswith("dvse api")
+    assert env["DVSE_UPLOADS__INCOMING_URI"] == "s3://${DVSE_LAKE_BUCKET:-dvse-lake}/incoming"
+    assert env["DVSE_UPLOADS__S3__ACCESS_KEY_ID"] == "${DVSE_API_S3_ACCESS_KEY:-dvse-api}"
+    assert env["DVSE_UPLOADS__TRIGGER"] == "deployment"
+    assert env["DVSE_UPLOADS__DATABASE_URL"].startswith("postgresql+psycopg://uploads:")
+    assert not any(k.startswith("DVSE_LAKE__") for k in env)  # it never touches the lake
+    fields = set(Settings.model_fields["uploads"].annotation.model_fields)
+    used = {k.split("__")[1].lower() for k in env if k.startswith("DVSE_UPLOADS__")}
+    assert used <= fields, used - fields
+    assert "20-uploads.sh" in {p.name for p in (ROOT / "docker" / "initdb").iterdir()}
 
 
 def test_the_workers_lake_settings_ingest_and_query_on_an_s3_server(compose, s3_server, tmp_path):
@@ -124,7 +181,7 @@ def test_the_workers_lake_settings_ingest_and_query_on_an_s3_server(compose, s3_
         "DVSE_LAKE_S3_SECRET_KEY": s3_server.SECRET,
     }
     lake_env = {k: _substituted(v, given) for k, v in env.items() if k.startswith("DVSE_LAKE__")}
-    lake_env["DVSE_LAKE__S3__ENDPOINT_URL"] = s3_server.endpoint  # minio:9000 in the stack
+    lake_env["DVSE_LAKE__S3__ENDPOINT_URL"] = s3_server.endpoint  # seaweedfs:8333 there
     inbox = simulate(tmp_path / "inbox", "canonical", drivers=1, hours=0.08, seed=2)
     old = dict(os.environ)
     try:
@@ -198,12 +255,9 @@ def test_each_service_has_its_own_database_user_and_s3_key(compose):
     }
     assert users == {"mlflow": "mlflow", "mlflow_auth": "mlflow", "prefect": "prefect"}
     assert "POSTGRES_PASSWORD" not in json.dumps([mlflow, prefect])
-    # MLflow's S3 key is not MinIO's root key, and its policy names its bucket alone
-    assert "MINIO_ROOT" not in mlflow["AWS_ACCESS_KEY_ID"] + mlflow["AWS_SECRET_ACCESS_KEY"]
-    policy = json.loads((ROOT / "docker" / "minio" / "mlflow-bucket.json").read_text())
-    resources = {r for st in policy["Statement"] for r in st["Resource"]}
-    assert resources == {"arn:aws:s3:::BUCKET", "arn:aws:s3:::BUCKET/*"}
-    assert "mc admin policy attach local mlflow-bucket" in s["minio-init"]["entrypoint"]
+    # MLflow's S3 key is its own (not the admin's), and it may touch its bucket alone
+    assert mlflow["AWS_ACCESS_KEY_ID"] == "${MLFLOW_S3_ACCESS_KEY:-mlflow}"
+    assert "S3_ADMIN" not in json.dumps([mlflow, _env(s["worker"]), _env(s["api"])])
 
 
 def test_the_database_users_script_runs_on_postgresql(tmp_path):
