@@ -71,7 +71,7 @@ class S3Settings(BaseModel):
     back to the standard ``AWS_*`` environment variables."""
 
     endpoint_url: str | None = Field(
-        None, description="e.g. http://minio:9000 (MinIO, SeaweedFS, Garage, Ceph RGW); unset: AWS"
+        None, description="e.g. http://seaweedfs:8333 (SeaweedFS, MinIO, Garage, Ceph RGW); unset: AWS"
     )
     region: str | None = Field(None, description="default: AWS_REGION, else us-east-1")
     access_key_id: str | None = Field(None, description="default: AWS_ACCESS_KEY_ID")
@@ -113,8 +113,10 @@ class UploadSettings(BaseModel):
     database_url: str | None = Field(
         None, description="devices and uploads (SQLAlchemy URL); default: <workdir>/uploads.db"
     )
-    public_url: str = Field(
-        "http://127.0.0.1:8000", description="the service as phones reach it (local store's URLs)"
+    public_url: str | None = Field(
+        None,
+        description="the service as phones reach it (a local store's part URLs); default: "
+        "the address `dvse api` listens on",
     )
     public_s3_url: str | None = Field(
         None, description="the S3 endpoint as phones reach it (presigned URLs); default: s3's"

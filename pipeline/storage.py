@@ -24,7 +24,7 @@ class S3Options:
     """How to reach an S3-compatible server; unset fields fall back to the standard
     ``AWS_*`` environment variables, as every S3 client does."""
 
-    endpoint_url: str | None = None  # e.g. http://minio:9000; None: AWS itself
+    endpoint_url: str | None = None  # e.g. http://seaweedfs:8333; None: AWS itself
     region: str | None = None
     access_key_id: str | None = None
     secret_access_key: str | None = field(default=None, repr=False)

@@ -30,6 +30,10 @@ def api(state: State, host: str, port: int) -> None:
     from flows.upload_service.app import create_app
 
     settings = state.settings()
+    if settings.uploads.public_url is None:  # phones reach it where it listens
+        shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
+        uploads = settings.uploads.model_copy(update={"public_url": f"http://{shown}:{port}"})
+        settings = settings.model_copy(update={"uploads": uploads})
     prefect_environment(settings)
     app = create_app(settings)
     click.echo(

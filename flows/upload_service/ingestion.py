@@ -34,7 +34,8 @@ def url_key(settings: Settings) -> bytes:
 
 def open_incoming(settings: Settings) -> Incoming:
     u = settings.uploads
-    return Incoming(settings.incoming_store(), url_key(settings), u.public_url, u.public_s3_url)
+    public = u.public_url or "http://127.0.0.1:8000"
+    return Incoming(settings.incoming_store(), url_key(settings), public, u.public_s3_url)
 
 
 def open_registry(settings: Settings) -> Registry:
