@@ -37,7 +37,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench_lake import RESULTS, SECRET, Stores  # noqa: E402
+from bench_lake import RESULTS, SECRET, Stores
 
 os.environ.setdefault("DO_NOT_TRACK", "true")
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
@@ -81,7 +81,9 @@ def settings_for(stores: Stores, port: int, workdir: Path):
     }
     return s.model_copy(
         update={
-            "lake": s.lake.model_validate({**s.lake.model_dump(), "uri": lake_uri, "s3": s3_fields}),
+            "lake": s.lake.model_validate(
+                {**s.lake.model_dump(), "uri": lake_uri, "s3": s3_fields}
+            ),
             "uploads": s.uploads.model_validate(
                 {
                     **s.uploads.model_dump(),
@@ -106,9 +108,7 @@ def run(stores: Stores, files: list[Path], workers: int, base: Path) -> dict:
     port = free_port()
     settings = settings_for(stores, port, base / f"w{workers}")
     registry = open_registry(settings)
-    tokens = [
-        registry.add_device(f"drv_{i}", f"dev_{i}", f"dev-{i}") for i in range(len(files))
-    ]
+    tokens = [registry.add_device(f"drv_{i}", f"dev_{i}", f"dev-{i}") for i in range(len(files))]
     cluster = LocalCluster(
         n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
     )
@@ -137,8 +137,13 @@ def run(stores: Stores, files: list[Path], workers: int, base: Path) -> dict:
             t1 = time.perf_counter()
             st = p.wait(upload_id, timeout=1800, every=0.1)
             t2 = time.perf_counter()
-            return {"upload": upload_id, "status": st["status"], "send_s": t1 - t0,
-                    "to_queryable_s": t2 - t1, "bytes": files[i].stat().st_size}
+            return {
+                "upload": upload_id,
+                "status": st["status"],
+                "send_s": t1 - t0,
+                "to_queryable_s": t2 - t1,
+                "bytes": files[i].stat().st_size,
+            }
         finally:
             p.close()
 

@@ -71,7 +71,7 @@ class S3Settings(BaseModel):
     back to the standard ``AWS_*`` environment variables."""
 
     endpoint_url: str | None = Field(
-        None, description="e.g. http://seaweedfs:8333 (SeaweedFS, MinIO, Garage, Ceph RGW); unset: AWS"
+        None, description="e.g. http://seaweedfs:8333 (SeaweedFS, MinIO, Ceph RGW); unset: AWS"
     )
     region: str | None = Field(None, description="default: AWS_REGION, else us-east-1")
     access_key_id: str | None = Field(None, description="default: AWS_ACCESS_KEY_ID")
