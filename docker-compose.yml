@@ -32,6 +32,7 @@ x-platform: &platform
 
 services:
   postgres:
+    networks: [data]
     image: postgres:16-alpine
     restart: unless-stopped
     environment:
@@ -50,6 +51,7 @@ services:
       retries: 20
 
   s3-config:  # the S3 identities, from .env, before SeaweedFS starts
+    networks: [data]
     image: dvse-platform:latest
     build: .
     environment: &s3_keys
@@ -75,6 +77,7 @@ services:
       retries: 30
 
   seaweedfs:
+    networks: [data]
     image: chrislusf/seaweedfs:4.44
     restart: unless-stopped
     depends_on:
@@ -93,6 +96,7 @@ services:
       retries: 30
 
   s3-init:  # the buckets (the admin key's only use)
+    networks: [data]
     image: dvse-platform:latest
     build: .
     depends_on:
@@ -114,6 +118,7 @@ services:
       retries: 30
 
   mlflow:
+    networks: [data]
     <<: *platform
     depends_on:
       postgres:
@@ -150,6 +155,7 @@ services:
       retries: 30
 
   prefect-server:
+    networks: [data]
     <<: *platform
     depends_on:
       postgres:
@@ -171,6 +177,7 @@ services:
       retries: 30
 
   dask-scheduler:
+    networks: [compute]
     <<: *platform
     command: dask scheduler --host 0.0.0.0 --port 8786 --dashboard-address :8787
     ports:  # 8787: the Dask dashboard (tasks, workers, memory)
@@ -182,6 +189,7 @@ services:
       retries: 30
 
   dask-worker:  # one process, one thread each; scale with `docker compose up --scale`
+    networks: [data, compute]
     <<: *platform
     depends_on:
       dask-scheduler:
@@ -222,6 +230,7 @@ services:
       retries: 30
 
   api:  # the upload service: phones start, PUT (to SeaweedFS), complete, poll
+    networks: [data]
     <<: *platform
     depends_on:
       postgres:
@@ -258,6 +267,7 @@ services:
       retries: 30
 
   worker:
+    networks: [data, compute]
     <<: *platform
     depends_on:
       mlflow:
@@ -279,6 +289,12 @@ services:
       interval: 15s
       timeout: 5s
       retries: 10
+
+networks:
+  # the upload service faces phones: it is on `data` alone, never on `compute`, where the
+  # Dask scheduler (no authentication) runs code on workers that hold the lake's key
+  data:
+  compute:
 
 volumes:
   postgres-data:

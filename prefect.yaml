@@ -21,7 +21,10 @@ definitions:
 
 deployments:
   - name: ingest
-    description: Ingest the inbox every 15 minutes (one task per upload, with retries).
+    description: >-
+      Every 15 minutes, ingest what is new: the upload service's queue (incoming/, listed
+      by key) and the inbox (then drained); run with `uploads` by the service for each
+      completed upload. One task per upload, with retries, on the task runner (Dask).
     entrypoint: flows/deployments.py:ingest_flow
     work_pool: *process_pool
     schedules:

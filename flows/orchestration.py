@@ -62,6 +62,7 @@ def ingest_upload(path: str, settings: Settings) -> dict:
     the task is retried; a bad upload is not an error: it is quarantined."""
     from pipeline.ingest import ingest_path
 
+    worker_threads(settings)
     res = ingest_path(
         Path(path),
         settings.open_lake(),
@@ -85,7 +86,7 @@ def ingest_service_upload(upload_id: str, settings: Settings) -> dict:
     from flows.upload_service.ingestion import ingest_upload_id
 
     worker_threads(settings)
-    return ingest_upload_id(upload_id, settings)
+    return {**ingest_upload_id(upload_id, settings), "process": os.getpid()}
 
 
 @flow(name="ingest", task_runner=ThreadPoolTaskRunner(max_workers=4))

@@ -131,7 +131,7 @@ class UploadSettings(BaseModel):
     trigger: Literal["inline", "deployment", "none"] = Field(
         "inline",
         description="on complete: ingest in the service (inline), run the Prefect deployment "
-        "ingest/ingest-uploads, or wait for the scheduled ingest (none)",
+        "ingest/ingest for it, or wait for the scheduled ingest (none)",
     )
     keep_originals_hours: int | None = Field(
         None,

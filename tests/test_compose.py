@@ -163,6 +163,9 @@ def test_the_upload_service_writes_incoming_with_its_own_key(compose):
     used = {k.split("__")[1].lower() for k in env if k.startswith("DVSE_UPLOADS__")}
     assert used <= fields, used - fields
     assert "20-uploads.sh" in {p.name for p in (ROOT / "docker" / "initdb").iterdir()}
+    # facing phones, it cannot reach the Dask scheduler (which runs code on the workers)
+    assert api["networks"] == ["data"]
+    assert compose["services"]["dask-scheduler"]["networks"] == ["compute"]
 
 
 def test_the_workers_lake_settings_ingest_and_query_on_an_s3_server(compose, s3_server, tmp_path):

@@ -31,6 +31,7 @@ from pathlib import PurePosixPath
 from typing import Annotated
 
 from fastapi import Depends, FastAPI, Header, HTTPException, Query, Request
+from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
 
@@ -111,7 +112,7 @@ def create_app(settings: Settings) -> FastAPI:
     @asynccontextmanager
     async def lifespan(_app):
         yield
-        ingestion.shutdown(wait=True)
+        ingestion.shutdown(wait=True, cancel_futures=True)  # the scan takes the rest
 
     app = FastAPI(
         title="DVSE upload service",
@@ -201,7 +202,7 @@ def create_app(settings: Settings) -> FastAPI:
     def status(upload_id: str, dev: DeviceDep) -> UploadStatus:
         rec = own(upload_id, dev)
         received = None
-        if rec.state == "created":
+        if rec.open:
             received = sorted(incoming.received(upload_id, rec.multipart_id))
         return UploadStatus(
             upload_id=upload_id,
@@ -214,16 +215,21 @@ def create_app(settings: Settings) -> FastAPI:
     @app.post("/v1/uploads/{upload_id}/complete", response_model=UploadStatus)
     def complete(upload_id: str, dev: DeviceDep):
         rec = own(upload_id, dev)
-        if rec.state == "created":
+        if rec.open and registry.claim_completion(upload_id):  # one call joins the parts
             try:
                 etag = incoming.complete(rec)
             except Refused as exc:
                 if exc.status in (403, 413):  # the parts are gone: this upload is over
                     registry.reject(upload_id, exc.code)
+                else:  # a part still to send: the phone sends it and completes again
+                    registry.release_completion(upload_id)
+                raise
+            except BaseException:
+                registry.release_completion(upload_id)
                 raise
             if registry.complete(upload_id, etag):
                 trigger(upload_id)
-            rec = registry.upload(upload_id)
+        rec = registry.upload(upload_id)
         body = UploadStatus(
             upload_id=upload_id,
             status=rec.public_status,
@@ -244,23 +250,24 @@ def create_app(settings: Settings) -> FastAPI:
         if incoming.store.remote:
             raise HTTPException(404, "parts go to the object store's URLs")
         incoming.check_url(upload_id, number, expires, signature)
-        rec = registry.upload(upload_id)
+        rec = await run_in_threadpool(registry.upload, upload_id)
         layout = {n: ln for n, _, ln in part_layout(rec.size, rec.part_size)} if rec else {}
         if rec is None or rec.state != "created" or number not in layout:
             raise HTTPException(404, "no such upload part (completed already?)")
         declared = request.headers.get("content-length")
         if declared and declared.isdigit() and int(declared) > layout[number]:
             raise Refused(413, "too_large", f"part {number} is over its {layout[number]} bytes")
-        writer = incoming.part_writer(upload_id, number, layout[number])
+        # file writes and the fsync off the event loop: other requests go on meanwhile
+        writer = await run_in_threadpool(incoming.part_writer, upload_id, number, layout[number])
         try:
             async for chunk in request.stream():
-                writer.write(chunk)
+                await run_in_threadpool(writer.write, chunk)
         except Refused:
             raise
         except BaseException:
             writer.discard()
             raise
-        writer.commit()
+        await run_in_threadpool(writer.commit)
         return {"part_number": number, "size": layout[number]}
 
     return app
@@ -310,7 +317,7 @@ class Running:
     def __exit__(self, *exc) -> None:
         self.server.should_exit = True
         self.thread.join(timeout=30)
-        self.app.state.ingestion.shutdown(wait=True)
+        self.app.state.ingestion.shutdown(wait=True, cancel_futures=True)
 
     def drain(self, timeout: float = 300.0) -> None:
         """Wait until every ingestion the service started (trigger inline) is done."""

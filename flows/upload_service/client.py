@@ -51,7 +51,11 @@ class Phone:
         return self._ok(self.http.post(f"{self.base}/v1/uploads", json=body))
 
     def status(self, upload_id: str) -> dict:
-        return self._ok(self.http.get(f"{self.base}/v1/uploads/{upload_id}"))
+        r = self.http.get(f"{self.base}/v1/uploads/{upload_id}")
+        if r.status_code == 429:  # over the device's request rate: wait as told, once
+            time.sleep(min(60.0, float(r.headers.get("retry-after", "1"))))
+            r = self.http.get(f"{self.base}/v1/uploads/{upload_id}")
+        return self._ok(r)
 
     def send_parts(self, path: Path, started: dict, only: set[int] | None = None) -> int:
         """PUT the parts (``only``: those numbers); returns the bytes sent."""
@@ -77,13 +81,17 @@ class Phone:
     def complete(self, upload_id: str) -> dict:
         return self._ok(self.http.post(f"{self.base}/v1/uploads/{upload_id}/complete"))
 
-    def wait(self, upload_id: str, timeout: float = 300.0, every: float = 0.2) -> dict:
+    def wait(
+        self, upload_id: str, timeout: float = 300.0, every: float = 0.5, most: float = 5.0
+    ) -> dict:
+        """Poll until decided: every ``every`` s at first, backing off to ``most``."""
         deadline = time.monotonic() + timeout
         while True:
             st = self.status(upload_id)
             if st["status"] != "pending" or time.monotonic() > deadline:
                 return st
             time.sleep(every)
+            every = min(most, every * 1.5)
 
     def upload(self, path: Path) -> str:
         started = self.start(path)

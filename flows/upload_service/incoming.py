@@ -133,7 +133,13 @@ class Incoming:
                     ln,
                     signer.generate_presigned_url(
                         "upload_part",
-                        Params={"Bucket": bucket, "Key": key, "UploadId": mp, "PartNumber": n},
+                        Params={  # the length is signed: a server refuses other sizes
+                            "Bucket": bucket,
+                            "Key": key,
+                            "UploadId": mp,
+                            "PartNumber": n,
+                            "ContentLength": ln,
+                        },
                         ExpiresIn=expires_in,
                     ),
                 )
@@ -173,8 +179,9 @@ class Incoming:
         return PartWriter(self._parts_dir(upload_id), number, length)
 
     # ---------------------------------------------------------------------- received
-    def received(self, upload_id: str, multipart_id: str | None) -> dict[int, tuple[int, float]]:
-        """``{part number: (size, last modified)}`` of the parts that arrived."""
+    def received(self, upload_id: str, multipart_id: str | None) -> dict[int, tuple]:
+        """``{part number: (size, last modified, ETag)}`` of the parts that arrived (no
+        ETag on a local store)."""
         if self.store.remote:
             bucket, key = self._bucket_key(upload_id)
             s3, out, marker = self._s3(), {}, 0
@@ -185,7 +192,7 @@ class Incoming:
                 for p in page.get("Parts", []):
                     out[p["PartNumber"]] = (p["Size"], p["LastModified"].timestamp(), p["ETag"])
                 if not page.get("IsTruncated"):
-                    return {n: v[:2] for n, v in out.items()}
+                    return out
                 marker = page["NextPartNumberMarker"]
         folder = self._parts_dir(upload_id)
         if not folder.is_dir():
@@ -194,7 +201,7 @@ class Incoming:
         for f in folder.iterdir():
             if f.name.isdigit():
                 st = f.stat()
-                out[int(f.name)] = (st.st_size, st.st_mtime)
+                out[int(f.name)] = (st.st_size, st.st_mtime, None)
         return out
 
     # ---------------------------------------------------------------------- complete
@@ -206,7 +213,7 @@ class Incoming:
         for n, _, length in part_layout(rec.size, rec.part_size):
             if n not in got:
                 raise Refused(400, "missing_part", f"part {n} has not arrived; send it first")
-            size, modified = got[n]
+            size, modified, _ = got[n]
             if size > length:
                 self.abort(rec)
                 raise Refused(413, "too_large", f"part {n} is {size} bytes, over its {length}")
@@ -218,8 +225,10 @@ class Incoming:
         if self.store.remote:
             bucket, key = self._bucket_key(rec.upload_id)
             s3 = self._s3()
-            listing = s3.list_parts(Bucket=bucket, Key=key, UploadId=rec.multipart_id)
-            parts = [{"PartNumber": p["PartNumber"], "ETag": p["ETag"]} for p in listing["Parts"]]
+            parts = [  # exactly the parts checked above, by their ETags
+                {"PartNumber": n, "ETag": got[n][2]}
+                for n, _, _ in part_layout(rec.size, rec.part_size)
+            ]
             out = s3.complete_multipart_upload(
                 Bucket=bucket, Key=key, UploadId=rec.multipart_id, MultipartUpload={"Parts": parts}
             )
@@ -296,7 +305,8 @@ class Incoming:
         kept = self.store.sibling("ingested")
         fs, base = kept.filesystem()
         try:
-            infos = fs.get_file_info(pafs.FileSelector(base, allow_not_found=True))
+            selector = pafs.FileSelector(base, allow_not_found=True, recursive=True)
+            infos = fs.get_file_info(selector)
         except OSError:
             return 0
         cutoff = time.time() - older_than_hours * 3600

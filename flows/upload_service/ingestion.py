@@ -44,17 +44,30 @@ def open_registry(settings: Settings) -> Registry:
     return Registry(settings.resolved_uploads_db)
 
 
-def ingest_upload_id(upload_id: str, settings: Settings) -> dict:
-    """Ingest one completed upload of the service; a finished one is reported again, an
-    upload not completed is left alone. Returns the row the ingest flow reports."""
-    from pipeline.ingest import Provenance, ingest_path, upload_hash
+LEASE_S = 900.0  # an ingesting worker killed outright: its upload is queued again after this
 
+
+def ingest_upload_id(upload_id: str, settings: Settings, lease_s: float = LEASE_S) -> dict:
+    """Ingest one completed upload of the service; a finished one is reported again, one
+    not completed, or that another worker is ingesting, is left alone (``pending``).
+    Returns the row the ingest flow reports."""
     registry = open_registry(settings)
     rec = registry.upload(upload_id)
     if rec is None:
         return _row(upload_id, "unknown", reason_code="no_such_upload")
-    if rec.state != "completed":
+    if not registry.claim_ingestion(upload_id, lease_s):
         return _row(upload_id, rec.public_status, rec)
+    try:
+        return _ingest_claimed(registry, registry.upload(upload_id), settings)
+    except BaseException:  # the next attempt (a retry, the scan) need not wait for the lease
+        registry.release_ingestion(upload_id)
+        raise
+
+
+def _ingest_claimed(registry: Registry, rec: UploadRecord, settings: Settings) -> dict:
+    from pipeline.ingest import Provenance, ingest_path, upload_hash
+
+    upload_id = rec.upload_id
     device = registry.device(rec.device_id)
     incoming = open_incoming(settings)
     lake = settings.open_lake().init()
@@ -65,7 +78,7 @@ def ingest_upload_id(upload_id: str, settings: Settings) -> dict:
         path = Path(tmp) / f"upload{rec.suffix}"
         incoming.fetch(upload_id, path)
         h = upload_hash(path)
-        registry.set_hash(upload_id, h)
+        retried = not registry.set_hash(upload_id, h)  # an earlier attempt hashed it
         res = ingest_path(
             path,
             lake,
@@ -74,10 +87,12 @@ def ingest_upload_id(upload_id: str, settings: Settings) -> dict:
             settings.ingest,
             provenance=provenance,
         )
+    if res.status in ("waiting", "failed"):  # a fetched copy never changes: not decided
+        raise RuntimeError(f"upload {upload_id}: ingestion ended {res.status}: {res.reason}")
     status, code, n = res.status, res.reason_code, res.n_trajectories
-    if status == "duplicate" and registry.first_with_hash(h) == upload_id:
-        # these bytes are this upload's: the lake committed them on an earlier try
-        # (killed before the record was finished); its manifest says how they ended
+    if status == "duplicate" and retried and registry.first_with_hash(h) == upload_id:
+        # these bytes are this upload's: an earlier attempt of it committed them (killed
+        # before the record was finished); the lake's manifest says how they ended
         row = lake.upload_row(h) or {}
         status = row.get("status") or status
         code, n = row.get("reason_code"), int(row.get("n_trajectories") or 0)
@@ -110,8 +125,9 @@ class Scan:
 
 
 def scan(settings: Settings, grace_s: float = 3600.0) -> Scan:
-    """One listing of ``incoming/`` (keys and ETags, no object read) against the
-    service's records: what is new, without hashing anything."""
+    """One listing of ``incoming/`` (keys, and the ETag recorded for an upload whose
+    complete call was lost; no object read) against the service's records: what is new,
+    without hashing anything."""
     registry = open_registry(settings)
     incoming = open_incoming(settings)
     objects = incoming.objects()
@@ -122,7 +138,7 @@ def scan(settings: Settings, grace_s: float = 3600.0) -> Scan:
         rec = records.get(upload_id)
         if rec is None:
             unknown.append(upload_id)
-        elif rec.state == "created" and registry.complete(upload_id, etag):
+        elif rec.open and registry.complete(upload_id, etag):
             queued.append(upload_id)  # whole on the store, its complete call lost
         elif rec.state == "finished":  # decided, killed before it moved out
             incoming.move_out(upload_id, keep=settings.uploads.keep_originals_hours != 0)

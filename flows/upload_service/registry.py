@@ -46,12 +46,16 @@ UPLOADS = sa.Table(
     sa.Column("suffix", sa.String(8), nullable=False),
     sa.Column("part_size", sa.BigInteger, nullable=False),
     sa.Column("multipart_id", sa.String(400)),  # the S3 multipart upload; NULL on a folder
-    # created (URLs handed out) -> completed (the object whole, queued for ingestion)
+    # created (URLs handed out) -> completing (one complete call joining the parts) ->
+    # completed (the object whole, queued) -> ingesting (one worker's, until lease_until)
     # -> finished (ingested, duplicate or quarantined: `status`); or rejected (never queued)
     sa.Column("state", sa.String(16), nullable=False),
+    sa.Column("claimed_at", sa.Float),  # when a complete call began joining the parts
     sa.Column("completed_at", sa.Float),
+    sa.Column("lease_until", sa.Float),  # an ingesting worker's claim runs out then
     sa.Column("etag", sa.String(100)),
     sa.Column("upload_hash", sa.String(64)),
+    sa.Column("hash_claimed_at", sa.Float),  # the first attempt that hashed these bytes
     sa.Column("status", sa.String(16)),
     sa.Column("reason_code", sa.String(40)),
     sa.Column("n_trajectories", sa.Integer),
@@ -91,9 +95,12 @@ class UploadRecord:
     part_size: int
     multipart_id: str | None
     state: str
+    claimed_at: float | None
     completed_at: float | None
+    lease_until: float | None
     etag: str | None
     upload_hash: str | None
+    hash_claimed_at: float | None
     status: str | None
     reason_code: str | None
     n_trajectories: int | None
@@ -105,6 +112,11 @@ class UploadRecord:
         if self.state == "finished":
             return self.status or "pending"
         return "rejected" if self.state == "rejected" else "pending"
+
+    @property
+    def open(self) -> bool:
+        """Its parts may still arrive (not completed, not rejected)."""
+        return self.state in ("created", "completing")
 
 
 class Registry:
@@ -216,39 +228,98 @@ class Registry:
             row = c.execute(UPLOADS.select().where(UPLOADS.c.upload_id == upload_id)).first()
         return UploadRecord(**row._mapping) if row else None
 
-    def complete(self, upload_id: str, etag: str) -> bool:
-        """``created`` -> ``completed``; False if another call completed it first."""
+    def claim_completion(self, upload_id: str, stale_s: float = 300.0) -> bool:
+        """``created`` -> ``completing``: this call joins the parts, no other at once (a
+        claim older than ``stale_s``, of a call that died, may be taken over)."""
+        now = time.time()
         with self.engine.begin() as c:
             res = c.execute(
                 UPLOADS.update()
-                .where(UPLOADS.c.upload_id == upload_id, UPLOADS.c.state == "created")
+                .where(
+                    UPLOADS.c.upload_id == upload_id,
+                    (UPLOADS.c.state == "created")
+                    | ((UPLOADS.c.state == "completing") & (UPLOADS.c.claimed_at < now - stale_s)),
+                )
+                .values(state="completing", claimed_at=now)
+            )
+        return res.rowcount == 1
+
+    def release_completion(self, upload_id: str) -> None:
+        """A complete call that could not finish (a part missing): ``created`` again."""
+        with self.engine.begin() as c:
+            c.execute(
+                UPLOADS.update()
+                .where(UPLOADS.c.upload_id == upload_id, UPLOADS.c.state == "completing")
+                .values(state="created")
+            )
+
+    def complete(self, upload_id: str, etag: str) -> bool:
+        """``created`` or ``completing`` -> ``completed``; False if done already."""
+        with self.engine.begin() as c:
+            res = c.execute(
+                UPLOADS.update()
+                .where(
+                    UPLOADS.c.upload_id == upload_id,
+                    UPLOADS.c.state.in_(("created", "completing")),
+                )
                 .values(state="completed", completed_at=time.time(), etag=etag)
             )
         return res.rowcount == 1
+
+    def claim_ingestion(self, upload_id: str, lease_s: float) -> bool:
+        """``completed`` -> ``ingesting`` for ``lease_s`` (or an expired lease taken
+        over): one worker ingests an upload at a time, whoever triggered it."""
+        now = time.time()
+        with self.engine.begin() as c:
+            res = c.execute(
+                UPLOADS.update()
+                .where(
+                    UPLOADS.c.upload_id == upload_id,
+                    (UPLOADS.c.state == "completed")
+                    | ((UPLOADS.c.state == "ingesting") & (UPLOADS.c.lease_until < now)),
+                )
+                .values(state="ingesting", lease_until=now + lease_s)
+            )
+        return res.rowcount == 1
+
+    def release_ingestion(self, upload_id: str) -> None:
+        """An attempt that failed: ``completed`` again, for the next one at once."""
+        with self.engine.begin() as c:
+            c.execute(
+                UPLOADS.update()
+                .where(UPLOADS.c.upload_id == upload_id, UPLOADS.c.state == "ingesting")
+                .values(state="completed", lease_until=None)
+            )
 
     def reject(self, upload_id: str, reason_code: str) -> None:
         with self.engine.begin() as c:
             c.execute(
                 UPLOADS.update()
-                .where(UPLOADS.c.upload_id == upload_id, UPLOADS.c.state == "created")
+                .where(
+                    UPLOADS.c.upload_id == upload_id,
+                    UPLOADS.c.state.in_(("created", "completing")),
+                )
                 .values(state="rejected", reason_code=reason_code, finished_at=time.time())
             )
 
-    def set_hash(self, upload_id: str, upload_hash: str) -> None:
+    def set_hash(self, upload_id: str, upload_hash: str) -> bool:
+        """Record the upload's bytes' hash, before the lake commits them; False if an
+        earlier attempt of this upload recorded it already."""
         with self.engine.begin() as c:
-            c.execute(
+            res = c.execute(
                 UPLOADS.update()
-                .where(UPLOADS.c.upload_id == upload_id)
-                .values(upload_hash=upload_hash)
+                .where(UPLOADS.c.upload_id == upload_id, UPLOADS.c.upload_hash.is_(None))
+                .values(upload_hash=upload_hash, hash_claimed_at=time.time())
             )
+        return res.rowcount == 1
 
     def first_with_hash(self, upload_hash: str) -> str | None:
-        """The upload that owns these bytes: the first completed one that carries them."""
+        """The upload whose attempt first hashed these bytes."""
         with self.engine.connect() as c:
             row = c.execute(
                 sa.select(UPLOADS.c.upload_id)
-                .where(UPLOADS.c.upload_hash == upload_hash, UPLOADS.c.completed_at.is_not(None))
-                .order_by(UPLOADS.c.completed_at, UPLOADS.c.upload_id)
+                .where(UPLOADS.c.upload_hash == upload_hash)
+                .order_by(UPLOADS.c.hash_claimed_at, UPLOADS.c.upload_id)
                 .limit(1)
             ).first()
         return row[0] if row else None
@@ -259,9 +330,10 @@ class Registry:
         with self.engine.begin() as c:
             c.execute(
                 UPLOADS.update()
-                .where(UPLOADS.c.upload_id == upload_id, UPLOADS.c.state == "completed")
+                .where(UPLOADS.c.upload_id == upload_id, UPLOADS.c.state == "ingesting")
                 .values(
                     state="finished",
+                    lease_until=None,
                     status=status,
                     reason_code=reason_code,
                     n_trajectories=n_trajectories,
@@ -270,11 +342,16 @@ class Registry:
             )
 
     def queued(self) -> list[UploadRecord]:
-        """Completed uploads that ingestion has not finished, oldest first."""
+        """Completed uploads no worker is ingesting (none, or its lease ran out: killed),
+        oldest first."""
+        now = time.time()
         with self.engine.connect() as c:
             rows = c.execute(
                 UPLOADS.select()
-                .where(UPLOADS.c.state == "completed")
+                .where(
+                    (UPLOADS.c.state == "completed")
+                    | ((UPLOADS.c.state == "ingesting") & (UPLOADS.c.lease_until < now))
+                )
                 .order_by(UPLOADS.c.completed_at)
             )
             return [UploadRecord(**r._mapping) for r in rows]

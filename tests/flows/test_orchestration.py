@@ -138,8 +138,22 @@ def test_service_uploads_fan_out_on_a_dask_cluster_of_two_processes(
     with Running(settings, port=port) as svc:
         phone = Phone(svc.url, token)
         ids = [phone.upload(p) for p in logs]
+        import os
+
+        import flows.orchestration as orchestration
+
+        rows = []
+        real = orchestration.create_table_artifact
+
+        def keep(**kw):
+            rows.extend(kw["table"])
+            return real(**kw)
+
+        monkeypatch.setattr(orchestration, "create_table_artifact", keep)
         out = run_flow("ingest", settings, workdir=str(tmp_path / "w"))
         assert out["ingested"] == len(ids) and out["uploads"] == len(ids)
+        # each upload ingested in a Dask worker process, not in this one
+        assert all(r["process"] != os.getpid() for r in rows) and len(rows) == len(ids)
         assert {phone.status(i)["status"] for i in ids} == {"ingested"}
         phone.close()
     con = Lake(settings.workspace.lake).connect()

@@ -214,21 +214,76 @@ def test_refusals_write_nothing(service, drives, backend):
         assert err.value.status == 413
         assert phone.status(small["upload_id"])["status"] == "rejected"
 
+    # the refused part's bytes are gone: no part file, no open multipart upload
+    from flows.upload_service.ingestion import open_incoming
+
+    if backend.s3 is None:
+        parts = settings.incoming_store().local_path / ".parts" / small["upload_id"]
+        assert not parts.exists() or not any(parts.iterdir())
+    else:
+        inc = open_incoming(settings)
+        bucket, _ = inc._bucket_key("")
+        open_ids = {
+            u["UploadId"]
+            for u in inc._s3().list_multipart_uploads(Bucket=bucket).get("Uploads", [])
+        }
+        assert registry.upload(small["upload_id"]).multipart_id not in open_ids
+
     # more uploads an hour than the device may start
     r = phone.http.post(f"{svc.url}/v1/uploads", json={"size": 10, "filename": "a.zip"})
     assert r.status_code == 429 and int(r.headers["retry-after"]) > 0
 
-    # a revoked token: 401 from its next request on
+    # a revoked token: 401 from its next request on, its own upload included
+    mine = other.start(path)
+    other.send_parts(path, mine)
     assert registry.revoke("dev-b")
-    with pytest.raises(UploadError) as err:
-        other.status(started["upload_id"])
-    assert err.value.status == 401
+    for call in (other.status, other.complete):
+        with pytest.raises(UploadError) as err:
+            call(mine["upload_id"])
+        assert err.value.status == 401
+    r = other.http.post(f"{svc.url}/v1/uploads", json={"size": 10, "filename": "a.zip"})
+    assert r.status_code == 401
 
+    svc.drain()  # anything wrongly accepted would be ingested by now
     assert _lake_uploads(settings) == 0  # nothing refused reached the lake
     assert _incoming(settings) == {}
     for p in (phone, other):
         p.close()
     anon.close()
+
+
+def test_more_requests_a_minute_than_allowed_is_429(service):
+    svc, _, _, tokens = service(requests_per_minute=3)
+    phone = Phone(svc.url, tokens["a"])
+    codes = [phone.http.get(f"{svc.url}/v1/uploads/nope").status_code for _ in range(4)]
+    assert codes[:3] == [404, 404, 404] and codes[3] == 429
+    other = Phone(svc.url, tokens["b"])  # per device: another one is not slowed
+    assert other.http.get(f"{svc.url}/v1/uploads/nope").status_code == 404
+    phone.close()
+    other.close()
+
+
+def test_two_completes_at_once_join_the_parts_once(service, drives):
+    from concurrent.futures import ThreadPoolExecutor
+
+    svc, settings, _, tokens = service(trigger="none")
+    phone = Phone(svc.url, tokens["a"])
+    started = phone.start(drives["gnsslogger"])
+    phone.send_parts(drives["gnsslogger"], started)
+    with ThreadPoolExecutor(4) as pool:
+        codes = list(
+            pool.map(
+                lambda _: (
+                    phone.http.post(
+                        f"{svc.url}/v1/uploads/{started['upload_id']}/complete"
+                    ).status_code
+                ),
+                range(4),
+            )
+        )
+    assert set(codes) == {202}, codes  # each: pending, none a server error
+    assert list(_incoming(settings)) == [started["upload_id"]]
+    phone.close()
 
 
 def test_an_expired_url_is_refused(service, drives, backend):
