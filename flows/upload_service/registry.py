@@ -66,6 +66,13 @@ UPLOADS = sa.Table(
 )
 
 TOKEN_PREFIX = "dvse_"
+OPEN = ("created", "completing")  # an upload whose parts may still arrive
+
+
+def _ingestable(now: float):
+    """Completed, and no worker ingesting it (none, or one whose lease ran out)."""
+    st = UPLOADS.c.state
+    return (st == "completed") | ((st == "ingesting") & (UPLOADS.c.lease_until < now))
 
 
 def token_sha256(token: str) -> str:
@@ -116,7 +123,7 @@ class UploadRecord:
     @property
     def open(self) -> bool:
         """Its parts may still arrive (not completed, not rejected)."""
-        return self.state in ("created", "completing")
+        return self.state in OPEN
 
 
 class Registry:
@@ -228,90 +235,64 @@ class Registry:
             row = c.execute(UPLOADS.select().where(UPLOADS.c.upload_id == upload_id)).first()
         return UploadRecord(**row._mapping) if row else None
 
+    def _move(self, upload_id: str, when, **values) -> bool:
+        """One upload from the states ``when`` selects to ``values``, atomically; False
+        if it was not in them (another call moved it first)."""
+        with self.engine.begin() as c:
+            res = c.execute(
+                UPLOADS.update().where(UPLOADS.c.upload_id == upload_id, when).values(**values)
+            )
+        return res.rowcount == 1
+
     def claim_completion(self, upload_id: str, stale_s: float = 300.0) -> bool:
         """``created`` -> ``completing``: this call joins the parts, no other at once (a
         claim older than ``stale_s``, of a call that died, may be taken over)."""
-        now = time.time()
-        with self.engine.begin() as c:
-            res = c.execute(
-                UPLOADS.update()
-                .where(
-                    UPLOADS.c.upload_id == upload_id,
-                    (UPLOADS.c.state == "created")
-                    | ((UPLOADS.c.state == "completing") & (UPLOADS.c.claimed_at < now - stale_s)),
-                )
-                .values(state="completing", claimed_at=now)
-            )
-        return res.rowcount == 1
+        now, st = time.time(), UPLOADS.c.state
+        dead = (st == "completing") & (UPLOADS.c.claimed_at < now - stale_s)
+        return self._move(upload_id, (st == "created") | dead, state="completing", claimed_at=now)
 
     def release_completion(self, upload_id: str) -> None:
         """A complete call that could not finish (a part missing): ``created`` again."""
-        with self.engine.begin() as c:
-            c.execute(
-                UPLOADS.update()
-                .where(UPLOADS.c.upload_id == upload_id, UPLOADS.c.state == "completing")
-                .values(state="created")
-            )
+        self._move(upload_id, UPLOADS.c.state == "completing", state="created")
 
     def complete(self, upload_id: str, etag: str) -> bool:
         """``created`` or ``completing`` -> ``completed``; False if done already."""
-        with self.engine.begin() as c:
-            res = c.execute(
-                UPLOADS.update()
-                .where(
-                    UPLOADS.c.upload_id == upload_id,
-                    UPLOADS.c.state.in_(("created", "completing")),
-                )
-                .values(state="completed", completed_at=time.time(), etag=etag)
-            )
-        return res.rowcount == 1
+        return self._move(
+            upload_id,
+            UPLOADS.c.state.in_(OPEN),
+            state="completed",
+            completed_at=time.time(),
+            etag=etag,
+        )
 
     def claim_ingestion(self, upload_id: str, lease_s: float) -> bool:
         """``completed`` -> ``ingesting`` for ``lease_s`` (or an expired lease taken
         over): one worker ingests an upload at a time, whoever triggered it."""
         now = time.time()
-        with self.engine.begin() as c:
-            res = c.execute(
-                UPLOADS.update()
-                .where(
-                    UPLOADS.c.upload_id == upload_id,
-                    (UPLOADS.c.state == "completed")
-                    | ((UPLOADS.c.state == "ingesting") & (UPLOADS.c.lease_until < now)),
-                )
-                .values(state="ingesting", lease_until=now + lease_s)
-            )
-        return res.rowcount == 1
+        return self._move(upload_id, _ingestable(now), state="ingesting", lease_until=now + lease_s)
 
     def release_ingestion(self, upload_id: str) -> None:
         """An attempt that failed: ``completed`` again, for the next one at once."""
-        with self.engine.begin() as c:
-            c.execute(
-                UPLOADS.update()
-                .where(UPLOADS.c.upload_id == upload_id, UPLOADS.c.state == "ingesting")
-                .values(state="completed", lease_until=None)
-            )
+        self._move(upload_id, UPLOADS.c.state == "ingesting", state="completed", lease_until=None)
 
     def reject(self, upload_id: str, reason_code: str) -> None:
-        with self.engine.begin() as c:
-            c.execute(
-                UPLOADS.update()
-                .where(
-                    UPLOADS.c.upload_id == upload_id,
-                    UPLOADS.c.state.in_(("created", "completing")),
-                )
-                .values(state="rejected", reason_code=reason_code, finished_at=time.time())
-            )
+        self._move(
+            upload_id,
+            UPLOADS.c.state.in_(OPEN),
+            state="rejected",
+            reason_code=reason_code,
+            finished_at=time.time(),
+        )
 
     def set_hash(self, upload_id: str, upload_hash: str) -> bool:
         """Record the upload's bytes' hash, before the lake commits them; False if an
         earlier attempt of this upload recorded it already."""
-        with self.engine.begin() as c:
-            res = c.execute(
-                UPLOADS.update()
-                .where(UPLOADS.c.upload_id == upload_id, UPLOADS.c.upload_hash.is_(None))
-                .values(upload_hash=upload_hash, hash_claimed_at=time.time())
-            )
-        return res.rowcount == 1
+        return self._move(
+            upload_id,
+            UPLOADS.c.upload_hash.is_(None),
+            upload_hash=upload_hash,
+            hash_claimed_at=time.time(),
+        )
 
     def first_with_hash(self, upload_hash: str) -> str | None:
         """The upload whose attempt first hashed these bytes."""
@@ -327,19 +308,16 @@ class Registry:
     def finish(
         self, upload_id: str, status: str, reason_code: str | None, n_trajectories: int
     ) -> None:
-        with self.engine.begin() as c:
-            c.execute(
-                UPLOADS.update()
-                .where(UPLOADS.c.upload_id == upload_id, UPLOADS.c.state == "ingesting")
-                .values(
-                    state="finished",
-                    lease_until=None,
-                    status=status,
-                    reason_code=reason_code,
-                    n_trajectories=n_trajectories,
-                    finished_at=time.time(),
-                )
-            )
+        self._move(
+            upload_id,
+            UPLOADS.c.state == "ingesting",
+            state="finished",
+            lease_until=None,
+            status=status,
+            reason_code=reason_code,
+            n_trajectories=n_trajectories,
+            finished_at=time.time(),
+        )
 
     def queued(self) -> list[UploadRecord]:
         """Completed uploads no worker is ingesting (none, or its lease ran out: killed),
@@ -347,12 +325,7 @@ class Registry:
         now = time.time()
         with self.engine.connect() as c:
             rows = c.execute(
-                UPLOADS.select()
-                .where(
-                    (UPLOADS.c.state == "completed")
-                    | ((UPLOADS.c.state == "ingesting") & (UPLOADS.c.lease_until < now))
-                )
-                .order_by(UPLOADS.c.completed_at)
+                UPLOADS.select().where(_ingestable(now)).order_by(UPLOADS.c.completed_at)
             )
             return [UploadRecord(**r._mapping) for r in rows]
 
