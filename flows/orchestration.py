@@ -270,7 +270,6 @@ def train_flow(
     """Train one model config (``overrides``: TrainConfig fields, nested dicts) on the
     split ``digest``, else the trajectory split of ``split_seed``, else the latest split
     (pipeline.splits.resolve)."""
-    from flows.services import tracked_train
     from model.train import TrainConfig
     from pipeline.splits import resolve
 
@@ -280,6 +279,15 @@ def train_flow(
     )
     digest, how = resolve(settings.open_lake().init(), digest, split_seed)
     get_run_logger().info("train: %s", how)
+    return train_run.submit(settings, cfg, digest).result()
+
+
+@task(name="train-run", cache_policy=NONE)
+def train_run(settings: Settings, cfg, digest: str) -> str:
+    """The training itself, on the task runner (a Dask worker: its share of the cores)."""
+    from flows.services import tracked_train
+
+    worker_threads(settings)
     return tracked_train(settings, cfg, digest).name
 
 

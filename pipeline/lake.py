@@ -328,6 +328,15 @@ class Lake:
     def __repr__(self) -> str:
         return f"Lake({self.uri!r})"
 
+    def __getstate__(self) -> dict:
+        """Sent to another process (a Dask worker) as where it is and what it pins; the
+        open tables stay behind (each process opens its own)."""
+        return {k: v for k, v in self.__dict__.items() if k != "_threads"}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._threads = threading.local()
+
     def table_uri(self, table: str) -> str:
         return f"{self.uri}/{table}"
 

@@ -162,6 +162,37 @@ def test_service_uploads_fan_out_on_a_dask_cluster_of_two_processes(
     assert drivers == [("drv_x",)]
 
 
+def test_training_and_benchmark_entries_run_on_dask_worker_processes(
+    prefect_harness, fleet, tmp_path, monkeypatch
+):
+    """The train flow's training and the benchmark flow's entries are tasks: on a
+    LocalCluster of 2 processes everything they hand over (settings, the lake, the
+    entry's runner) crosses to a worker process and back."""
+    from flows.orchestration import run_flow
+    from pipeline.lake import Lake
+
+    w = str(tmp_path / "w")
+    _uploads(fleet, tmp_path / "w" / "inbox")
+    settings = _settings(
+        tmp_path / "w",
+        monkeypatch,
+        DVSE_ORCHESTRATION__TASK_RUNNER="dask",
+        DVSE_ORCHESTRATION__MAX_WORKERS="2",
+    )
+    run_flow("ingest", settings, workdir=w)
+    run_flow("build-dataset", settings, workdir=w)
+    run_id = run_flow("train", settings, overrides={"arch": "physics"}, workdir=w)
+    assert (settings.workspace.runs / run_id).is_dir()
+    bench = run_flow(
+        "benchmark", settings, suites=["accuracy"], entries=["physics"], epochs=1, workdir=w
+    )
+    report = settings.workspace.benchmarks / bench
+    assert report.is_dir() and any(report.iterdir())
+    con = Lake(settings.workspace.lake).connect()
+    runs = con.sql("SELECT count(DISTINCT run_id) FROM results").fetchall()[0][0]
+    assert runs >= 1
+
+
 def test_nightly_keeps_the_champion_when_the_challenger_is_worse(
     prefect_harness, fleet, tmp_path, monkeypatch
 ):
