@@ -139,11 +139,11 @@ def ingest_flow(
                 }
             )
             continue
-        if drain and path is not None and rows[-1]["status"] != "waiting":
+        if drain and path is not None and rows[-1]["status"] not in ("waiting", "skipped"):
             _move_out_of_inbox(path, ws, settings.uploads.keep_originals_hours)
     counts = {
         s: sum(r["status"] == s for r in rows)
-        for s in ("ingested", "duplicate", "quarantined", "waiting", "failed")
+        for s in ("ingested", "duplicate", "quarantined", "waiting", "failed", "skipped")
     }
     if rows:
         create_table_artifact(

@@ -32,6 +32,17 @@ def _fsync_dir(path: Path) -> None:
         _fsync(path)
 
 
+def _fsync_tree(root: Path) -> None:
+    """Every regular file under ``root``, then every folder, to disk (links not followed)."""
+    for folder, _, files in os.walk(root, followlinks=False):
+        for f in files:
+            p = Path(folder, f)
+            if p.is_file() and not p.is_symlink():
+                with contextlib.suppress(PermissionError):  # a copy kept as unreadable
+                    _fsync(p)
+        _fsync_dir(Path(folder))
+
+
 def write_bytes(target: Path, data: bytes) -> None:
     """Write ``data`` to ``target`` atomically (replacing an existing file)."""
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -96,6 +107,7 @@ def directory(target: Path, replace: bool = False) -> Iterator[Path]:
     old = None
     try:
         yield tmp
+        _fsync_tree(tmp)  # a power loss after the rename must not leave empty files in it
         if target.exists():
             old = _tmp_sibling(target)
             os.rename(target, old)

@@ -16,6 +16,7 @@ import datetime as dt
 import hashlib
 import json
 import os
+import re
 import traceback
 from collections import Counter
 from collections.abc import Callable, Iterable
@@ -68,7 +69,9 @@ class Provenance:
 class IngestResult:
     path: Path
     upload_hash: str
-    status: str  # ingested | duplicate | quarantined | waiting (still being written) | failed
+    # ingested | duplicate | quarantined | waiting (still being written) | failed |
+    # skipped (operating-system metadata: never an upload)
+    status: str
     source_format: str | None = None
     n_trajectories: int = 0
     n_seconds: int = 0
@@ -147,19 +150,42 @@ def _raw_hash(path: Path) -> str:
     return h.hexdigest()
 
 
+# what operating systems leave in folders: never an upload, reported as skipped
+OS_METADATA = (".DS_Store", ".Spotlight-V100", ".Trashes", ".fseventsd", "Thumbs.db")
+
+
 def discover(paths: Iterable[Path]) -> list[Path]:
-    """Uploads named by ``paths``: an upload itself, or a folder of uploads (an inbox)."""
+    """Uploads named by ``paths``: an upload itself, or a folder of uploads (an inbox).
+    Every entry is listed, hidden ones too (:func:`prepare` reports them): the summary
+    accounts for everything it was given; only side files go with their upload."""
     found: list[Path] = []
     for p in paths:
-        if not p.exists():
+        if not p.exists() and not p.is_symlink():
             raise FileNotFoundError(f"{p}: no such file or folder")
-        if p.is_dir() and not _is_upload_dir(p):
-            found += sorted(
-                c for c in p.iterdir() if not c.name.startswith(".") and not is_side_file(c)
-            )
+        if p.is_dir() and not p.is_symlink() and not _is_upload_dir(p):
+            found += sorted(c for c in p.iterdir() if not is_side_file(c))
         else:
             found.append(p)
     return found
+
+
+def hidden(path: Path) -> IngestResult | None:
+    """An entry a scan does not read: operating-system metadata (``skipped``), or a name
+    starting with ``.``, which by the inbox's convention is still being written
+    (``waiting``: an uploader renames it into place when it is whole)."""
+    name = path.name
+    if name in OS_METADATA or name.startswith("._"):
+        return IngestResult(path, "", "skipped", reason="operating-system metadata, not an upload")
+    if name.startswith("."):
+        return IngestResult(
+            path,
+            "",
+            "waiting",
+            reason_code="hidden_name",
+            reason="a name starting with '.' is still being written (the inbox's convention); "
+            "rename it without the dot to ingest it",
+        )
+    return None
 
 
 def _is_upload_dir(p: Path) -> bool:
@@ -324,12 +350,50 @@ def _manifest(
     }
 
 
-def anonymous_reason(reason: str, path: Path) -> str:
-    """The reason as the lake keeps it: upload names may hold personal data, so they are
-    replaced by ``<upload>`` (the quarantine's ``reason.json`` keeps the original)."""
-    for name in sorted({path.name, stem(path)}, key=len, reverse=True):
-        reason = reason.replace(name, "<upload>")
-    return printable(reason)
+MAX_REASON = 300  # characters of a reason in the lake (the quarantine's reason.json: all)
+# a quote opens after no letter (the upload's name: an apostrophe) and closes before none
+_QUOTED = re.compile(r"(?<!\w)'([^'\n]*)'(?!\w)|(?<!\w)\"([^\"\n]*)\"(?!\w)")
+_UNCLOSED = re.compile(r"(?<!\w)['\"][^'\"\n]*$")
+_EMAIL = re.compile(r"[\w.+-]+@[\w-]+(?:\.[\w-]+)+")
+_BYTES = re.compile(  # escaped bytes (\xff, \udcff, \377) and long runs of hex digits
+    r"(?:\\(?:x[0-9a-fA-F]{2}|u[0-9a-fA-F]{4}|U[0-9a-fA-F]{8}|[0-7]{3}))+|[0-9a-fA-F]{16,}"
+)
+_LONG = re.compile(r"[^\s,;:()\[\]<>'\"]{41,}")  # a token longer than any spec name
+
+
+def lake_reason(reason: str, path: Path) -> str:
+    """The reason as the lake keeps it: a closed vocabulary. The upload's own name (in
+    any spelling: it may carry a handle) becomes ``<upload>``; a quoted name the formats'
+    specs do not define (a member, a header, a value), an e-mail address, escaped or
+    hexadecimal bytes and any overlong token become placeholders; numbers that look like
+    content were redacted already (pipeline.errors.redact); at most ``MAX_REASON``
+    characters. The quarantine's ``reason.json`` keeps the whole reason."""
+    from pipeline.formats import SPEC_NAMES
+
+    names = {path.name, stem(path)}
+    names |= {ascii(n)[1:-1] for n in names} | {repr(n)[1:-1] for n in names}
+    for name in sorted(names, key=len, reverse=True):
+        if name:
+            reason = reason.replace(name, "<upload>")
+
+    def quoted(m: re.Match) -> str:
+        inner = m.group(1) if m.group(1) is not None else m.group(2)
+        base = inner.rsplit("/", 1)[-1]
+        if inner in SPEC_NAMES or inner == "<upload>":
+            return m.group(0)
+        if base in SPEC_NAMES:  # a known member inside a folder of the upload's naming
+            return f"'<folder>/{base}'"
+        return "'<text>'"
+
+    reason = _QUOTED.sub(quoted, reason)
+    reason = _UNCLOSED.sub("'<text>", reason)  # a quote a shortened message cut open
+    reason = _EMAIL.sub("<email>", reason)
+    reason = _BYTES.sub("<bytes>", reason)
+    reason = _LONG.sub("<text>", reason)
+    reason = printable(reason)
+    if len(reason) > MAX_REASON:
+        reason = reason[: MAX_REASON - 1].rsplit(" ", 1)[0] + "…"
+    return reason
 
 
 def _quarantined(
@@ -338,7 +402,7 @@ def _quarantined(
     """Keep the original bytes (pipeline.quarantine), and the rows that record it."""
     quarantine.keep(store, path, h, code, reason, fmt)
     kind = {"dir": "dir", "symlink": "symlink"}.get(file_kind(path), "file")
-    reason = anonymous_reason(reason, path)
+    reason = lake_reason(reason, path)
     row = {
         "upload_hash": h,
         "day": "unknown",
@@ -404,6 +468,9 @@ def prepare(
     provenance = provenance or Provenance()
     store = Store.of(quarantine_store)
     pending = pending if pending is not None else Pending()
+    skipped = hidden(path)
+    if skipped is not None:
+        return Prepared(skipped)
     before = _snapshot(path)
     try:
         h = upload_hash(path)
@@ -555,7 +622,7 @@ def ingest_uploads(
                     "failed",
                     p.result.source_format,
                     reason_code="commit_failed",
-                    reason=anonymous_reason(
+                    reason=lake_reason(
                         f"{p.result.path.name}: {why}; it stays in the inbox and the next "
                         "run tries again",
                         p.result.path,
@@ -582,7 +649,7 @@ def ingest_uploads(
                     "",
                     "failed",
                     reason_code="quarantine_failed",
-                    reason=anonymous_reason(
+                    reason=lake_reason(
                         f"{path.name}: could not be quarantined ({type(exc).__name__}: {exc}); "
                         "it stays in the inbox and the next run tries again",
                         path,

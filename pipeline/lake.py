@@ -770,6 +770,14 @@ class Lake:
                         "workspace for a new key."
                     )
                 return
+            held = self.count("uploads")
+            if held:  # a lake with data and no fingerprint: its key is unknown, not new
+                raise ConfigError(
+                    f"{self.table_uri('uploads')}: holds {held} uploads but records no key "
+                    "fingerprint (removed?); adopting this key could give its drivers and "
+                    "devices a second pseudonym. Restore the table's dvse.key_fingerprint "
+                    "property, or use a new workspace."
+                )
             try:
                 dt.alter.set_table_properties(
                     {"dvse.key_fingerprint": fingerprint}, raise_if_not_exists=False

@@ -49,6 +49,10 @@ def _clean_stream(s: Stream, name: str, rec: Recording, limits: Limits) -> Strea
 
 MAX_CONFLICTS = 0.01  # a few samples repeating a time with other values are a glitch
 REVERSED = 0.9  # share of steps back in time beyond which the clock runs backwards
+CLOCK_JUMP_S = 2.0  # a step back longer than this is the clock reset, not threads interleaving
+JUMPS = 0.001  # at most this share of steps back: a stream in order but for its resets
+MAX_RATE_HZ = 100_000.0  # samples closer than 10 µs: timestamps in another unit than ns
+SPAN_GAP_S = 10.0  # streams of one recording start and end together, within this
 
 
 def _values(s) -> np.ndarray:
@@ -59,13 +63,23 @@ def _order(s, name: str, rec: Recording):
     """Sort out-of-order samples (loggers that write from several threads interleave
     them) and drop repeated ones, counted; reject a stream whose clock runs backwards, or
     which repeats times with other values beyond a glitch."""
-    back = int(np.sum(np.diff(s.t_ns) < 0)) if len(s) > 1 else 0
+    steps = np.diff(s.t_ns) if len(s) > 1 else np.zeros(0, np.int64)
+    back = int(np.sum(steps < 0))
     if len(s) > 10 and back > REVERSED * (len(s) - 1):
         raise Rejected(
             "unordered_time",
             f"{name}: {back} of {len(s) - 1} steps go back in time (a reversed file?); "
             "increasing time expected",
         )
+    if 0 < back <= max(3, JUMPS * len(s)):  # in order but for a few steps: a reset?
+        worst = float(-steps.min()) / 1e9
+        if worst > CLOCK_JUMP_S:
+            at = int(np.argmin(steps)) + 1
+            raise Rejected(
+                "clock_jump",
+                f"{name}: the clock jumps back {worst:.0f} s at sample {at} of {len(s)} "
+                f"(at most {CLOCK_JUMP_S:g} s of reordering expected: one clock per stream)",
+            )
     if back:
         rec.dropped[f"{name}: out-of-order timestamps sorted"] += back
         s = s.take(np.argsort(s.t_ns, kind="stable"))
@@ -106,6 +120,12 @@ def validate(rec: Recording, limits: Limits | None = None) -> Recording:
     floor = limits.min_benchmark_rate_hz if rec.public_benchmark else limits.min_imu_rate_hz
     for name, s in (("accelerometer", rec.acc), ("gyroscope", rec.gyro)):
         rate = s.rate_hz()
+        if rate > MAX_RATE_HZ:
+            raise Rejected(
+                "timestamp_unit",
+                f"{name}: {len(s)} samples at {rate:.2g} Hz (at most {MAX_RATE_HZ:g} Hz "
+                "expected: timestamps in ms or µs where ns are expected?)",
+            )
         if rate < floor:
             raise Rejected("low_rate", f"{name}: {rate:.1f} Hz (at least {floor:g} Hz expected)")
     duration = (rec.acc.t_ns[-1] - rec.acc.t_ns[0]) / 1e9
@@ -116,6 +136,9 @@ def validate(rec: Recording, limits: Limits | None = None) -> Recording:
             f"{limits.min_duration_s:g} s expected)",
         )
 
+    if len(rec.gnss):  # its clock judged before its span (a jump moves where it starts)
+        rec.gnss = _order(rec.gnss, "gnss", rec)
+    _check_spans(rec)
     norm = rec.acc.median_norm()
     lo, hi = limits.gravity_band
     if not lo <= norm <= hi:
@@ -138,6 +161,51 @@ def validate(rec: Recording, limits: Limits | None = None) -> Recording:
     if rec.truth_pose is not None:
         rec.truth_pose = _order(rec.truth_pose, "truth pose", rec)
     return rec
+
+
+def _check_spans(rec: Recording) -> None:
+    """The streams of one recording run together: the accelerometer and the gyroscope
+    start and end within ``SPAN_GAP_S`` of each other, and the IMU covers the GNSS fixes
+    (GNSS may start late, its first fix, and end early, a garage; the IMU may not). A
+    stream that ends well before the others is a file cut short: ``truncated``."""
+    spans = {
+        "accelerometer": (rec.acc.t_ns[0], rec.acc.t_ns[-1]),
+        "gyroscope": (rec.gyro.t_ns[0], rec.gyro.t_ns[-1]),
+    }
+    t = rec.gnss.t_ns if len(rec.gnss) else None
+    if t is not None:
+        spans["gnss"] = (int(t.min()), int(t.max()))
+
+    def gap(a: int, b: int) -> float:
+        return (a - b) / 1e9
+
+    (a0, a1), (g0, g1) = spans["accelerometer"], spans["gyroscope"]
+    problems = []
+    for name, other, d in (
+        ("accelerometer", "gyroscope", gap(g1, a1)),
+        ("gyroscope", "accelerometer", gap(a1, g1)),
+    ):
+        if d > SPAN_GAP_S:
+            problems.append(f"{name} ends {d:.0f} s before the {other}")
+    for name, other, d in (
+        ("accelerometer", "gyroscope", gap(a0, g0)),
+        ("gyroscope", "accelerometer", gap(g0, a0)),
+    ):
+        if d > SPAN_GAP_S:
+            problems.append(f"{name} starts {d:.0f} s after the {other}")
+    if "gnss" in spans:
+        f0, f1 = spans["gnss"]
+        imu0, imu1 = max(a0, g0), min(a1, g1)
+        if gap(f1, imu1) > SPAN_GAP_S:
+            problems.append(f"the IMU ends {gap(f1, imu1):.0f} s before the last GNSS fix")
+        if gap(imu0, f0) > SPAN_GAP_S:
+            problems.append(f"the IMU starts {gap(imu0, f0):.0f} s after the first GNSS fix")
+    if problems:
+        raise Rejected(
+            "truncated",
+            "; ".join(problems) + f" (streams of one recording end together, within "
+            f"{SPAN_GAP_S:g} s: a file cut short?)",
+        )
 
 
 def _gate_gnss(g: Fixes, rec: Recording, limits: Limits) -> Fixes:

@@ -91,7 +91,8 @@ def print_ingest(results, as_json: bool, stale=()) -> None:
         f"{counts.get('duplicate', 0)} duplicate, "
         f"{counts.get('quarantined', 0)} quarantined"
         + (f", {counts['waiting']} still being written" if counts.get("waiting") else "")
-        + (f", {counts['failed']} failed" if counts.get("failed") else ""),
+        + (f", {counts['failed']} failed" if counts.get("failed") else "")
+        + (f", {counts['skipped']} skipped (not uploads)" if counts.get("skipped") else ""),
         title_justify="left",
     )
     for col in ("upload", "status", "format", "trajectories", "seconds", "reason / dropped"):

@@ -33,6 +33,26 @@ SUPPORTED = (
 READER_VERSIONS: dict[str, int] = {a.NAME: a.READER_VERSION for a in ADAPTERS}
 
 
+def _spec_names() -> frozenset[str]:
+    """Every name the readers know (member files, columns, record types, metadata
+    fields): the string literals of pipeline/formats/. A reason may quote these; whatever
+    else it quotes came from an upload (pipeline.ingest.lake_reason)."""
+    import ast
+    from pathlib import Path
+
+    names = set()
+    for src in sorted(Path(__file__).parent.glob("*.py")):
+        for node in ast.walk(ast.parse(src.read_text())):
+            if isinstance(node, ast.Constant) and isinstance(node.value, str):
+                v = node.value.strip()
+                if 0 < len(v) <= 60 and "\n" not in v and "{" not in v:
+                    names.add(v)
+    return frozenset(names)
+
+
+SPEC_NAMES = _spec_names()
+
+
 class StaleReader(NamedTuple):
     """Uploads of one format that an older version of its reader read."""
 

@@ -8,7 +8,7 @@ from collections import Counter
 import pyarrow as pa
 
 from pipeline.errors import Rejected
-from pipeline.formats.source import Upload
+from pipeline.formats.source import Upload, json_type
 from pipeline.formats.tables import columns_xyz, read_csv
 from pipeline.recording import Fixes, Recording, Stream
 
@@ -49,7 +49,7 @@ def _object(meta: dict, key: str) -> dict:
     if not isinstance(value, dict):
         raise Rejected(
             "parse_error",
-            f"metadata.json: field {key} is {_json_type(value)}, expected an object",
+            f"metadata.json: field {key} is {json_type(value)}, expected an object",
         )
     return value
 
@@ -62,7 +62,7 @@ def _text(section: dict, where: str, key: str) -> str | None:
         return str(value)
     raise Rejected(
         "parse_error",
-        f"metadata.json: field {where}.{key} is {_json_type(value)}, expected a string",
+        f"metadata.json: field {where}.{key} is {json_type(value)}, expected a string",
     )
 
 
@@ -73,15 +73,9 @@ def _integer(section: dict, where: str, key: str) -> int | None:
     if isinstance(value, bool) or not isinstance(value, int | float) or value != int(value):
         raise Rejected(
             "parse_error",
-            f"metadata.json: field {where}.{key} is {_json_type(value)}, expected an integer",
+            f"metadata.json: field {where}.{key} is {json_type(value)}, expected an integer",
         )
     return int(value)
-
-
-def _json_type(value) -> str:
-    return {dict: "an object", list: "an array", str: "a string", bool: "a boolean"}.get(
-        type(value), "a number" if isinstance(value, int | float) else "null"
-    )
 
 
 def read(up: Upload) -> Recording:

@@ -114,10 +114,14 @@ def read(up: Upload) -> Recording:
         dropped,
         nullable=("Horizontal Accuracy (m)", "Latitude (°)", "Longitude (°)"),
     )
-    speed = loc["Velocity (m/s)"]
-    known = np.isfinite(speed) & (speed >= 0)  # phyphox writes -1 for unknown
-    if (~known).any():
-        dropped["Location.csv: unknown velocity (-1)"] += int((~known).sum())
+    speed, t = loc["Velocity (m/s)"], loc[TIME]
+    unknown = np.isfinite(speed) & (speed < 0)  # phyphox writes -1 for unknown
+    nan = ~np.isfinite(speed) | ~np.isfinite(t)  # an empty or NaN velocity or time
+    known = ~unknown & ~nan
+    if unknown.any():
+        dropped["Location.csv: unknown velocity (-1)"] += int((unknown & ~nan).sum())
+    if nan.any():
+        dropped["Location.csv: velocity or time not a number"] += int(nan.sum())
     t_fix = _seconds_to_ns(loc[TIME][known], "Location.csv")
     device = {r[0]: r[1] for r in _meta(up, "meta/device.csv")[1:] if len(r) >= 2}
     envelope = read_envelope(up.path)

@@ -48,7 +48,38 @@ def read_envelope(path: Path) -> dict:
         data = json.loads(env.read_text())
     except (ValueError, UnicodeDecodeError) as exc:
         raise Rejected("parse_error", f"{env.name}: envelope is not valid JSON ({exc})") from None
-    return data if isinstance(data, dict) else {}
+    if not isinstance(data, dict):
+        raise Rejected(
+            "parse_error", f"{env.name}: the envelope is {json_type(data)}, expected an object"
+        )
+    for key, kind in ENVELOPE_FIELDS.items():
+        value = data.get(key)
+        if value is not None and not (isinstance(value, kind) and not isinstance(value, bool)):
+            expected = "a string" if kind is str else "an integer"
+            raise Rejected(
+                "parse_error",
+                f"{env.name}: field {key} is {json_type(value)}, expected {expected} or null",
+            )
+    return data
+
+
+# docs/upload-format.md, "Envelope": the fields and their JSON types
+ENVELOPE_FIELDS = {
+    "envelope_version": int,
+    "upload": str,
+    "driver_id": str,
+    "driver_email": str,
+    "device_id": str,
+    "submitted_utc_ms": int,
+    "uploader": str,
+}
+
+
+def json_type(value) -> str:
+    """How a JSON value is named in a reason: "an object", "a string", ..."""
+    return {dict: "an object", list: "an array", str: "a string", bool: "a boolean"}.get(
+        type(value), "a number" if isinstance(value, int | float) else "null"
+    )
 
 
 def is_side_file(path: Path) -> bool:
@@ -74,7 +105,13 @@ def _members(path: Path) -> list[str]:
             kind = file_kind(p)
             if kind == "file":
                 names.append(rel)
-            elif kind not in ("dir", "symlink"):
+            elif kind == "symlink":
+                raise Rejected(
+                    "symlink_member",
+                    f"{path.name}: member {rel!r} is a symbolic link (links are never "
+                    "followed; expected regular files)",
+                )
+            elif kind != "dir":
                 raise Rejected(
                     "special_file",
                     f"{path.name}: member {rel!r} is a {kind} (expected regular files)",
@@ -116,6 +153,14 @@ class Upload:
             raise Rejected("empty", f"{path.name}: the upload is empty (0 bytes)")
         if zipfile.is_zipfile(path):
             return cls._open_zip(path)
+        with open(path, "rb") as fh:
+            magic = fh.read(4)
+        if magic == b"PK\x03\x04":  # a zip's first entry, and no directory at its end
+            raise Rejected(
+                "truncated_archive",
+                f"{path.name}: a zip archive without its central directory (cut short while "
+                "copied or sent?); expected a whole zip",
+            )
         return cls(path, "file", [path.name])
 
     @classmethod
@@ -131,7 +176,8 @@ class Upload:
                 f"{path.name}: {len(infos)} entries (at most {MAX_MEMBERS} expected)",
             )
         total = 0
-        names = []
+        names: list[str] = []
+        seen: set[str] = set()
         for info in infos:
             p = PurePosixPath(info.filename)
             if (
@@ -148,7 +194,7 @@ class Upload:
             mode = info.external_attr >> 16
             if stat.S_ISLNK(mode):
                 raise Rejected(
-                    "unsafe_archive",
+                    "symlink_member",
                     f"{path.name}: entry {info.filename!r} is a "
                     "symbolic link (expected plain files)",
                 )
@@ -165,6 +211,13 @@ class Upload:
                     f"{info.file_size} bytes (ratio {ratio:.0f}:1; expected at most "
                     f"{MAX_ZIP_RATIO}:1 for members over 50 MiB)",
                 )
+            if info.filename in seen:
+                raise Rejected(
+                    "duplicate_member",
+                    f"{path.name}: entry {info.filename!r} appears twice (expected one entry "
+                    "per name: which copy is the recording?)",
+                )
+            seen.add(info.filename)
             names.append(info.filename)
         if total > MAX_UPLOAD_BYTES:
             raise Rejected(

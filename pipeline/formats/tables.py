@@ -54,8 +54,12 @@ def lines(data: bytes, name: str) -> pa.Array:
     return table.column("line").combine_chunks()
 
 
+_ROW_ECHO = re.compile(r"(got \d+(?: columns)?):.*$")  # Arrow quotes the offending row
+
+
 def _short(exc: Exception) -> str:
-    return str(exc).splitlines()[0][:200]
+    """A parser's complaint without the row it quotes (upload content)."""
+    return _ROW_ECHO.sub(r"\1", str(exc).splitlines()[0])[:200]
 
 
 THREADED_BYTES = 256 << 20  # members up to this size are parsed on every core

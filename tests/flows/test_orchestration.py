@@ -53,6 +53,7 @@ def test_ingest_flow_retries_a_task_that_fails_once(prefect_harness, fleet, tmp_
         "quarantined": 0,
         "waiting": 0,
         "failed": 0,
+        "skipped": 0,
     }
     assert len(calls) == len(uploads) + 1  # one retry
     # the inbox is drained: decided entries move to ingested/inbox/, the next scan reads

@@ -95,3 +95,22 @@ def test_a_short_key_file_is_refused_with_how_to_mend_it(tmp_path):
     f.write_text("")
     with pytest.raises(ConfigError, match="0 bytes, at least 32"):
         load_secret(None, "embedded", f)
+
+
+def test_a_lake_with_uploads_and_no_key_fingerprint_adopts_no_key(tmp_path):
+    """A lake holding data whose key is not recorded (a lake migrated without its key
+    file, say) must not adopt whichever key comes next: its drivers would get a second
+    pseudonym."""
+    from pipeline.anonymize import key_fingerprint
+    from pipeline.ingest import commit, prepare
+    from pipeline.lake import Lake
+    from tests.pipeline.ingest.conftest import simulate
+
+    inbox = simulate(tmp_path / "sim", "canonical", drivers=1, hours=0.05, seed=4)
+    upload = next(p for p in inbox.iterdir() if p.is_dir())
+    lake = Lake(tmp_path / "lake").init()
+    secret = b"k" * 16 + b"0123456789abcdef"
+    (res,) = commit(lake, [prepare(upload, lake, tmp_path / "q", secret)])  # no check_key
+    assert res.status == "ingested"
+    with pytest.raises(ConfigError, match="records no key fingerprint"):
+        lake.check_key(key_fingerprint(secret))

@@ -158,6 +158,64 @@ def _build_bad_inbox(src, inbox):
         _variant(src, inbox, name, scaled)
         expect[name] = "implausible_speed"
 
+    def cut_at_line(d):  # 70 % of the accelerometer's rows, every line whole
+        _csv_rewrite(d / "accelerometer.csv", lambda h, rows: h + rows[: int(len(rows) * 0.7)])
+
+    _variant(src, inbox, "accelerometer-cut-at-a-line", cut_at_line)
+    expect["accelerometer-cut-at-a-line"] = "truncated"
+
+    def in_ms(d):  # every clock in milliseconds where nanoseconds are expected
+        for f in ("accelerometer.csv", "gyroscope.csv", "magnetometer.csv", "gnss.csv"):
+
+            def edit(h, rows):
+                return h + [
+                    str(int(r.split(",", 1)[0]) // 1_000_000) + "," + r.split(",", 1)[1]
+                    for r in rows
+                ]
+
+            _csv_rewrite(d / f, edit)
+
+    _variant(src, inbox, "timestamps-in-ms", in_ms)
+    expect["timestamps-in-ms"] = "timestamp_unit"
+
+    def clock_jump(d):  # from 60 % on, the GNSS clock reads 120 s earlier
+        def edit(h, rows):
+            cut = int(len(rows) * 0.6)
+            jumped = [
+                str(int(r.split(",", 1)[0]) - 120 * 10**9) + "," + r.split(",", 1)[1]
+                for r in rows[cut:]
+            ]
+            return h + rows[:cut] + jumped
+
+        _csv_rewrite(d / "gnss.csv", edit)
+
+    _variant(src, inbox, "gnss-clock-jumps-back", clock_jump)
+    expect["gnss-clock-jumps-back"] = "clock_jump"
+
+    def symlinked(d):
+        outside = d.parent.parent / f"{d.name}-gyroscope.csv"  # not in the inbox
+        (d / "gyroscope.csv").rename(outside)
+        (d / "gyroscope.csv").symlink_to(outside)
+
+    _variant(src, inbox, "symlinked-member", symlinked)
+    expect["symlinked-member"] = "symlink_member"
+
+    whole = io.BytesIO()
+    with zipfile.ZipFile(whole, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for f in sorted(src.iterdir()):
+            zf.write(f, f"trip/{f.name}")
+    data = whole.getvalue()
+    (inbox / "cut-short.zip").write_bytes(data[: len(data) * 6 // 10])
+    expect["cut-short.zip"] = "truncated_archive"
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as zf, pytest.warns(UserWarning, match="Duplicate name"):
+        for f in sorted(src.iterdir()):
+            zf.write(f, f"trip/{f.name}")
+        zf.writestr("trip/accelerometer.csv", b"t_ns,x,y,z\n")
+    (inbox / "duplicate-member.zip").write_bytes(buf.getvalue())
+    expect["duplicate-member.zip"] = "duplicate_member"
+
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w") as zf:
         zf.writestr("trip/metadata.json", (src / "metadata.json").read_bytes())
@@ -235,3 +293,32 @@ def test_shuffled_duplicated_and_single_bad_rows_are_repaired_and_counted(
     assert sorted(together.values()) == ["duplicate", "duplicate", "ingested"]
     dropped = {n: w.sql("SELECT n_dropped FROM uploads")[0][0] for n, w in lakes.items()}
     assert dropped["clean"] == 0 and dropped["bad-rows"] == 2 and dropped["shuffled"] >= 52
+
+
+def test_hidden_names_are_accounted_for_never_silently_skipped(canonical_upload, tmp_path, ws):
+    """Every entry of a scanned folder is in the summary: a dot name is still being written
+    (waiting, the inbox's convention), OS metadata is skipped; renamed, it is ingested."""
+    inbox = tmp_path / "inbox"
+    inbox.mkdir()
+    archive = inbox / "....zip"
+    with zipfile.ZipFile(archive, "w") as zf:
+        for f in sorted(canonical_upload.iterdir()):
+            zf.write(f, f"trip/{f.name}")
+    (inbox / "..kweber_gnss_log_2026_03_14.txt").write_text("GnssLogger copy in progress\n")
+    (inbox / ".DS_Store").write_bytes(b"\0\0\0\1Bud1")
+    (inbox / "._trip.zip").write_bytes(b"\0\5\26\7")
+    _variant(canonical_upload, inbox, "visible")
+    results = {r.path.name: r for r in ws.ingest(inbox)}
+    assert set(results) == {p.name for p in inbox.iterdir()}  # all five accounted for
+    got = {n: (r.status, r.reason_code) for n, r in results.items()}
+    assert got == {
+        "....zip": ("waiting", "hidden_name"),
+        "..kweber_gnss_log_2026_03_14.txt": ("waiting", "hidden_name"),
+        ".DS_Store": ("skipped", None),
+        "._trip.zip": ("skipped", None),
+        "visible": ("ingested", None),
+    }
+    assert ws.sql("SELECT count(*) FROM uploads") == [(1,)]  # nothing else committed
+    archive.rename(inbox / "trip.zip")
+    again = {r.path.name: r.status for r in ws.ingest(inbox / "trip.zip")}
+    assert again == {"trip.zip": "duplicate"}  # the same recording as "visible"

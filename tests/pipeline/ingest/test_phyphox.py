@@ -76,3 +76,25 @@ def test_an_export_without_gyroscope_is_refused_with_what_is_expected(tmp_path, 
     (res,) = _ingest(Workspace(tmp_path / "ws"), export)
     assert (res.status, res.reason_code) == ("quarantined", "missing_stream")
     assert "Gyroscope.csv" in res.reason
+
+
+def test_fixes_with_a_nan_velocity_or_time_are_dropped_and_counted(tmp_path, export):
+    loc = export / "Location.csv"
+    lines = loc.read_text().splitlines(keepends=True)
+    cols = lines[0].strip().split(",")
+    v, t = cols.index('"Velocity (m/s)"'), cols.index('"Time (s)"')
+
+    def blank(line: str, col: int, value: str) -> str:
+        f = line.rstrip("\n").split(",")
+        f[col] = value
+        return ",".join(f) + "\n"
+
+    body = lines[1:]
+    body[10] = blank(body[10], v, "NaN")
+    body[11] = blank(body[11], v, "")
+    body[12] = blank(body[12], t, "nan")
+    loc.write_text(lines[0] + "".join(body))
+    (res,) = _ingest(Workspace(tmp_path / "ws"), export)
+    assert res.status == "ingested", res.reason
+    assert res.dropped["Location.csv: velocity or time not a number"] == 2
+    assert res.dropped["Location.csv: malformed row"] == 1  # the empty velocity

@@ -108,3 +108,39 @@ def _leaves(table: pa.Table):
                 stack.append((n, a.flatten()))
             else:
                 yield n, a
+
+
+def test_reasons_in_the_lake_keep_no_text_of_the_upload(tmp_path, ws):
+    """A name that is not UTF-8 (its escaped form too), a header naming an e-mail and a
+    handle, a line of raw bytes: the lake's reasons hold placeholders, 300 characters at
+    most; the quarantine's reason.json keeps the whole reason."""
+    import os
+    import shutil
+
+    src = simulate(tmp_path / "sim", "canonical", drivers=1, hours=0.06, seed=5)
+    trip = next(p for p in src.iterdir() if p.is_dir())
+    inbox = tmp_path / "inbox"
+    inbox.mkdir()
+    (inbox / os.fsdecode(b"kweber\xff_gnss_log_2026.txt")).write_text("hello\n")
+    header = shutil.copytree(trip, inbox / "header")
+    acc = (header / "accelerometer.csv").read_text().splitlines(keepends=True)
+    (header / "accelerometer.csv").write_text(
+        "t_ns,kweber@example.org,handle-of-the-driver,z\n" + "".join(acc[1:])
+    )
+    raw = shutil.copytree(trip, inbox / "raw-bytes")
+    meta = json.loads((raw / "metadata.json").read_text())
+    meta["format_version"] = "kweber " + bytes(range(128, 256)).decode("latin-1") * 40
+    (raw / "metadata.json").write_text(json.dumps(meta))
+    results = {r.path.name: r for r in ws.ingest(inbox)}
+    assert {r.status for r in results.values()} == {"quarantined"}, results
+    reasons = [r for (r,) in ws.sql("SELECT reason FROM uploads")]
+    reasons += [r for (r,) in ws.sql("SELECT reason FROM quarantine")]
+    assert len(reasons) == 6
+    codes = {r.reason_code for r in results.values()}
+    assert codes == {"bad_upload_name", "missing_field", "unsupported_version"}
+    for reason in reasons:
+        assert len(reason) <= 300, reason
+        for needle in ("kweber", "handle-of-the-driver", "@", "\\xff", "\\udcff"):
+            assert needle not in reason, (needle, reason)
+    kept = json.loads(next(ws.quarantine.rglob("reason.json")).read_text())
+    assert kept["reason"]  # the operator's copy, outside the lake, in full
