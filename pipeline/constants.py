@@ -17,6 +17,7 @@ LAKE_TABLES = (  # the lake's Delta tables (pipeline.lake.SCHEMAS), dvse lake --
     "trajectories",
     "imu",
     "gnss",
+    "tracks",
     "quarantine",
     "splits",
     "results",

@@ -27,7 +27,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pipeline import quarantine
+from pipeline import quarantine, tracks
 from pipeline.anonymize import device_class, key_fingerprint, pseudonym
 from pipeline.errors import DvseError, Rejected, printable
 from pipeline.files import file_kind, hash_file, tree_size
@@ -426,15 +426,20 @@ class Pending:
 
     hashes: set[str] = field(default_factory=set)
     content: dict[str, str] = field(default_factory=dict)
+    tracks: dict[str, str] = field(default_factory=dict)  # track key -> upload
 
     def add(self, rows: UploadRows) -> None:
         self.hashes.add(rows.upload_hash)
         if rows.status == "ingested" and rows.content_id:
             self.content.setdefault(rows.content_id, rows.upload_hash)
+        if rows.status == "ingested" and "tracks" in rows.tables:
+            for k in rows.tables["tracks"].column("key").to_pylist():
+                self.tracks.setdefault(k, rows.upload_hash)
 
     def clear(self) -> None:
         self.hashes.clear()
         self.content.clear()
+        self.tracks.clear()
 
 
 @dataclass
@@ -501,7 +506,18 @@ def prepare(
         if provenance.published:  # after validation: only the privacy zones change
             rec.public_benchmark = True
         day = _day(rec)
-        tables, pieces = _tables(rec, h, day, secret, cfg, provenance)
+        cid = content_id(rec)
+        owner = pending.content.get(cid) or lake.content_owner(cid)
+        same = (
+            None
+            if owner is not None and owner != h
+            else _same_drive(rec, h, day, lake, secret, pending, limits)
+        )
+        if isinstance(same, str):  # the same drive as another upload (another app's export)
+            owner = same
+        tables, pieces = (
+            ({}, []) if owner not in (None, h) else _tables(rec, h, day, secret, cfg, provenance)
+        )
     except Rejected as exc:
         rows = _quarantined(path, h, store, exc.code, str(exc), fmt)
         return Prepared(
@@ -525,17 +541,65 @@ def prepare(
                 reason="it changed while it was read (still being written?); the next run takes it",
             )
         )
-    n_sec = sum(p.n_seconds for p in pieces)
-    cid = content_id(rec)
-    owner = pending.content.get(cid) or lake.content_owner(cid)
-    if owner is not None and owner != h:  # the same recording in other bytes
-        reason = duplicate_reason(owner)
+    if owner is not None and owner != h:  # the same recording (or drive) in other bytes
+        reason = same_drive_reason(owner) if isinstance(same, str) else duplicate_reason(owner)
         manifest = _manifest(h, day, "duplicate", fmt, rec, 0, 0, Counter(), None, reason, cid)
         res = IngestResult(path, h, "duplicate", fmt, reason=reason, dropped=rec.dropped)
         return Prepared(res, UploadRows(h, manifest))
+    if isinstance(same, tuple):  # the track's keys this upload adds
+        tables["tracks"] = arrow_table(
+            "tracks", {"upload_hash": [h] * len(same), "day": [day] * len(same), "key": list(same)}
+        )
+    n_sec = sum(p.n_seconds for p in pieces)
     manifest = _manifest(h, day, "ingested", fmt, rec, len(pieces), n_sec, rec.dropped, content=cid)
     res = IngestResult(path, h, "ingested", fmt, len(pieces), n_sec, dropped=rec.dropped)
     return Prepared(res, UploadRows(h, manifest, tables))
+
+
+def _days_around(day: str) -> list[str]:
+    """The day and its neighbours (a drive across midnight; a clock a little off)."""
+    if day == "unknown":
+        return [day]
+    d = dt.date.fromisoformat(day)
+    return [(d + dt.timedelta(days=k)).isoformat() for k in (-1, 0, 1)]
+
+
+def _same_drive(
+    rec: Recording, h: str, day: str, lake: Lake, secret: bytes, pending: Pending, limits
+):
+    """The recording against the tracks the lake and the batch hold (pipeline.tracks):
+    the upload holding it, when most of it is held (a duplicate); else the keys of the
+    fixes this upload adds, the recording cropped to its longest stretch no other upload
+    holds (counted in ``rec.dropped``) when some of it is."""
+    t_fix, keys = tracks.fix_keys(rec, secret)
+    if not keys.size:
+        return ()
+    owners = lake.track_owners(_days_around(day), sorted(set(keys)))
+    owners.update({k: u for k, u in pending.tracks.items() if u != h})
+    ov = tracks.overlap(keys, owners)
+    if ov.duplicate:
+        return ov.owner
+    if ov.partial:
+        span = tracks.free_span(t_fix, ov.held)
+        lo, hi = span if span is not None else (0, -1)
+        before = len(rec.acc)
+        tracks.crop(rec, lo, hi)
+        seconds = (rec.acc.t_ns[-1] - rec.acc.t_ns[0]) / 1e9 if len(rec.acc) > 1 else 0.0
+        if seconds < (limits or Limits()).min_duration_s or not len(rec.gnss):
+            return ov.owner  # what is left is too short to be a drive of its own
+        rec.dropped["accelerometer: samples of a drive another upload holds"] += before - len(
+            rec.acc
+        )
+        keep = (t_fix >= lo) & (t_fix <= hi) & ~ov.held
+        return tuple(dict.fromkeys(keys[keep]))
+    return tuple(dict.fromkeys(keys))
+
+
+def same_drive_reason(owner: str) -> str:
+    return (
+        f"the same drive as upload {owner[:12]} (its GNSS track: another app's export of "
+        "it, or another cut of it)"
+    )
 
 
 def commit(lake: Lake, batch: list[Prepared]) -> list[IngestResult]:

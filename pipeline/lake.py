@@ -114,6 +114,13 @@ SCHEMAS: dict[str, pa.Schema] = {
             ("truth_qz", f32),
         ]
     ),
+    "tracks": pa.schema(  # the GNSS track as opaque keys (pipeline.tracks): no time, no place
+        [
+            ("upload_hash", s),
+            ("day", s),
+            ("key", s),
+        ]
+    ),
     "quarantine": pa.schema(
         [
             ("upload_hash", s),
@@ -177,11 +184,11 @@ TABLES = LAKE_TABLES
 assert tuple(SCHEMAS) == TABLES, "pipeline.constants.LAKE_TABLES names every table"
 # Committed in this order, before the manifest: the trajectories last, so that a table
 # read without the manifest (pandas, polars) rarely shows an uncommitted upload.
-DATA_TABLES = ("imu", "gnss", "trajectories")
+DATA_TABLES = ("tracks", "imu", "gnss", "trajectories")
 UPLOAD_TABLES = (*DATA_TABLES, "quarantine")
 # Partitioned by the recording's day where a table is large and grows by day: compaction
 # and Z-order then rewrite only the days that received uploads (docs/lake.md).
-PARTITIONS: dict[str, list[str]] = {"imu": ["day"], "gnss": ["day"]}
+PARTITIONS: dict[str, list[str]] = {"imu": ["day"], "gnss": ["day"], "tracks": ["day"]}
 # Compaction sorts each file it writes by what readers filter on, so row groups prune
 # (a sort within each compacted file, not a global Z-order: memory stays one file's).
 SORTED_BY: dict[str, list[str]] = {  # upload first: a file then spans few uploads' hashes
@@ -481,6 +488,31 @@ class Lake:
             ["status", "reason_code", "n_trajectories"],
         ).to_pylist()
         return rows[0] if rows else None
+
+    def track_owners(self, days: Iterable[str], keys: list[str]) -> dict[str, str]:
+        """Of these track keys (pipeline.tracks), those an ingested upload of these days
+        holds: key -> the upload."""
+        import pyarrow.compute as pc
+
+        if not keys:
+            return {}
+        rows = self.read(
+            "tracks",
+            pc.field("day").isin(sorted(set(days))) & pc.field("key").isin(keys),
+            ["key", "upload_hash"],
+        )
+        if not rows.num_rows:
+            return {}
+        found = dict(
+            zip(rows.column("key").to_pylist(), rows.column("upload_hash").to_pylist(), strict=True)
+        )
+        gone = self._not_ingested(set(found.values()))  # rows a killed run left behind
+        uploads = self.table("uploads")
+        return {
+            k: h
+            for k, h in found.items()
+            if h not in gone and uploads.transaction_version(upload_app(h)) is not None
+        }
 
     def content_owner(self, content_id: str) -> str | None:
         """The ingested upload that holds this recording content, if any."""

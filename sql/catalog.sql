@@ -30,6 +30,13 @@ SELECT g.*
 FROM _raw_gnss AS g
 SEMI JOIN trajectories AS t ON t.trajectory_id = g.trajectory_id;
 
+-- The GNSS tracks of the ingested uploads as opaque keys (pipeline.tracks): how one drive
+-- sent through two apps is recognised; no time or place can be read from them.
+CREATE OR REPLACE VIEW tracks AS
+SELECT k.*
+FROM _raw_tracks AS k
+SEMI JOIN uploads AS u ON u.upload_hash = k.upload_hash AND u.status = 'ingested';
+
 -- Dataset splits, one digest per (kind, seed, window length, lake content), with the
 -- Delta versions of the tables each was made from (`lake_versions`, JSON).
 CREATE OR REPLACE VIEW splits AS

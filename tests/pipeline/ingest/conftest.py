@@ -26,9 +26,21 @@ def simulate(
 
 
 @pytest.fixture(scope="session")
+def same_fleet(tmp_path_factory) -> dict[str, Path]:
+    """The same fleet (its drives) exported in every format."""
+    base = tmp_path_factory.mktemp("same")
+    return {fmt: simulate(base / fmt, fmt) for fmt in ("canonical", "gnsslogger", "sensorlogger")}
+
+
+@pytest.fixture(scope="session")
 def sim_inboxes(tmp_path_factory) -> dict[str, Path]:
     base = tmp_path_factory.mktemp("sim")
-    return {fmt: simulate(base / fmt, fmt) for fmt in ("canonical", "gnsslogger", "sensorlogger")}
+    """One fleet per format, each of other drives (the same drive through two apps is one
+    upload: pipeline.tracks); ``same_fleet`` has one fleet in every format."""
+    return {
+        fmt: simulate(base / fmt, fmt, seed=seed)
+        for seed, fmt in enumerate(("canonical", "gnsslogger", "sensorlogger"))
+    }
 
 
 class Workspace:

@@ -132,7 +132,7 @@ def test_copies_of_one_recording_at_once_land_once(backend, inbox, tmp_path):
     ).fetchall()[0]
     assert (n_uploads, n_ingested) == (2 * len(a), len(a))
     # the data tables as stored: the ingested copies' rows only (a loser's were removed)
-    for table in ("imu", "gnss", "trajectories"):
+    for table in ("tracks", "imu", "gnss", "trajectories"):
         stored = con.sql(f"SELECT DISTINCT upload_hash FROM _raw_{table}").fetchall()
         ingested = con.sql("SELECT upload_hash FROM uploads WHERE status = 'ingested'")
         assert {h for (h,) in stored} <= {h for (h,) in ingested.fetchall()}
@@ -147,7 +147,7 @@ def test_a_duplicate_committed_while_another_writer_appends_it_leaves_no_rows(
     removing rows; A then finds the upload committed. The rows go once a manifest says
     duplicate: A removes what it appended, and optimize what B left."""
     from pipeline.ingest import discover, prepare
-    from pipeline.lake import UPLOAD_TABLES, Lake, UploadRows
+    from pipeline.lake import DATA_TABLES, UPLOAD_TABLES, Lake, UploadRows
 
     a, b = backend.lake(), backend.lake()
     prepared = [prepare(u, a, backend.quarantine(), SECRET) for u in discover([inbox])]
@@ -160,7 +160,7 @@ def test_a_duplicate_committed_while_another_writer_appends_it_leaves_no_rows(
     dup = {**p.rows.manifest, "status": "duplicate", "n_trajectories": 0, "n_seconds": 0}
     assert b.commit_uploads([UploadRows(h, dup)])[h].status == "duplicate"
     stray = b.stray_rows()
-    assert stray["not_ingested"] == {t: [h] for t in ("imu", "gnss", "trajectories")}
+    assert stray["not_ingested"] == {t: [h] for t in DATA_TABLES}
     monkeypatch.undo()
     assert a.commit_uploads([p.rows])[h].status == "duplicate"  # B's manifest stands
     assert a.stray_rows() == {"waiting": {}, "not_ingested": {}}  # A removed them

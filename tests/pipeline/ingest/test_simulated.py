@@ -17,11 +17,11 @@ def _summary(ws):
     )[0]
 
 
-def test_all_three_formats_of_the_same_fleet_give_the_same_lake(sim_inboxes, tmp_path):
+def test_all_three_formats_of_the_same_fleet_give_the_same_lake(same_fleet, tmp_path):
     from tests.pipeline.ingest.conftest import Workspace
 
     summaries, speeds = {}, {}
-    for fmt, inbox in sim_inboxes.items():
+    for fmt, inbox in same_fleet.items():
         ws = Workspace(tmp_path / fmt)
         results = ws.ingest(inbox)
         assert results and all(r.status == "ingested" for r in results), [r.reason for r in results]
