@@ -26,6 +26,7 @@ import importlib.resources
 import json
 import re
 import threading
+import weakref
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -305,6 +306,21 @@ def duplicate_reason(owner: str) -> str:
     )
 
 
+_OPEN: weakref.WeakSet = weakref.WeakSet()  # every Lake of this process
+
+
+def release() -> None:
+    """Drop every open table of every lake of this process, and collect them, while Arrow
+    and delta-rs are still whole: a process that ends with their scanners' threads alive
+    may abort at exit ("terminate called without an active exception": apache/arrow#34314,
+    delta-io/delta-rs#2184). The CLI and the workers' entry points call it before exit."""
+    import gc
+
+    for lake in list(_OPEN):
+        lake._threads = threading.local()
+    gc.collect()
+
+
 class Lake:
     """The lake at ``root``: a local folder or an ``s3://`` URI (:class:`Store`)."""
 
@@ -321,6 +337,7 @@ class Lake:
         # one DeltaTable per table and thread: a snapshot that one operation checks and
         # commits from is never moved by another thread's refresh
         self._threads = threading.local()
+        _OPEN.add(self)
 
     # ------------------------------------------------------------------ identity
     @property
@@ -343,6 +360,7 @@ class Lake:
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
         self._threads = threading.local()
+        _OPEN.add(self)
 
     def table_uri(self, table: str) -> str:
         return f"{self.uri}/{table}"

@@ -120,4 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         click.echo("dvse: interrupted", err=True)
         return 130
+    finally:
+        if "pipeline.lake" in sys.modules:  # no Arrow scanner thread left to abort the exit
+            sys.modules["pipeline.lake"].release()
     return rv if isinstance(rv, int) else 0

@@ -45,6 +45,9 @@ def main() -> None:
         if r.status not in ("ingested", "duplicate"):
             print(f"{r.path.name}: {r.status}: {r.reason}", file=sys.stderr)
     print(json.dumps({r.path.name: r.status for r in results}))
+    from pipeline.lake import release
+
+    release()
 
 
 if __name__ == "__main__":

@@ -21,9 +21,20 @@ from tests.pipeline.ingest.conftest import SECRET, simulate
 PER_COMMIT = 2  # uploads per commit: 4 uploads give 2 batches of 4 commits each
 
 
+COPY, HIDDEN = "zz-copy", ".tmp-still-being-written"
+
+
 @pytest.fixture(scope="module")
 def inbox(tmp_path_factory):
-    return simulate(tmp_path_factory.mktemp("in"), "mixed", drivers=4, hours=0.03, seed=11)
+    """4 uploads, a copy of one in other bytes (CRLF: its content is a duplicate, the
+    copy sorted last), and an entry still being written (hidden: waiting)."""
+    out = simulate(tmp_path_factory.mktemp("in"), "mixed", drivers=4, hours=0.03, seed=11)
+    original = next(p for p in sorted(out.iterdir()) if p.is_dir())
+    copy = shutil.copytree(original, out / COPY)
+    for f in copy.rglob("*.csv"):
+        f.write_bytes(f.read_bytes().replace(b"\n", b"\r\n"))
+    shutil.copytree(original, out / HIDDEN)
+    return out
 
 
 def _env(backend) -> dict:
@@ -62,7 +73,7 @@ def clean(backend, inbox, tmp_path_factory):
         else Backend("s3", tmp_path_factory.mktemp("clean"), backend.s3)
     )
     content = _clean(other, inbox, tmp_path_factory)
-    assert content["uploads"][0] == 4 and content["imu"][0] > 0
+    assert content["uploads"][0] == 5 and content["imu"][0] > 0  # the copy's manifest too
     return content
 
 
@@ -78,7 +89,9 @@ def test_kill_after_every_commit_then_rerun_equals_a_clean_run(backend, inbox, c
         out, err = proc.communicate(timeout=300)
         if proc.returncode != -signal.SIGKILL:
             assert proc.returncode == 0, err.decode()[-2000:]
-            assert set(json.loads(out).values()) == {"duplicate"}  # nothing was left
+            statuses = json.loads(out)
+            assert statuses.pop(HIDDEN) == "waiting"  # never read, never committed
+            assert set(statuses.values()) == {"duplicate"}  # nothing was left
             break
         kills += 1
         lake = backend.lake()
@@ -106,7 +119,12 @@ def test_ingestions_at_once_agree_with_a_clean_run(backend, inbox, clean, writer
     assert lake_content(backend.lake()) == clean, (statuses, errs)
     for name in statuses[0]:  # each upload ingested by exactly one of them
         got = sorted(s[name] for s in statuses)
-        assert got == ["duplicate"] * (writers - 1) + ["ingested"], (name, statuses, errs)
+        if name == HIDDEN:
+            assert got == ["waiting"] * writers
+        elif name == COPY:  # a copy of an upload each writer read first
+            assert got == ["duplicate"] * writers, (statuses, errs)
+        else:
+            assert got == ["duplicate"] * (writers - 1) + ["ingested"], (name, statuses, errs)
 
 
 def test_copies_of_one_recording_at_once_land_once(backend, inbox, tmp_path):
@@ -123,6 +141,8 @@ def test_copies_of_one_recording_at_once_land_once(backend, inbox, tmp_path):
     assert all(p.returncode == 0 for p in procs), [o[1].decode()[-1500:] for o in outs]
     a, b = (json.loads(o[0]) for o in outs)
     assert sorted(a) == sorted(b)
+    assert a.pop(HIDDEN) == b.pop(HIDDEN) == "waiting"
+    assert a.pop(COPY) == b.pop(COPY) == "duplicate"  # each a copy of one its run read first
     for name in a:
         assert sorted([a[name], b[name]]) == ["duplicate", "ingested"], name
     lake = backend.lake()
@@ -130,7 +150,8 @@ def test_copies_of_one_recording_at_once_land_once(backend, inbox, tmp_path):
     (n_uploads, n_ingested) = con.sql(
         "SELECT count(*), count(*) FILTER (WHERE status = 'ingested') FROM uploads"
     ).fetchall()[0]
-    assert (n_uploads, n_ingested) == (2 * len(a), len(a))
+    # the copy in `inbox` has the bytes of the CRLF original here: one upload, so 1 more
+    assert (n_uploads, n_ingested) == (2 * len(a) + 1, len(a))
     # the data tables as stored: the ingested copies' rows only (a loser's were removed)
     for table in ("tracks", "imu", "gnss", "trajectories"):
         stored = con.sql(f"SELECT DISTINCT upload_hash FROM _raw_{table}").fetchall()
@@ -151,7 +172,8 @@ def test_a_duplicate_committed_while_another_writer_appends_it_leaves_no_rows(
 
     a, b = backend.lake(), backend.lake()
     prepared = [prepare(u, a, backend.quarantine(), SECRET) for u in discover([inbox])]
-    p, q = [p for p in prepared if p.rows.tables["trajectories"].num_rows][:2]
+    landing = [p for p in prepared if p.rows is not None and "trajectories" in p.rows.tables]
+    p, q = [p for p in landing if p.rows.tables["trajectories"].num_rows][:2]
     h = p.rows.upload_hash
     for table in UPLOAD_TABLES:  # A's data phase
         if table in p.rows.tables:
