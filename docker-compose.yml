@@ -129,7 +129,8 @@ services:
       MLFLOW_S3_ENDPOINT_URL: http://seaweedfs:8333
       AWS_ACCESS_KEY_ID: ${MLFLOW_S3_ACCESS_KEY:-mlflow}
       AWS_SECRET_ACCESS_KEY: ${MLFLOW_S3_SECRET_KEY:?set MLFLOW_S3_SECRET_KEY in .env}
-      MLFLOW_BACKEND_URI: postgresql://mlflow:${MLFLOW_DB_PASSWORD:?set MLFLOW_DB_PASSWORD in .env}@postgres:5432/mlflow
+      # from the environment, not the command line (where `ps` would show its password)
+      MLFLOW_BACKEND_STORE_URI: postgresql://mlflow:${MLFLOW_DB_PASSWORD:?set MLFLOW_DB_PASSWORD in .env}@postgres:5432/mlflow
       MLFLOW_AUTH_DATABASE_URI: postgresql://mlflow:${MLFLOW_DB_PASSWORD:?set MLFLOW_DB_PASSWORD in .env}@postgres:5432/mlflow_auth
       MLFLOW_AUTH_CONFIG_PATH: /tmp/basic_auth.ini
       MLFLOW_FLASK_SERVER_SECRET_KEY: ${MLFLOW_FLASK_SERVER_SECRET_KEY:?set MLFLOW_FLASK_SERVER_SECRET_KEY in .env}
@@ -143,7 +144,6 @@ services:
       \"$${MLFLOW_AUTH_DATABASE_URI}\" \"$${MLFLOW_TRACKING_USERNAME}\" \"$${MLFLOW_TRACKING_PASSWORD}\" > $${MLFLOW_AUTH_CONFIG_PATH}
       && chmod 600 $${MLFLOW_AUTH_CONFIG_PATH}
       && mlflow server --app-name basic-auth --host 0.0.0.0 --port 5000 --workers 1
-      --backend-store-uri $${MLFLOW_BACKEND_URI}
       --artifacts-destination s3://${MLFLOW_BUCKET:-mlflow}
       --allowed-hosts mlflow,mlflow:5000,localhost,localhost:5000,127.0.0.1,127.0.0.1:5000"
     ports:

@@ -79,7 +79,12 @@ def test_the_worker_gets_the_settings_the_code_reads(compose):
 def test_mlflow_and_prefect_servers_use_postgres_and_s3(compose):
     mlflow = compose["services"]["mlflow"]
     env = _env(mlflow)
-    assert env["MLFLOW_BACKEND_URI"].startswith("postgresql://")
+    assert env["MLFLOW_BACKEND_STORE_URI"].startswith("postgresql://")
+    # no password on a command line (`ps` shows it): the ini is written by the shell's
+    # printf builtin, the store URI read from the environment
+    assert "BACKEND" not in mlflow["command"] and "PASSWORD" not in mlflow["command"].split(
+        "&& mlflow server"
+    )[1]
     assert "--allowed-hosts" in mlflow["command"] and "s3://" in mlflow["command"]
     assert env["MLFLOW_S3_ENDPOINT_URL"] == "http://seaweedfs:8333"
     prefect = _env(compose["services"]["prefect-server"])
@@ -252,7 +257,7 @@ def test_each_service_has_its_own_database_user_and_s3_key(compose):
     s = compose["services"]
     mlflow, prefect = _env(s["mlflow"]), _env(s["prefect-server"])
     users = {
-        "mlflow": mlflow["MLFLOW_BACKEND_URI"].split("://")[1].split(":")[0],
+        "mlflow": mlflow["MLFLOW_BACKEND_STORE_URI"].split("://")[1].split(":")[0],
         "mlflow_auth": mlflow["MLFLOW_AUTH_DATABASE_URI"].split("://")[1].split(":")[0],
         "prefect": prefect["PREFECT_API_DATABASE_CONNECTION_URL"].split("://")[1].split(":")[0],
     }

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import io
 import re
+import sys
 from collections import Counter
 
 import numpy as np
@@ -114,6 +116,12 @@ def header_names(head: bytes, name: str) -> list[str]:
     the file's first bytes)."""
     first = head[: head.find(b"\n") + 1] or head
     try:
+        first.decode("utf-8")
+    except UnicodeDecodeError:
+        raise Rejected(
+            "not_text", f"{name}: the header row is not UTF-8 text (expected a CSV header)"
+        ) from None
+    try:
         reader = pacsv.open_csv(
             pa.py_buffer(first), read_options=pacsv.ReadOptions(block_size=1 << 16)
         )
@@ -173,7 +181,7 @@ def _stream_columns(up, member, name, required, nullable, strings):
     types = {c: pa.large_string() for c in required} if strings else required
     convert = parse_numbers if strings else typed_numbers
     cols = Columns(name, required)
-    with up.stream(member, native=True) as fh:
+    with up.stream(member, native=True) as fh, _quiet_undecodable_rows(skipped):
         tail = _Tail(fh) if up.kind == "zip" else None  # a file's tail is read directly
         reader = pacsv.open_csv(
             tail or fh,
@@ -201,6 +209,26 @@ def _stream_columns(up, member, name, required, nullable, strings):
         return cols, False
     last = tail.last if tail is not None else up.tail(member, 16)
     return cols, not last.rstrip(b"\r").endswith(b"\n")
+
+
+@contextlib.contextmanager
+def _quiet_undecodable_rows(handler):
+    """Arrow decodes a bad row's text as UTF-8 before it calls the invalid-row handler; a
+    row that is not UTF-8 raises there, outside any caller, and Python prints "Exception
+    ignored ... UnicodeDecodeError" although the row is refused as it should be (the
+    file is a parse error). Those reports, for this handler only, are dropped."""
+    previous = sys.unraisablehook
+
+    def hook(unraisable) -> None:
+        if unraisable.object is handler and isinstance(unraisable.exc_value, UnicodeDecodeError):
+            return
+        previous(unraisable)
+
+    sys.unraisablehook = hook
+    try:
+        yield
+    finally:
+        sys.unraisablehook = previous
 
 
 class _Skipped:

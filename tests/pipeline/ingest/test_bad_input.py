@@ -200,6 +200,21 @@ def _build_bad_inbox(src, inbox):
     _variant(src, inbox, "symlinked-member", symlinked)
     expect["symlinked-member"] = "symlink_member"
 
+    def row_not_utf8(d):  # a row of bytes that are not UTF-8 (Arrow cannot even quote it)
+        data = (d / "accelerometer.csv").read_bytes()
+        cut = data.index(b"\n", 5000) + 1
+        (d / "accelerometer.csv").write_bytes(data[:cut] + b"\xff\xfe,1,2\n" + data[cut:])
+
+    _variant(src, inbox, "row-not-utf8", row_not_utf8)
+    expect["row-not-utf8"] = "parse_error"
+
+    def header_not_utf8(d):
+        data = (d / "gnss.csv").read_bytes()
+        (d / "gnss.csv").write_bytes(b"t_ns,\xff\xfe" + data[data.index(b",") + 1 :])
+
+    _variant(src, inbox, "header-not-utf8", header_not_utf8)
+    expect["header-not-utf8"] = "not_text"
+
     whole = io.BytesIO()
     with zipfile.ZipFile(whole, "w", compression=zipfile.ZIP_DEFLATED) as zf:
         for f in sorted(src.iterdir()):
@@ -232,11 +247,19 @@ def _build_bad_inbox(src, inbox):
     return expect
 
 
-def test_bad_inputs_are_quarantined_with_their_reasons(canonical_upload, tmp_path, ws):
+def test_bad_inputs_are_quarantined_with_their_reasons(
+    canonical_upload, tmp_path, ws, monkeypatch
+):
+    import sys
+
     inbox = tmp_path / "inbox"
     expect = _build_bad_inbox(canonical_upload, inbox)
     originals = {name: _tree_digest(inbox / name) for name in expect}
+    unraisable = []  # what Python would print as "Exception ignored in: ..."
+    monkeypatch.setattr(sys, "unraisablehook", unraisable.append)
     results = {r.path.name: r for r in ws.ingest(inbox)}
+    monkeypatch.undo()
+    assert not unraisable, [(u.object, u.exc_value) for u in unraisable]
     assert set(results) == set(expect)
     for name, code in expect.items():
         r = results[name]
