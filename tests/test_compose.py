@@ -82,9 +82,10 @@ def test_mlflow_and_prefect_servers_use_postgres_and_s3(compose):
     assert env["MLFLOW_BACKEND_STORE_URI"].startswith("postgresql://")
     # no password on a command line (`ps` shows it): the ini is written by the shell's
     # printf builtin, the store URI read from the environment
-    assert "BACKEND" not in mlflow["command"] and "PASSWORD" not in mlflow["command"].split(
-        "&& mlflow server"
-    )[1]
+    assert (
+        "BACKEND" not in mlflow["command"]
+        and "PASSWORD" not in mlflow["command"].split("&& mlflow server")[1]
+    )
     assert "--allowed-hosts" in mlflow["command"] and "s3://" in mlflow["command"]
     assert env["MLFLOW_S3_ENDPOINT_URL"] == "http://seaweedfs:8333"
     prefect = _env(compose["services"]["prefect-server"])

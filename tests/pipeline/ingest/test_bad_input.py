@@ -247,9 +247,7 @@ def _build_bad_inbox(src, inbox):
     return expect
 
 
-def test_bad_inputs_are_quarantined_with_their_reasons(
-    canonical_upload, tmp_path, ws, monkeypatch
-):
+def test_bad_inputs_are_quarantined_with_their_reasons(canonical_upload, tmp_path, ws, monkeypatch):
     import sys
 
     inbox = tmp_path / "inbox"
