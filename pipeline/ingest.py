@@ -162,7 +162,7 @@ def discover(paths: Iterable[Path]) -> list[Path]:
     for p in paths:
         if not p.exists() and not p.is_symlink():
             raise FileNotFoundError(f"{p}: no such file or folder")
-        if p.is_dir() and not p.is_symlink() and not _is_upload_dir(p):
+        if p.is_dir() and not _is_upload_dir(p):  # a folder named here is followed if linked
             found += sorted(c for c in p.iterdir() if not is_side_file(c))
         else:
             found.append(p)
@@ -351,9 +351,14 @@ def _manifest(
 
 
 MAX_REASON = 300  # characters of a reason in the lake (the quarantine's reason.json: all)
-# a quote opens after no letter (the upload's name: an apostrophe) and closes before none
-_QUOTED = re.compile(r"(?<!\w)'([^'\n]*)'(?!\w)|(?<!\w)\"([^\"\n]*)\"(?!\w)")
-_UNCLOSED = re.compile(r"(?<!\w)['\"][^'\"\n]*$")
+# a quote opens after no letter (the upload's name: an apostrophe) and closes before none;
+# one left open (a message cut short, a quote inside the value) runs to the end
+_QUOTED = re.compile(
+    r"(?<![\w>])'([^'\n]*)'(?!\w)"
+    r"|(?<![\w>])\"([^\"\n]*)\"(?!\w)"
+    r"|(?<![\w>])(['\"])[^\n]*$"
+)
+MIN_NAME = 4  # shorter upload names are replaced as quoted text only (not in prose)
 _EMAIL = re.compile(r"[\w.+-]+@[\w-]+(?:\.[\w-]+)+")
 _BYTES = re.compile(  # escaped bytes (\xff, \udcff, \377) and long runs of hex digits
     r"(?:\\(?:x[0-9a-fA-F]{2}|u[0-9a-fA-F]{4}|U[0-9a-fA-F]{8}|[0-7]{3}))+|[0-9a-fA-F]{16,}"
@@ -373,10 +378,12 @@ def lake_reason(reason: str, path: Path) -> str:
     names = {path.name, stem(path)}
     names |= {ascii(n)[1:-1] for n in names} | {repr(n)[1:-1] for n in names}
     for name in sorted(names, key=len, reverse=True):
-        if name:
-            reason = reason.replace(name, "<upload>")
+        if len(name) >= MIN_NAME:  # whole words only: "upload" is also a word of prose
+            reason = re.sub(rf"(?<![\w.]){re.escape(name)}(?![\w])", "<upload>", reason)
 
     def quoted(m: re.Match) -> str:
+        if m.group(3) is not None:
+            return "'<text>"
         inner = m.group(1) if m.group(1) is not None else m.group(2)
         base = inner.rsplit("/", 1)[-1]
         if inner in SPEC_NAMES or inner == "<upload>":
@@ -386,7 +393,6 @@ def lake_reason(reason: str, path: Path) -> str:
         return "'<text>'"
 
     reason = _QUOTED.sub(quoted, reason)
-    reason = _UNCLOSED.sub("'<text>", reason)  # a quote a shortened message cut open
     reason = _EMAIL.sub("<email>", reason)
     reason = _BYTES.sub("<bytes>", reason)
     reason = _LONG.sub("<text>", reason)
@@ -489,7 +495,21 @@ def prepare(
     if h in pending.hashes or lake.committed(h):
         return Prepared(IngestResult(path, h, "duplicate"))
     fmt = None
-    try:
+
+    def refused(exc: Exception) -> Prepared:
+        """The upload cannot land: its bytes kept, its reason recorded."""
+        if isinstance(exc, Rejected):
+            rows = _quarantined(path, h, store, exc.code, str(exc), fmt)
+            res = IngestResult(path, h, "quarantined", fmt, reason_code=exc.code, reason=str(exc))
+            return Prepared(res, rows)
+        # a bug must not lose the upload or stop the run
+        reason = f"internal error: {type(exc).__name__}: {exc}"
+        rows = _quarantined(path, h, store, "internal_error", reason, fmt)
+        detail = reason + "\n" + traceback.format_exc(limit=3)
+        res = IngestResult(path, h, "quarantined", fmt, reason_code="internal_error", reason=detail)
+        return Prepared(res, rows)
+
+    try:  # what the upload holds: nothing here reads the lake
         up = Upload.open(path)
         try:
             up.refuse_oversize()
@@ -507,30 +527,34 @@ def prepare(
             rec.public_benchmark = True
         day = _day(rec)
         cid = content_id(rec)
-        owner = pending.content.get(cid) or lake.content_owner(cid)
+        t_fix, keys, near = tracks.fix_keys(rec, secret)
+    except Exception as exc:
+        return refused(exc)
+    # what the lake holds of it: a storage error here raises (the run is retried), it
+    # never quarantines a good upload
+    owner = pending.content.get(cid) or lake.content_owner(cid)
+    held = {}
+    if owner is None or owner == h:
+        held = lake.track_owners(_days_around(day), sorted(set(near.ravel())))
+        held.update({k: u for k, u in pending.tracks.items() if u != h})
+    try:
         same = (
             None
-            if owner is not None and owner != h
-            else _same_drive(rec, h, day, lake, secret, pending, limits)
+            if owner not in (None, h)
+            else _same_drive(rec, t_fix, keys, near, held, cfg, limits)
         )
         if isinstance(same, str):  # the same drive as another upload (another app's export)
             owner = same
         tables, pieces = (
             ({}, []) if owner not in (None, h) else _tables(rec, h, day, secret, cfg, provenance)
         )
-    except Rejected as exc:
-        rows = _quarantined(path, h, store, exc.code, str(exc), fmt)
-        return Prepared(
-            IngestResult(path, h, "quarantined", fmt, reason_code=exc.code, reason=str(exc)), rows
-        )
-    except Exception as exc:  # a bug must not lose the upload or stop the run
-        reason = f"internal error: {type(exc).__name__}: {exc}"
-        rows = _quarantined(path, h, store, "internal_error", reason, fmt)
-        detail = reason + "\n" + traceback.format_exc(limit=3)
-        return Prepared(
-            IngestResult(path, h, "quarantined", fmt, reason_code="internal_error", reason=detail),
-            rows,
-        )
+        if isinstance(same, tuple):  # the keys of the fixes that landed (in a trajectory)
+            landed = tracks.inside(t_fix, pieces)
+            same = tuple(
+                dict.fromkeys(k for k, ok in zip(same[0], same[1] & landed, strict=True) if ok)
+            )
+    except Exception as exc:
+        return refused(exc)
     if _snapshot(path) != before:  # a file still being written: the next run takes it
         return Prepared(
             IngestResult(
@@ -546,7 +570,7 @@ def prepare(
         manifest = _manifest(h, day, "duplicate", fmt, rec, 0, 0, Counter(), None, reason, cid)
         res = IngestResult(path, h, "duplicate", fmt, reason=reason, dropped=rec.dropped)
         return Prepared(res, UploadRows(h, manifest))
-    if isinstance(same, tuple):  # the track's keys this upload adds
+    if isinstance(same, tuple) and same:  # the track's keys this upload adds
         tables["tracks"] = arrow_table(
             "tracks", {"upload_hash": [h] * len(same), "day": [day] * len(same), "key": list(same)}
         )
@@ -564,35 +588,31 @@ def _days_around(day: str) -> list[str]:
     return [(d + dt.timedelta(days=k)).isoformat() for k in (-1, 0, 1)]
 
 
-def _same_drive(
-    rec: Recording, h: str, day: str, lake: Lake, secret: bytes, pending: Pending, limits
-):
-    """The recording against the tracks the lake and the batch hold (pipeline.tracks):
-    the upload holding it, when most of it is held (a duplicate); else the keys of the
-    fixes this upload adds, the recording cropped to its longest stretch no other upload
-    holds (counted in ``rec.dropped``) when some of it is."""
-    t_fix, keys = tracks.fix_keys(rec, secret)
+def _same_drive(rec: Recording, t_fix, keys, near, held: dict[str, str], cfg, limits):
+    """The recording against the tracks the lake and the batch hold (``held``: key ->
+    upload; pipeline.tracks), judged on the fixes of its own trajectories (past its
+    privacy zones, as the lake keeps them): the upload holding it, when most of them are
+    held (a duplicate); else ``(keys, which fixes this upload may add)``, the recording
+    cropped (counted in ``rec.dropped``) past a held run that starts or ends it."""
     if not keys.size:
-        return ()
-    owners = lake.track_owners(_days_around(day), sorted(set(keys)))
-    owners.update({k: u for k, u in pending.tracks.items() if u != h})
-    ov = tracks.overlap(keys, owners)
+        return (keys, np.zeros(0, dtype=bool))
+    mine = tracks.inside(t_fix, segment(rec, cfg))
+    if not mine.any():
+        return (keys, mine)
+    ov = tracks.overlap(near[mine], held)
     if ov.duplicate:
         return ov.owner
-    if ov.partial:
-        span = tracks.free_span(t_fix, ov.held)
-        lo, hi = span if span is not None else (0, -1)
-        before = len(rec.acc)
-        tracks.crop(rec, lo, hi)
-        seconds = (rec.acc.t_ns[-1] - rec.acc.t_ns[0]) / 1e9 if len(rec.acc) > 1 else 0.0
-        if seconds < (limits or Limits()).min_duration_s or not len(rec.gnss):
-            return ov.owner  # what is left is too short to be a drive of its own
-        rec.dropped["accelerometer: samples of a drive another upload holds"] += before - len(
-            rec.acc
-        )
-        keep = (t_fix >= lo) & (t_fix <= hi) & ~ov.held
-        return tuple(dict.fromkeys(keys[keep]))
-    return tuple(dict.fromkeys(keys))
+    span = tracks.free_span(t_fix[mine], ov.held)
+    if span is None:
+        return (keys, np.ones(len(keys), dtype=bool))
+    lo, hi = span
+    before = len(rec.acc)
+    tracks.crop(rec, lo, hi)
+    seconds = (rec.acc.t_ns[-1] - rec.acc.t_ns[0]) / 1e9 if len(rec.acc) > 1 else 0.0
+    if seconds < (limits or Limits()).min_duration_s or not len(rec.gnss):
+        return ov.owner  # what is left is too short to be a drive of its own
+    rec.dropped["accelerometer: samples of a drive another upload holds"] += before - len(rec.acc)
+    return (keys, (t_fix >= lo) & (t_fix <= hi))
 
 
 def same_drive_reason(owner: str) -> str:
@@ -602,11 +622,13 @@ def same_drive_reason(owner: str) -> str:
     )
 
 
-def commit(lake: Lake, batch: list[Prepared]) -> list[IngestResult]:
+def commit(lake: Lake, batch: list[Prepared], secret: bytes | None = None) -> list[IngestResult]:
     """Commit the rows of a batch of prepared uploads in one commit per table
     (pipeline.lake.Lake.commit_uploads); each result says how its upload ended (another
     writer may have committed the same upload, or the same recording, first)."""
     rows = [p.rows for p in batch if p.rows is not None]
+    if rows and secret is not None:
+        lake.check_key(key_fingerprint(secret))  # the first commit records the key
     ended = lake.commit_uploads(rows) if rows else {}
     out = []
     for p in batch:
@@ -631,7 +653,7 @@ def ingest_path(
 ) -> IngestResult:
     """One upload end to end, committed on its own (a batch of one)."""
     prepared = prepare(path, lake, quarantine_store, secret, cfg, limits, provenance)
-    return commit(lake, [prepared])[0]
+    return commit(lake, [prepared], secret)[0]
 
 
 def stale_uploads(lake: Lake) -> list[StaleReader]:

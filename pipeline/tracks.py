@@ -10,11 +10,14 @@ from it). A new upload whose keys the lake holds already is the same drive:
 
 * most of its fixes (``DUPLICATE_SHARE``) held: ``duplicate``, naming the upload
   that holds them;
-* some (at least ``MIN_OVERLAP_S`` seconds): the seconds the lake lacks are ingested,
-  the recording cropped to its longest stretch that no other upload holds, and the
-  rest counted as dropped. A later, complete copy of a drive cut short thus adds what
-  the lake lacks instead of the drive again: manifests never change (pipeline.lake),
-  so nothing is replaced.
+* a run of at least ``MIN_OVERLAP_S`` held fixes that starts or ends it (a copy cut
+  differently, a drive sent again whole): the recording is cropped to what lies beyond
+  those runs, the rest counted as dropped; held fixes only in the middle (cars side by
+  side at a light) are a coincidence, and the upload lands whole.
+
+A later, complete copy of a drive cut short thus adds what the lake lacks instead of the
+drive again: manifests never change (pipeline.lake), so nothing is replaced. Only fixes
+inside a trajectory (past the privacy zones) are kept as keys: no key marks a home.
 
 Two writers ingesting copies of one drive at the very same time may both land it: the
 exactly-once guarantee is the upload's bytes and content; the track is checked against
@@ -34,7 +37,7 @@ from pipeline.recording import Recording
 
 CELL_DEG = 1e-4  # position rounding: about 11 m
 DUPLICATE_SHARE = 0.8  # of a new upload's fixes held already: the same drive
-MIN_OVERLAP_S = 30  # fewer common seconds than this are a coincidence (a shared road)
+MIN_OVERLAP_S = 30  # fixes (1 Hz: seconds) of a held run at a start or end: not chance
 
 
 def fix_utc_s(rec: Recording) -> np.ndarray | None:
@@ -46,22 +49,29 @@ def fix_utc_s(rec: Recording) -> np.ndarray | None:
     return np.floor(t + 0.5).astype(np.int64)
 
 
-def fix_keys(rec: Recording, secret: bytes) -> tuple[np.ndarray, np.ndarray]:
-    """``(clock times, keys)`` of the fixes with a position, in the recording's order;
-    empty without a start. Computed before any crop (the start anchors the clock)."""
+def fix_keys(rec: Recording, secret: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(clock times, keys, keys a second either side)`` of the fixes with a position, in
+    the recording's order (empty without a start). The stored key is the fix's own
+    second; the lookup tries the seconds around it too, since each app anchors its clock
+    at its own start (a fraction of a second apart across apps). Computed before any
+    crop: the start anchors the clock."""
     utc = fix_utc_s(rec)
     if utc is None:
-        return np.zeros(0, np.int64), np.zeros(0, dtype=object)
+        return np.zeros(0, np.int64), np.zeros(0, dtype=object), np.zeros((0, 3), dtype=object)
     g = rec.gnss
     ok = np.isfinite(g.lat_deg) & np.isfinite(g.lon_deg)
     lat = np.round(g.lat_deg[ok] / CELL_DEG).astype(np.int64)
     lon = np.round(g.lon_deg[ok] / CELL_DEG).astype(np.int64)
     key = hmac.new(secret, b"dvse track v1", hashlib.sha256).digest()
-    out = [
-        hmac.new(key, f"{s}:{a}:{b}".encode(), hashlib.sha256).hexdigest()[:24]
-        for s, a, b in zip(utc[ok], lat, lon, strict=True)
-    ]
-    return g.t_ns[ok], np.array(out, dtype=object)
+
+    def one(second, a, b) -> str:
+        return hmac.new(key, f"{second}:{a}:{b}".encode(), hashlib.sha256).hexdigest()[:24]
+
+    near = np.array(
+        [[one(t + d, a, b) for d in (-1, 0, 1)] for t, a, b in zip(utc[ok], lat, lon, strict=True)],
+        dtype=object,
+    ).reshape(-1, 3)
+    return g.t_ns[ok], near[:, 1].copy(), near
 
 
 @dataclass(frozen=True)
@@ -69,7 +79,7 @@ class Overlap:
     """What the lake (and the batch) holds of a new upload's track."""
 
     n_fixes: int
-    common: int  # fixes whose key another upload holds
+    common: int  # fixes whose key (a second either side) another upload holds
     owner: str | None  # the upload holding most of them
     held: np.ndarray  # per fix (with a position): held by another upload
 
@@ -77,43 +87,43 @@ class Overlap:
     def duplicate(self) -> bool:
         return self.n_fixes > 0 and self.common >= DUPLICATE_SHARE * self.n_fixes
 
-    @property
-    def partial(self) -> bool:
-        return not self.duplicate and self.common >= MIN_OVERLAP_S
 
-
-def overlap(k: np.ndarray, owners: dict[str, str]) -> Overlap:
-    """``owners``: key -> the upload holding it (the lake's and the batch's)."""
-    held = np.array([x in owners for x in k], dtype=bool)
-    by = Counter(owners[x] for x in k[held]) if held.any() else Counter()
+def overlap(near: np.ndarray, owners: dict[str, str]) -> Overlap:
+    """``near``: each fix's keys (tracks.fix_keys); ``owners``: key -> the upload holding
+    it (the lake's and the batch's)."""
+    by: Counter = Counter()
+    held = np.zeros(len(near), dtype=bool)
+    for i, row in enumerate(near):
+        found = next((owners[k] for k in row if k in owners), None)
+        if found is not None:
+            held[i] = True
+            by[found] += 1
     owner = by.most_common(1)[0][0] if by else None
-    return Overlap(int(k.size), int(held.sum()), owner, held)
+    return Overlap(len(near), int(held.sum()), owner, held)
 
 
 def free_span(t_ns: np.ndarray, held: np.ndarray) -> tuple[int, int] | None:
-    """The longest stretch of the recording's clock between fixes another upload holds:
-    ``(start, end)`` in ns, or ``None`` if every fix is held."""
-    if held.all():
+    """The span of the recording's clock to keep when another upload holds a run of at
+    least ``MIN_OVERLAP_S`` fixes that starts or ends it (a copy cut differently, a drive
+    sent again whole): ``(lo, hi)`` in ns, between those runs. ``None`` when no such run
+    exists: fixes held here and there in the middle (cars side by side at a light, a
+    convoy) are a coincidence, and the upload lands whole."""
+    n = len(held)
+    lead = n if held.all() else int(np.argmin(held))
+    trail = n if held.all() else int(np.argmin(held[::-1]))
+    if lead < MIN_OVERLAP_S and trail < MIN_OVERLAP_S:
         return None
-    best, start, last = None, None, None
-    for t, h in zip(t_ns, held, strict=True):
-        if h:
-            if start is not None and (best is None or last - start > best[1] - best[0]):
-                best = (start, last)
-            start = None
-        elif start is None:
-            start, last = t, t
-        else:
-            last = t
-    if start is not None and (best is None or last - start > best[1] - best[0]):
-        best = (start, last)
-    # the stretch reaches to the held fixes around it (exclusive): IMU before its first
-    # free fix and after its last one belongs to it up to the neighbouring held fix
-    before = t_ns[held & (t_ns < best[0])]
-    after = t_ns[held & (t_ns > best[1])]
-    lo = int(before.max()) + 1 if before.size else np.iinfo(np.int64).min
-    hi = int(after.min()) - 1 if after.size else np.iinfo(np.int64).max
-    return lo, hi
+    lo = int(t_ns[lead - 1]) + 1 if lead >= MIN_OVERLAP_S else np.iinfo(np.int64).min
+    hi = int(t_ns[n - trail]) - 1 if trail >= MIN_OVERLAP_S else np.iinfo(np.int64).max
+    return (lo, hi) if lo < hi else (0, -1)
+
+
+def inside(t_ns: np.ndarray, pieces) -> np.ndarray:
+    """Which times fall inside the trajectories ``pieces`` (pipeline.segment)."""
+    out = np.zeros(len(t_ns), dtype=bool)
+    for piece in pieces:
+        out |= (t_ns >= piece.start_ns) & (t_ns < piece.end_ns)
+    return out
 
 
 def crop(rec: Recording, lo: int, hi: int) -> Recording:

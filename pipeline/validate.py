@@ -51,7 +51,7 @@ MAX_CONFLICTS = 0.01  # a few samples repeating a time with other values are a g
 REVERSED = 0.9  # share of steps back in time beyond which the clock runs backwards
 CLOCK_JUMP_S = 2.0  # a step back longer than this is the clock reset, not threads interleaving
 JUMPS = 0.001  # at most this share of steps back: a stream in order but for its resets
-MAX_RATE_HZ = 100_000.0  # samples closer than 10 µs: timestamps in another unit than ns
+MAX_RATE_HZ = 5_000.0  # phones sample at 500 Hz at most: faster, the unit is not ns
 SPAN_GAP_S = 10.0  # streams of one recording start and end together, within this
 
 
@@ -164,48 +164,35 @@ def validate(rec: Recording, limits: Limits | None = None) -> Recording:
 
 
 def _check_spans(rec: Recording) -> None:
-    """The streams of one recording run together: the accelerometer and the gyroscope
-    start and end within ``SPAN_GAP_S`` of each other, and the IMU covers the GNSS fixes
-    (GNSS may start late, its first fix, and end early, a garage; the IMU may not). A
-    stream that ends well before the others is a file cut short: ``truncated``."""
-    spans = {
-        "accelerometer": (rec.acc.t_ns[0], rec.acc.t_ns[-1]),
-        "gyroscope": (rec.gyro.t_ns[0], rec.gyro.t_ns[-1]),
-    }
-    t = rec.gnss.t_ns if len(rec.gnss) else None
-    if t is not None:
-        spans["gnss"] = (int(t.min()), int(t.max()))
-
-    def gap(a: int, b: int) -> float:
-        return (a - b) / 1e9
-
-    (a0, a1), (g0, g1) = spans["accelerometer"], spans["gyroscope"]
+    """The streams of one recording end together: the accelerometer and the gyroscope
+    within ``SPAN_GAP_S`` of each other, and the IMU not before the GNSS fixes (GNSS may
+    end early: a garage). A stream that ends well before the others is a file cut short:
+    ``truncated``. Starts are not judged (a cut loses its end; GnssLogger logs fixes
+    before its sensors start, a phone may hold a cached first fix): fixes outside the
+    IMU's span are dropped and counted."""
+    a1, g1 = int(rec.acc.t_ns[-1]), int(rec.gyro.t_ns[-1])
     problems = []
-    for name, other, d in (
-        ("accelerometer", "gyroscope", gap(g1, a1)),
-        ("gyroscope", "accelerometer", gap(a1, g1)),
-    ):
-        if d > SPAN_GAP_S:
-            problems.append(f"{name} ends {d:.0f} s before the {other}")
-    for name, other, d in (
-        ("accelerometer", "gyroscope", gap(a0, g0)),
-        ("gyroscope", "accelerometer", gap(g0, a0)),
-    ):
-        if d > SPAN_GAP_S:
-            problems.append(f"{name} starts {d:.0f} s after the {other}")
-    if "gnss" in spans:
-        f0, f1 = spans["gnss"]
-        imu0, imu1 = max(a0, g0), min(a1, g1)
-        if gap(f1, imu1) > SPAN_GAP_S:
-            problems.append(f"the IMU ends {gap(f1, imu1):.0f} s before the last GNSS fix")
-        if gap(imu0, f0) > SPAN_GAP_S:
-            problems.append(f"the IMU starts {gap(imu0, f0):.0f} s after the first GNSS fix")
+    if (g1 - a1) / 1e9 > SPAN_GAP_S:
+        problems.append(f"accelerometer ends {(g1 - a1) / 1e9:.0f} s before the gyroscope")
+    if (a1 - g1) / 1e9 > SPAN_GAP_S:
+        problems.append(f"gyroscope ends {(a1 - g1) / 1e9:.0f} s before the accelerometer")
+    imu0 = max(int(rec.acc.t_ns[0]), int(rec.gyro.t_ns[0]))
+    imu1 = min(a1, g1)
+    if len(rec.gnss):
+        f1 = int(rec.gnss.t_ns.max())
+        if (f1 - imu1) / 1e9 > SPAN_GAP_S:
+            problems.append(f"the IMU ends {(f1 - imu1) / 1e9:.0f} s before the last GNSS fix")
     if problems:
         raise Rejected(
             "truncated",
             "; ".join(problems) + f" (streams of one recording end together, within "
             f"{SPAN_GAP_S:g} s: a file cut short?)",
         )
+    if len(rec.gnss):
+        inside = (rec.gnss.t_ns >= imu0) & (rec.gnss.t_ns <= imu1)
+        if not inside.all():
+            rec.dropped["gnss: fix outside the IMU's span"] += int((~inside).sum())
+            rec.gnss = rec.gnss.take(np.flatnonzero(inside))
 
 
 def _gate_gnss(g: Fixes, rec: Recording, limits: Limits) -> Fixes:

@@ -75,7 +75,7 @@ def _ingest_claimed(registry: Registry, rec: UploadRecord, settings: Settings) -
         driver_pseudonym=device.driver_pseudonym, device_pseudonym=device.device_pseudonym
     )
     with tempfile.TemporaryDirectory(prefix="dvse-upload-") as tmp:
-        path = Path(tmp) / f"upload{rec.suffix}"
+        path = Path(tmp) / f"{upload_id}{rec.suffix}"  # a name no reason could mistake
         incoming.fetch(upload_id, path)
         h = upload_hash(path)
         retried = not registry.set_hash(upload_id, h)  # an earlier attempt hashed it

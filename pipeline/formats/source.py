@@ -87,8 +87,8 @@ def is_side_file(path: Path) -> bool:
 
 
 def _members(path: Path) -> list[str]:
-    """A folder upload's regular files, by relative POSIX name (links left out, never
-    followed); a name that is not UTF-8 or a member that is no regular file rejects it."""
+    """A folder upload's regular files, by relative POSIX name; a name that is not UTF-8,
+    a link (never followed) or a member that is no regular file rejects it."""
     names = []
     for root, dirs, files in os.walk(path, followlinks=False):
         for entry in [*dirs, *files]:

@@ -6,6 +6,7 @@ import contextlib
 import io
 import re
 import sys
+import threading
 from collections import Counter
 
 import numpy as np
@@ -211,24 +212,36 @@ def _stream_columns(up, member, name, required, nullable, strings):
     return cols, not last.rstrip(b"\r").endswith(b"\n")
 
 
+_QUIET: set[int] = set()  # ids of the invalid-row handlers in use (any thread)
+_QUIET_LOCK = threading.Lock()
+
+
+def _unraisable(unraisable) -> None:
+    if id(unraisable.object) in _QUIET and isinstance(unraisable.exc_value, UnicodeDecodeError):
+        return
+    _PREVIOUS_HOOK(unraisable)
+
+
+_PREVIOUS_HOOK = sys.unraisablehook
+
+
 @contextlib.contextmanager
 def _quiet_undecodable_rows(handler):
     """Arrow decodes a bad row's text as UTF-8 before it calls the invalid-row handler; a
     row that is not UTF-8 raises there, outside any caller, and Python prints "Exception
     ignored ... UnicodeDecodeError" although the row is refused as it should be (the
-    file is a parse error). Those reports, for this handler only, are dropped."""
-    previous = sys.unraisablehook
-
-    def hook(unraisable) -> None:
-        if unraisable.object is handler and isinstance(unraisable.exc_value, UnicodeDecodeError):
-            return
-        previous(unraisable)
-
-    sys.unraisablehook = hook
+    file is a parse error). Those reports, for the handlers in use, are dropped: one
+    process-wide hook (installed at first use), a locked set of handlers (threads read at once)."""
+    global _PREVIOUS_HOOK
+    with _QUIET_LOCK:
+        if sys.unraisablehook is not _unraisable:  # first use, or replaced since
+            _PREVIOUS_HOOK, sys.unraisablehook = sys.unraisablehook, _unraisable
+        _QUIET.add(id(handler))
     try:
         yield
     finally:
-        sys.unraisablehook = previous
+        with _QUIET_LOCK:
+            _QUIET.discard(id(handler))
 
 
 class _Skipped:

@@ -114,3 +114,21 @@ def test_a_lake_with_uploads_and_no_key_fingerprint_adopts_no_key(tmp_path):
     assert res.status == "ingested"
     with pytest.raises(ConfigError, match="records no key fingerprint"):
         lake.check_key(key_fingerprint(secret))
+
+
+def test_a_first_upload_through_ingest_path_records_the_key(tmp_path):
+    """The upload service and the flow's tasks commit one upload at a time: the first
+    commit records the key, so the lake never holds uploads without it."""
+    from pipeline.anonymize import key_fingerprint
+    from pipeline.ingest import ingest_path
+    from pipeline.lake import Lake
+    from tests.pipeline.ingest.conftest import simulate
+
+    inbox = simulate(tmp_path / "sim", "canonical", drivers=1, hours=0.05, seed=4)
+    upload = next(p for p in inbox.iterdir() if p.is_dir())
+    lake = Lake(tmp_path / "lake").init()
+    secret = b"k" * 16 + b"0123456789abcdef"
+    assert ingest_path(upload, lake, tmp_path / "q", secret).status == "ingested"
+    props = lake.table("uploads").metadata().configuration
+    assert props["dvse.key_fingerprint"] == key_fingerprint(secret)
+    lake.check_key(key_fingerprint(secret))  # and the next ingest goes on

@@ -343,3 +343,13 @@ def test_hidden_names_are_accounted_for_never_silently_skipped(canonical_upload,
     archive.rename(inbox / "trip.zip")
     again = {r.path.name: r.status for r in ws.ingest(inbox / "trip.zip")}
     assert again == {"trip.zip": "duplicate"}  # the same recording as "visible"
+
+
+def test_a_linked_inbox_is_read_as_the_folder_it_names(canonical_upload, tmp_path, ws):
+    from pipeline.ingest import discover
+
+    real = tmp_path / "real-inbox"
+    real.mkdir()
+    _variant(canonical_upload, real, "trip")
+    (tmp_path / "inbox").symlink_to(real)
+    assert [p.name for p in discover([tmp_path / "inbox"])] == ["trip"]

@@ -6,6 +6,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
+import pytest
 
 from tests.pipeline.ingest.conftest import simulate
 
@@ -144,3 +145,36 @@ def test_reasons_in_the_lake_keep_no_text_of_the_upload(tmp_path, ws):
             assert needle not in reason, (needle, reason)
     kept = json.loads(next(ws.quarantine.rglob("reason.json")).read_text())
     assert kept["reason"]  # the operator's copy, outside the lake, in full
+
+
+@pytest.mark.parametrize(
+    ("reason", "name", "expected"),
+    [
+        (
+            "field format_version is 'kweber', expected 1",
+            "trip.zip",
+            "field format_version is '<text>', expected 1",
+        ),
+        ("header has no 'Version: v1 kweber' line", "t.txt", "header has no '<text>' line"),
+        ("invalid value 'O'Neil' in row", "t.txt", "invalid value '<text>"),
+        ("the upload's name is not UTF-8", "trip.zip", "the upload's name is not UTF-8"),
+        ("kweber's drive: kweber's name", "kweber", "<upload>'s drive: <upload>'s name"),
+        (
+            "x.zip: the upload is empty (0 bytes)",
+            "x.zip",
+            "<upload>: the upload is empty (0 bytes)",
+        ),
+        ("columns ['x', 'y'] missing", "x", "columns ['x', 'y'] missing"),
+        (
+            "kweber_trip.zip: entry 'kweber/gnss.csv' is a FIFO",
+            "kweber_trip.zip",
+            "<upload>: entry '<folder>/gnss.csv' is a FIFO",
+        ),
+    ],
+)
+def test_lake_reason_keeps_the_reason_and_drops_the_upload_text(reason, name, expected):
+    from pathlib import Path
+
+    from pipeline.ingest import lake_reason
+
+    assert lake_reason(reason, Path(name)) == expected
