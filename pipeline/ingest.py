@@ -240,11 +240,18 @@ def _coded(codes: np.ndarray, values: list[str]) -> pa.DictionaryArray:
 
 
 def _tables(
-    rec: Recording, h: str, day: str, secret: bytes, cfg: SegmentConfig, provenance: Provenance
+    rec: Recording,
+    h: str,
+    day: str,
+    secret: bytes,
+    cfg: SegmentConfig,
+    provenance: Provenance,
+    pieces: list | None = None,
 ) -> tuple[dict[str, pa.Table], list]:
     """The upload's rows of the ``trajectories``, ``imu`` and ``gnss`` tables (types and
-    column order from ``pipeline.lake.SCHEMAS``)."""
-    pieces = segment(rec, cfg)
+    column order from ``pipeline.lake.SCHEMAS``); ``pieces``: its trajectories, where
+    they are segmented already."""
+    pieces = segment(rec, cfg) if pieces is None else pieces
     rate = rec.acc.rate_hz()
     driver = provenance.driver_pseudonym or pseudonym(secret, "driver", rec.driver_id)
     device = provenance.device_pseudonym or pseudonym(secret, "device", rec.device_id)
@@ -527,7 +534,7 @@ def prepare(
             rec.public_benchmark = True
         day = _day(rec)
         cid = content_id(rec)
-        t_fix, keys, near = tracks.fix_keys(rec, secret)
+        t_fix, near = tracks.fix_keys(rec, secret)
     except Exception as exc:
         return refused(exc)
     # what the lake holds of it: a storage error here raises (the run is retried), it
@@ -537,24 +544,21 @@ def prepare(
     if owner is None or owner == h:
         held = lake.track_owners(_days_around(day), sorted(set(near.ravel())))
         held.update({k: u for k, u in pending.tracks.items() if u != h})
+    drive_owner, adds = None, np.zeros(len(near), dtype=bool)
     try:
-        same = (
-            None
-            if owner not in (None, h)
-            else _same_drive(rec, t_fix, keys, near, held, cfg, limits)
-        )
-        if isinstance(same, str):  # the same drive as another upload (another app's export)
-            owner = same
+        pieces = None
+        if owner in (None, h):
+            drive_owner, adds, pieces = _same_drive(rec, t_fix, near, held, cfg, limits)
+            owner = drive_owner or owner
         tables, pieces = (
-            ({}, []) if owner not in (None, h) else _tables(rec, h, day, secret, cfg, provenance)
+            ({}, [])
+            if owner not in (None, h)
+            else _tables(rec, h, day, secret, cfg, provenance, pieces)
         )
-        if isinstance(same, tuple):  # the keys of the fixes that landed (in a trajectory)
-            landed = tracks.inside(t_fix, pieces)
-            same = tuple(
-                dict.fromkeys(k for k, ok in zip(same[0], same[1] & landed, strict=True) if ok)
-            )
     except Exception as exc:
         return refused(exc)
+    # the keys of the fixes this upload adds that landed in a trajectory
+    new_keys = list(dict.fromkeys(near[adds & tracks.inside(t_fix, pieces), 1]))
     if _snapshot(path) != before:  # a file still being written: the next run takes it
         return Prepared(
             IngestResult(
@@ -566,13 +570,14 @@ def prepare(
             )
         )
     if owner is not None and owner != h:  # the same recording (or drive) in other bytes
-        reason = same_drive_reason(owner) if isinstance(same, str) else duplicate_reason(owner)
+        reason = same_drive_reason(owner) if drive_owner else duplicate_reason(owner)
         manifest = _manifest(h, day, "duplicate", fmt, rec, 0, 0, Counter(), None, reason, cid)
         res = IngestResult(path, h, "duplicate", fmt, reason=reason, dropped=rec.dropped)
         return Prepared(res, UploadRows(h, manifest))
-    if isinstance(same, tuple) and same:  # the track's keys this upload adds
+    if new_keys:
+        n = len(new_keys)
         tables["tracks"] = arrow_table(
-            "tracks", {"upload_hash": [h] * len(same), "day": [day] * len(same), "key": list(same)}
+            "tracks", {"upload_hash": [h] * n, "day": [day] * n, "key": new_keys}
         )
     n_sec = sum(p.n_seconds for p in pieces)
     manifest = _manifest(h, day, "ingested", fmt, rec, len(pieces), n_sec, rec.dropped, content=cid)
@@ -588,31 +593,35 @@ def _days_around(day: str) -> list[str]:
     return [(d + dt.timedelta(days=k)).isoformat() for k in (-1, 0, 1)]
 
 
-def _same_drive(rec: Recording, t_fix, keys, near, held: dict[str, str], cfg, limits):
+def _same_drive(rec: Recording, t_fix, near, held: dict[str, str], cfg, limits):
     """The recording against the tracks the lake and the batch hold (``held``: key ->
     upload; pipeline.tracks), judged on the fixes of its own trajectories (past its
-    privacy zones, as the lake keeps them): the upload holding it, when most of them are
-    held (a duplicate); else ``(keys, which fixes this upload may add)``, the recording
-    cropped (counted in ``rec.dropped``) past a held run that starts or ends it."""
-    if not keys.size:
-        return (keys, np.zeros(0, dtype=bool))
-    mine = tracks.inside(t_fix, segment(rec, cfg))
+    privacy zones, as the lake keeps them): ``(owner, adds, pieces)``. ``owner``: the
+    upload holding it, when most of those fixes are held (a duplicate), else ``None``;
+    ``adds``: which fixes this upload may add, the recording cropped past a held run
+    that starts or ends it (counted in ``rec.dropped``); ``pieces``: its trajectories,
+    when no crop changed them (``None``: segment it again)."""
+    none = np.zeros(len(near), dtype=bool)
+    if not len(near):
+        return None, none, None
+    pieces = segment(rec, cfg)
+    mine = tracks.inside(t_fix, pieces)
     if not mine.any():
-        return (keys, mine)
+        return None, mine, pieces
     ov = tracks.overlap(near[mine], held)
     if ov.duplicate:
-        return ov.owner
+        return ov.owner, none, pieces
     span = tracks.free_span(t_fix[mine], ov.held)
     if span is None:
-        return (keys, np.ones(len(keys), dtype=bool))
+        return None, ~none, pieces
     lo, hi = span
     before = len(rec.acc)
     tracks.crop(rec, lo, hi)
     seconds = (rec.acc.t_ns[-1] - rec.acc.t_ns[0]) / 1e9 if len(rec.acc) > 1 else 0.0
     if seconds < (limits or Limits()).min_duration_s or not len(rec.gnss):
-        return ov.owner  # what is left is too short to be a drive of its own
+        return ov.owner, none, None  # what is left is too short to be a drive of its own
     rec.dropped["accelerometer: samples of a drive another upload holds"] += before - len(rec.acc)
-    return (keys, (t_fix >= lo) & (t_fix <= hi))
+    return None, (t_fix >= lo) & (t_fix <= hi), None
 
 
 def same_drive_reason(owner: str) -> str:

@@ -521,16 +521,15 @@ class Lake:
         )
         if not rows.num_rows:
             return {}
-        found = dict(
-            zip(rows.column("key").to_pylist(), rows.column("upload_hash").to_pylist(), strict=True)
-        )
-        gone = self._not_ingested(set(found.values()))  # rows a killed run left behind
+        keys_held, hashes = rows.column("key").to_pylist(), rows.column("upload_hash").to_pylist()
+        gone = self._not_ingested(set(hashes))  # rows a killed run left behind
         uploads = self.table("uploads")
-        return {
-            k: h
-            for k, h in found.items()
+        valid = {
+            h
+            for h in set(hashes)
             if h not in gone and uploads.transaction_version(upload_app(h)) is not None
         }
+        return {k: h for k, h in zip(keys_held, hashes, strict=True) if h in valid}
 
     def content_owner(self, content_id: str) -> str | None:
         """The ingested upload that holds this recording content, if any."""

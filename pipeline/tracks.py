@@ -49,15 +49,15 @@ def fix_utc_s(rec: Recording) -> np.ndarray | None:
     return np.floor(t + 0.5).astype(np.int64)
 
 
-def fix_keys(rec: Recording, secret: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(clock times, keys, keys a second either side)`` of the fixes with a position, in
-    the recording's order (empty without a start). The stored key is the fix's own
-    second; the lookup tries the seconds around it too, since each app anchors its clock
-    at its own start (a fraction of a second apart across apps). Computed before any
-    crop: the start anchors the clock."""
+def fix_keys(rec: Recording, secret: bytes) -> tuple[np.ndarray, np.ndarray]:
+    """``(clock times, keys)`` of the fixes with a position, in the recording's order
+    (empty without a start): three keys per fix, of the second before, its own (column 1:
+    the one stored) and the second after; the lookup tries all three, since each app
+    anchors its clock at its own start (a fraction of a second apart across apps).
+    Computed before any crop: the start anchors the clock."""
     utc = fix_utc_s(rec)
     if utc is None:
-        return np.zeros(0, np.int64), np.zeros(0, dtype=object), np.zeros((0, 3), dtype=object)
+        return np.zeros(0, np.int64), np.zeros((0, 3), dtype=object)
     g = rec.gnss
     ok = np.isfinite(g.lat_deg) & np.isfinite(g.lon_deg)
     lat = np.round(g.lat_deg[ok] / CELL_DEG).astype(np.int64)
@@ -71,7 +71,7 @@ def fix_keys(rec: Recording, secret: bytes) -> tuple[np.ndarray, np.ndarray, np.
         [[one(t + d, a, b) for d in (-1, 0, 1)] for t, a, b in zip(utc[ok], lat, lon, strict=True)],
         dtype=object,
     ).reshape(-1, 3)
-    return g.t_ns[ok], near[:, 1].copy(), near
+    return g.t_ns[ok], near
 
 
 @dataclass(frozen=True)
@@ -129,10 +129,10 @@ def inside(t_ns: np.ndarray, pieces) -> np.ndarray:
 def crop(rec: Recording, lo: int, hi: int) -> Recording:
     """The recording's samples and fixes with ``lo <= t <= hi`` (every stream)."""
 
-    def inside(s):
+    def kept(s):
         return None if s is None else s.take(np.flatnonzero((s.t_ns >= lo) & (s.t_ns <= hi)))
 
-    rec.acc, rec.gyro, rec.mag = inside(rec.acc), inside(rec.gyro), inside(rec.mag)
-    rec.gnss = inside(rec.gnss)
-    rec.truth_speed, rec.truth_pose = inside(rec.truth_speed), inside(rec.truth_pose)
+    rec.acc, rec.gyro, rec.mag = kept(rec.acc), kept(rec.gyro), kept(rec.mag)
+    rec.gnss = kept(rec.gnss)
+    rec.truth_speed, rec.truth_pose = kept(rec.truth_speed), kept(rec.truth_pose)
     return rec
