@@ -47,7 +47,8 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True)
 class ExportedRun:
     """What ``dvse export`` made of a run: the ONNX model and, for a model that streams
-    per second, its step (one second and the state in, dv and the state out)."""
+    per second, its step (one second and the state in; dv, the reported speed and its
+    standard deviation, and the state out)."""
 
     onnx: ExportReport
     step: StepReport | None = None
@@ -268,6 +269,13 @@ def _number(v) -> bool:
     return isinstance(v, int | float) and not isinstance(v, bool)
 
 
+def _metric_key(key: str) -> str:
+    """An entry's metric name as MLflow accepts it (no ``@``, ``[`` or ``]``):
+    ``dvse@traditional`` -> ``dvse_at_traditional``, ``deeptrack[calibrated]`` ->
+    ``deeptrack_calibrated``."""
+    return key.replace("@", "_at_").replace("[", "_").replace("]", "")
+
+
 def _deployment_rows(run: TrainedRun, model: str, split: str, d: Deployment) -> dict[str, list]:
     """The network table's deployment figures as rows of the lake's results table."""
     import datetime as dt
@@ -382,6 +390,6 @@ def tracked_benchmark(
                     v = report.seed_values(o.scored(b.name), None, "gnss", m)
                     if v:
                         key = f"{o.entry.suite}.{o.entry.name}.{b.name}.{m}"
-                        means[key.replace("@", "_at_")] = sum(v) / len(v)
+                        means[_metric_key(key)] = sum(v) / len(v)
         mlflow.log_metrics(means)
     return BenchmarkReport(bench_id, out_dir, outcomes, text)

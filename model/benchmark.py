@@ -4,12 +4,16 @@ harness (model.experiment) on the same split.
 
 Tables (``SUITES``):
 
-* ``accuracy``: the physics baseline, VeTorch, DeepTrack, DeepVIP, AI-IMU and DVSE;
+* ``accuracy``: the physics baseline, VeTorch, DeepTrack, DeepVIP, AI-IMU and DVSE, and
+  each baseline again in DVSE's pre-outage calibrated frame (``deeptrack[calibrated]``
+  ...: model.train.TrainConfig.calibrated), so the table separates what the networks buy
+  from what the calibration buys;
 * ``networks``: the noise network's sequence core as GRU, LSTM (one layer, 128 units),
   TCN (128 kernels, receptive field 10) and attention (4 heads, width 64), with parameter
   count, ONNX size, peak memory and per-window latency (ONNX Runtime, one CPU thread);
 * ``ablations``: DVSE without the noise network, without MTN, with the paper's loss
-  matching (which the calibrated DVSE leaves out: model.losses),
+  matching (which the calibrated DVSE leaves out: model.losses), without the hold (the
+  integration reported as it is, not weighed against holding: model.uncertainty),
   without both networks (the pre-outage calibration alone, nothing learned), with a
   calibration that takes GNSS as on time (no delay fit), weighs every context second's
   offset alike (no recent offset) or both (the calibration before 2026-12-15), and without
@@ -73,6 +77,14 @@ ENTRIES: tuple[Entry, ...] = (
     Entry("deepvip", "accuracy", {"arch": "deepvip"}),
     Entry("aiimu", "accuracy", {"arch": "aiimu"}, window_share=0.25),
     Entry("dvse", "accuracy"),
+    # the same baselines in DVSE's pre-outage calibrated frame: what the calibration buys
+    Entry("physics[calibrated]", "accuracy", {"arch": "physics", "calibrated": True}, seeded=False),
+    Entry("vetorch[calibrated]", "accuracy", {"arch": "vetorch", "calibrated": True}),
+    Entry("deeptrack[calibrated]", "accuracy", {"arch": "deeptrack", "calibrated": True}),
+    Entry("deepvip[calibrated]", "accuracy", {"arch": "deepvip", "calibrated": True}),
+    Entry(
+        "aiimu[calibrated]", "accuracy", {"arch": "aiimu", "calibrated": True}, window_share=0.25
+    ),
     Entry("gru", "networks", {"model": {"noise": {"kind": "gru", **PAPER_RNN}}}),
     Entry("lstm", "networks", {"model": {"noise": {"kind": "lstm", **PAPER_RNN}}}),
     Entry("tcn", "networks", {"model": {"noise": {"kind": "tcn"}}}),
@@ -84,6 +96,8 @@ ENTRIES: tuple[Entry, ...] = (
     # paper's matching is the ablation
     Entry("matching", "ablations", {"loss": {"matching": True}}),
     Entry("no_turns", "ablations", {"model": {"turns": {"use": False}}}),
+    # the same training (the spread never moves the estimate), reported as integrated
+    Entry("no_hold", "ablations", {"model": {"hold": {"use": False}}}),
     Entry(
         "calibration_only",
         "ablations",

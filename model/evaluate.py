@@ -18,7 +18,11 @@ source has ground truth), over the windows whose reference is known in every sec
   better than holding the speed);
 * ``*_lo95`` / ``*_hi95`` of ``vel_mae``, ``dist_mae`` and ``skill``: 95 % bootstrap
   intervals over drives (model.confidence), paired across estimators;
-* ``windows_<h>s``, ``trajectories_<h>s``, ``drives_<h>s``: what a figure rests on.
+* ``windows_<h>s``, ``trajectories_<h>s``, ``drives_<h>s``: what a figure rests on;
+* for a model that reports a standard deviation with its speed (DVSE: model.uncertainty),
+  its calibration: ``within_1sd_<h>s`` and ``within_2sd_<h>s``, the fraction of outage
+  seconds whose error is inside one and two reported deviations (0.683 and 0.954 for a
+  calibrated Gaussian), and ``sd_mean_<h>s``, the mean reported deviation (m/s).
 """
 
 from __future__ import annotations
@@ -88,6 +92,21 @@ def metrics(v_hat: np.ndarray, ref: np.ndarray, horizon: int) -> dict[str, float
     }
 
 
+def spread_metrics(v_hat: np.ndarray, sd: np.ndarray, ref: np.ndarray, h: int) -> dict:
+    """How well reported deviations ``sd`` describe the errors of ``v_hat`` against
+    ``ref`` (all ``(N, h)``), over the seconds where all three are known; empty where the
+    model reports none."""
+    ok = np.isfinite(sd) & np.isfinite(v_hat) & np.isfinite(ref)
+    if not ok.any():
+        return {}
+    err = np.abs(v_hat[ok] - ref[ok])
+    return {
+        f"within_1sd_{h}s": float((err <= sd[ok]).mean()),
+        f"within_2sd_{h}s": float((err <= 2 * sd[ok]).mean()),
+        f"sd_mean_{h}s": float(sd[ok].mean()),
+    }
+
+
 def constant_speed(w: WindowSet) -> np.ndarray:
     """The speed of the outage start, held for the whole outage ``(N, h)``."""
     return np.repeat(w.v0[:, None], w.horizon, axis=1)
@@ -145,7 +164,7 @@ def evaluate(
         )
         if not len(w):
             continue
-        v_model = rollout(model, w, protocol)
+        v_model, sd_model = rollout(model, w, protocol, with_sd=True)
         if not np.isfinite(v_model).all():
             bad = int((~np.isfinite(v_model)).any(axis=1).sum())
             raise DvseError(f"{name}: non-finite speed estimates in {bad} of the {h} s outages")
@@ -157,6 +176,7 @@ def evaluate(
             if not ok.any():
                 continue
             _score(est, values, ok, w, units, scores, ref, rows)
+            scores[name][ref].update(spread_metrics(v_model[ok], sd_model[ok], values[ok], h))
             for group, mask in _groups(w, device_class).items():
                 g = groups.setdefault(group, {e: {r: {} for r in REFERENCES} for e in names})
                 if (ok & mask).any():

@@ -227,7 +227,9 @@ def load_model(run_dir: Path) -> tuple[torch.nn.Module, dict]:
     model = build_model(TrainConfig(**train))
     state = torch.load(paths.best, map_location="cpu", weights_only=False)
     missing, unexpected = model.load_state_dict(state["model"], strict=False)
-    if unexpected or any(".scale." not in k for k in missing):  # input scaling came later
+    # input scaling came later, and the speed uncertainty (model.uncertainty: without it
+    # the run reports its integration, as it did)
+    if unexpected or any(".scale." not in k and not k.startswith("spread.") for k in missing):
         raise DvseError(
             f"run {paths.root.name}: its weights do not fit its model "
             f"(missing {missing[:3]}, unexpected {unexpected[:3]})"

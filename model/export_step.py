@@ -1,6 +1,7 @@
 """ONNX export of a model as its streaming step: one second in, the state carried out.
 
-    step(features (1, 1, 39), v (1,), first (1,), gnss (1,), state...) -> (dv (1,), state...)
+    step(features (1, 1, 39), v (1,), first (1,), gnss (1,), state...)
+        -> (dv (1,), speed (1,), sigma (1,), state...)
 
 This is how the model runs in a car (model.streaming): once per second, on that second's
 per-second inputs (model.features; for DVSE in the calibrated frame of its pre-outage
@@ -9,7 +10,11 @@ while there is a fix, the model's own estimate in an outage). ``gnss`` is the GN
 at the second's end where there is a fix (NaN where not: in an outage), which DVSE's turn
 observer calibrates on (model.turns). ``first`` is 1 at the first second of a stream
 (the state inputs are then ignored: the graph starts from a fresh state, as
-:func:`model.streaming.stream` does) and 0 after. The state tensors (recurrent states,
+:func:`model.streaming.stream` does) and 0 after. ``v + dv`` (clamped to [0, 70] m/s) is
+the integration, what goes back in as ``v`` in an outage; ``speed`` is what to show, the
+integration weighed against holding the last GNSS speed, and ``sigma`` its standard
+deviation (m/s; NaN for a model without a trained spread, whose ``speed`` is the
+integration: model.uncertainty). The state tensors (recurrent states,
 causal-convolution histories, the turn observer's sums and variance) come out and go
 back in the next second, named ``state_0 ...`` in and ``next_0 ...`` out, shapes fixed.
 Checked against PyTorch's :func:`model.streaming.stream` over a whole trajectory, closed
@@ -59,11 +64,17 @@ class _Step(torch.nn.Module):
         fresh_state, fresh = self.model.encode(None, block)
         state, cont = self.model.encode(_rebuild(self.spec, self.template, tensors), block)
         dv = first * self.model.decode(fresh, 0, v) + (1 - first) * self.model.decode(cont, 0, v)
+        v_int = (v + dv).clamp(0.0, MAX_SPEED)
+        speed_f, sd_f = self.model.report(fresh, 0, v_int)
+        speed_c, sd_c = self.model.report(cont, 0, v_int)
+        fresh_start = first > 0  # a choice, not a blend: a state may hold NaN (none yet)
+        speed = torch.where(fresh_start, speed_f, speed_c).clamp(0.0, MAX_SPEED)
+        sd = torch.where(fresh_start, sd_f, sd_c)
         nxt = [
-            first * a + (1 - first) * b
+            torch.where(fresh_start, a, b)
             for a, b in zip(_tensors(fresh_state), _tensors(state), strict=True)
         ]
-        return (dv, *nxt)
+        return (dv, speed, sd, *nxt)
 
 
 @dataclass
@@ -165,7 +176,7 @@ def export_step(
             example,
             str(tmp),
             input_names=["features", "v", "first", "gnss", *names_in],
-            output_names=["dv", *names_out],
+            output_names=["dv", "speed", "sigma", *names_out],
             opset_version=opset,
             dynamo=False,
         )
@@ -183,17 +194,17 @@ def export_step(
             **dict(zip(names_in, state, strict=True)),
         }
         out = session.run(None, {k: x for k, x in feed.items() if k in graph_inputs})
-        return float(out[0][0]), out[1:]
+        return float(out[0][0]), float(out[1][0]), out[3:]
 
     state = [x.numpy() for x in leaves]
     v, onnx_speeds, latencies = float(v0), [], []
     for t in range(feats.shape[1]):
         t0 = time.perf_counter()
-        dv, state = run(t, v, state, t == 0)
+        dv, shown, state = run(t, v, state, t == 0)
         latencies.append(time.perf_counter() - t0)
         v = float(gnss[t]) if np.isfinite(gnss[t]) else min(max(v + dv, 0.0), MAX_SPEED)
-        if t >= c:  # the outage: what the stream returns
-            onnx_speeds.append(v)
+        if t >= c:  # the outage: what the stream returns, the reported speed
+            onnx_speeds.append(shown)
     torch_speeds = stream(model, feats, context, c)[0].numpy()
     return StepReport(
         str(path),

@@ -42,6 +42,12 @@ class LossConfig(BaseModel):
         "as the labels (model.train.TrainConfig.matches_by_default); the loss alone, None: on",
     )
     reduction: str = Field("window", pattern="^(window|batch)$")
+    spread: float = Field(
+        1.0,
+        ge=0,
+        description="weight of the speed uncertainty's Gaussian NLL (model.uncertainty); "
+        "its gradient reaches the spread head only, so the weight sets how fast it learns",
+    )
     pose_prior: float = Field(
         0.0,
         ge=0,

@@ -32,6 +32,7 @@ from model.features import AXES, GRAVITY_REF, PREINT, STATS, gyro_midrange
 from model.rotation import euler_xyz_to_matrix
 from model.streaming import Block, stream_sequential
 from model.turns import TurnConfig, TurnObserver, fuse
+from model.uncertainty import HoldConfig, HoldPrior, Spread, report
 
 N_STATS = len(STATS) * len(AXES)  # 18 per sensor
 
@@ -96,6 +97,11 @@ class DVSEConfig(_Config):
         default_factory=TurnConfig,
         description="with calibrate: the outage's speed fused with the speed its turns "
         "tell (model.turns)",
+    )
+    hold: HoldConfig = Field(
+        default_factory=HoldConfig,
+        description="with the noise network: its speed uncertainty weighs the outage's "
+        "integrated change against holding the last GNSS speed (model.uncertainty)",
     )
 
     @property
@@ -222,6 +228,7 @@ class NoiseNet(nn.Module):
             nn.Linear(N_STATS, cfg.embed), nn.ReLU(), nn.Linear(cfg.embed, cfg.embed), nn.ReLU()
         )
         self.core, width = sequence_core(cfg, 2 * cfg.embed)
+        self.width = width
         self.head = nn.Sequential(nn.Linear(width + 1, cfg.head), nn.ReLU(), nn.Linear(cfg.head, 1))
         self.scale = Standardise(2 * N_STATS)
 
@@ -347,8 +354,15 @@ class DVSE(nn.Module):
             if last is not None:
                 nn.init.zeros_(last.weight)
                 nn.init.zeros_(last.bias)
+        # the speed uncertainty (model.uncertainty), made last: the parts above draw the
+        # same initial weights with or without it
+        self.spread = (
+            Spread(self.noise.width, self.cfg.noise.head) if self.noise is not None else None
+        )
+        use_hold = self.spread is not None and self.cfg.hold.use
+        self.hold = HoldPrior(self.cfg.hold) if use_hold else None
 
-    PARTS = ("noise", "mtn", "turns")
+    PARTS = ("noise", "mtn", "turns", "hold")
 
     @contextlib.contextmanager
     def parts(self, **replace) -> Iterator[DVSE]:
@@ -374,14 +388,23 @@ class DVSE(nn.Module):
             self.noise.scale.fit(features[..., : 2 * N_STATS])
         if self.mtn is not None:
             self.mtn.scale.fit(self.mtn.channels(features))
+        if self.spread is not None:
+            self.spread.fitted.fill_(1.0)
+
+    @property
+    def holds(self) -> bool:
+        """Whether the outage's reported speed is weighed against holding: a hold prior
+        and a spread that was trained (weights from before it have none)."""
+        return self.hold is not None and self.spread is not None and bool(self.spread.fitted)
 
     def forward(self, features: torch.Tensor, v_r: torch.Tensor, raw=None) -> dict:
         """``features`` (B, T, 39), ``v_r`` (B, 1) to per-second ``dv``, ``v`` (B, T),
         the noise term and, with the MTN, its ``turn`` (B,): the window's mean of
         ``3 - tr R``, the squared angle of its rotations for small ones (the loss's
-        ``pose_prior``)."""
+        ``pose_prior``), and with the noise network the spread ``sigma``, ``beta`` (B, T)
+        of model.uncertainty."""
         rotations = []
-        _, (forward, x, _) = self.encode(None, Block(features), rotations, observe=False)
+        _, (forward, x, _, _) = self.encode(None, Block(features), rotations, observe=False)
         n = (
             self.noise.decode(x, v_r.reshape(-1, 1).expand_as(forward))
             if x is not None
@@ -389,6 +412,8 @@ class DVSE(nn.Module):
         )
         dv = forward + n
         out = {"dv": dv, "v": integrate(dv, v_r), "noise": n}
+        if self.spread is not None and x is not None:
+            out["sigma"], out["beta"] = self.spread(x)
         if rotations:
             trace = torch.diagonal(rotations[0], dim1=-2, dim2=-1).sum(-1)
             out["turn"] = (3.0 - trace).mean(dim=1)
@@ -402,10 +427,11 @@ class DVSE(nn.Module):
         observe: bool = True,
     ):
         """The rotated forward term ``(R I) . [0, 1, 0]``, the noise network's core
-        outputs and the turn observer's gain and measurement of every second
-        (model.streaming): none depends on ``V_r``. The MTN's rotations ``(B, T, 3, 3)``
-        are appended to ``rotations`` where given; ``observe=False`` skips the observer
-        (training windows have no GNSS for it, its gain is 0 there)."""
+        outputs, the turn observer's gain and measurement of every second and the hold
+        prior's gain (model.uncertainty) (model.streaming): none depends on ``V_r``. The
+        MTN's rotations ``(B, T, 3, 3)`` are appended to ``rotations`` where given;
+        ``observe=False`` skips the observer and the hold (training windows have no GNSS
+        for them: the observer's gain is 0 there, the hold's 1)."""
         state = dict(state or {})
         preint = block.features[..., PREINT]
         if self.mtn is not None:
@@ -423,13 +449,29 @@ class DVSE(nn.Module):
         turn = None
         if self.turns is not None and observe:
             state["turns"], turn = self.turns.encode(state.get("turns"), block.features, block.gnss)
-        return state, (forward, x, turn)
+        hold = None
+        if self.holds and observe:
+            sigma, beta = self.spread(x)
+            gains = None if turn is None else turn[0]
+            state["hold"], hold = self.hold.encode(
+                state.get("hold"), block.gnss, sigma, beta, gains
+            )
+        return state, (forward, x, turn, hold)
 
     def decode(self, enc, j: int, v: torch.Tensor) -> torch.Tensor:
         """Second ``j``'s ``dv`` with ``V_r = v``, the speed at its start."""
-        forward, x, turn = enc
+        forward, x, turn, _ = enc
         dv = forward[:, j] if x is None else forward[:, j] + self.noise.decode(x[:, j], v)
         return dv if turn is None else fuse(dv, v, turn[0][:, j], turn[1][:, j])
+
+    def report(self, enc, j: int, v: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Second ``j``'s reported speed and its standard deviation, from ``v``, the
+        integration's speed at its end: weighed against holding (model.uncertainty), or
+        ``v`` itself with NaN where there is no hold."""
+        hold = enc[3]
+        if hold is None:
+            return v, torch.full_like(v, float("nan"))
+        return report(hold, j, v)
 
 
 def n_parameters(model: nn.Module) -> int:

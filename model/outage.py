@@ -216,14 +216,20 @@ def _true_pose_dv(features: np.ndarray, q_vec: np.ndarray) -> np.ndarray:
 
 
 def rollout(
-    model: torch.nn.Module, w: WindowSet, protocol: OutageProtocol | None = None, batch: int = 128
-) -> np.ndarray:
+    model: torch.nn.Module,
+    w: WindowSet,
+    protocol: OutageProtocol | None = None,
+    batch: int = 128,
+    with_sd: bool = False,
+):
     """The model's speed ``(N, h)`` at the end of every outage second, streamed from the
-    start of each window's context (windows of one context length run as a batch)."""
+    start of each window's context (windows of one context length run as a batch); with
+    ``with_sd`` also the standard deviation it reports for each (NaN: none)."""
     from model.streaming import stream
 
     protocol = protocol or OutageProtocol()
     out = np.full((len(w), w.horizon), np.nan)
+    sds = np.full((len(w), w.horizon), np.nan)
     model.eval()
     for c in np.unique(w.context):
         idx = np.flatnonzero(w.context == c)
@@ -239,6 +245,7 @@ def rollout(
                 raw=raw,
                 block_s=protocol.block_s,
                 clamp=protocol.clamp,
+                with_sd=True,
             )
-            out[part] = v.numpy()
-    return out
+            out[part], sds[part] = v[0].numpy(), v[1].numpy()
+    return (out, sds) if with_sd else out

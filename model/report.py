@@ -222,8 +222,9 @@ def findings(
 ) -> list[str]:
     """Per data block and metric: every accuracy and mix entry against ``constant_speed``,
     DVSE against each baseline, each ablation (and the simulator-only DVSE of the mix)
-    against full DVSE; the verdict from the interval of the difference ("beats" only where
-    all of it is below zero)."""
+    against full DVSE, each calibrated baseline against the same baseline in its own frame
+    (what the calibration buys it); the verdict from the interval of the difference
+    ("beats" only where all of it is below zero)."""
     lines = []
     by = {(o.entry.suite, o.entry.name): o for o in outcomes if not o.skipped}
     dvse = next(
@@ -247,6 +248,12 @@ def findings(
                 if c:
                     la, lb = ("dvse", entry) if suite == "accuracy" else (entry, "full dvse")
                     lines.append(_line(name, la, lb, metric, c))
+            for (suite, entry), o in by.items():
+                own = entry.removesuffix("[calibrated]")
+                if suite == "accuracy" and own != entry and (suite, own) in by:
+                    c = compare(o.scored(name), by[(suite, own)].scored(name), metric, reference)
+                    if c:
+                        lines.append(_line(name, entry, own, metric, c))
     return list(dict.fromkeys(lines))  # dvse in two suites: one line
 
 

@@ -8,7 +8,12 @@ A model of model.zoo streams through two methods:
   start of a stream);
 * ``decode(enc, j, v) -> dv``: second ``j`` of the block's speed change, given ``v``, the
   speed at that second's start (DVSE's noise head reads it as ``V_r``; for the other
-  models it is ``enc[:, j]``).
+  models it is ``enc[:, j]``);
+* optionally ``report(enc, j, v) -> (speed, sd)``: the speed to report at the end of
+  second ``j`` given ``v``, the integration's speed there, and its standard deviation
+  (DVSE weighs its integration against holding the last GNSS speed: model.uncertainty);
+  the integration, not the report, is what is fed back. Without it the report is ``v``
+  and its deviation unknown (NaN).
 
 :func:`stream` runs a model over context and outage (docs/metrics.md): in the context the
 speed fed back is GNSS where it is known, in the outage the model's own estimate, clamped.
@@ -77,8 +82,10 @@ def stream(
     block_s: int = 1,
     first_block_s: int | None = None,
     clamp: bool = True,
-) -> torch.Tensor:
-    """Speeds ``(B, T - n_context)`` at the end of every outage second.
+    with_sd: bool = False,
+):
+    """Speeds ``(B, T - n_context)`` at the end of every outage second (with
+    ``with_sd``, and their standard deviations likewise: the model's ``report``).
 
     ``features`` (and ``raw``) cover ``T`` seconds: ``n_context`` of context, then the
     outage. ``speeds`` ``(B, n_context + 1)``: GNSS at the start of each context second
@@ -89,7 +96,8 @@ def stream(
     if speeds.shape != (b, n_context + 1):
         raise ValueError(f"speeds {tuple(speeds.shape)}: expected ({b}, {n_context + 1})")
     gnss, v = context_gnss(speeds, t_all)
-    out = []
+    out, sds = [], []
+    report = getattr(model, "report", None)
     state = None
     bounds = _blocks(t_all, block_s, first_block_s)
     with torch.no_grad():
@@ -109,9 +117,17 @@ def stream(
                 if clamp:
                     nxt = nxt.clamp(0.0, MAX_SPEED)
                 v = nxt
-                if t >= n_context:
-                    out.append(v)
-    return torch.stack(out, dim=1) if out else torch.zeros(b, 0)
+                if t < n_context:
+                    continue
+                speed, sd = (
+                    (v, torch.full_like(v, float("nan"))) if report is None else report(enc, j, v)
+                )
+                out.append(speed.clamp(0.0, MAX_SPEED) if clamp else speed)
+                sds.append(sd)
+    speeds_out = torch.stack(out, dim=1) if out else torch.zeros(b, 0)
+    if not with_sd:
+        return speeds_out
+    return speeds_out, torch.stack(sds, dim=1) if sds else torch.zeros(b, 0)
 
 
 def context_gnss(speeds: torch.Tensor, t_all: int) -> tuple[torch.Tensor, torch.Tensor]:

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Literal
 
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch.optim.swa_utils import AveragedModel
 from torch.utils.data import DataLoader, Dataset
 
@@ -28,6 +28,7 @@ from model.baselines.deepvip import DeepVIPConfig
 from model.baselines.vetorch import VeTorchConfig
 from model.losses import LossConfig, dvse_loss
 from model.networks import DVSEConfig, n_parameters
+from model.uncertainty import spread_nll
 from model.zoo import build_model
 from pipeline import atomic
 from pipeline.constants import MODEL_NAMES
@@ -76,8 +77,23 @@ class TrainConfig(BaseModel):
         "`dvse ingest --training-only`) appears per epoch (0: none, the simulator only); a "
         "cap on training windows subsamples the others only",
     )
+    calibrated: bool = Field(
+        False,
+        description="a baseline's inputs in DVSE's pre-outage calibrated frame "
+        "(model.baselines.alignment, from each window's context: rotation, forward scale and "
+        "offset) instead of its own PCA or world frame, so that a table can tell what the "
+        "networks buy from what the calibration buys; DVSE's own is model.calibrate",
+    )
     seed: int = Field(0, ge=0)
     device: str = Field("auto", description="auto: CUDA if present, else CPU")
+
+    @model_validator(mode="after")
+    def _calibrated_is_for_baselines(self) -> TrainConfig:
+        if self.calibrated and self.arch == "dvse":
+            raise ValueError(
+                "calibrated is for the baselines; DVSE's calibration is model.calibrate"
+            )
+        return self
 
     @property
     def augments_by_default(self) -> bool:
@@ -167,7 +183,7 @@ def _evaluate(
     model: torch.nn.Module, loader: DataLoader, cfg: TrainConfig, device: torch.device
 ) -> dict[str, float]:
     model.eval()
-    total, mae, n, seconds = 0.0, 0.0, 0, 0
+    total, mae, nll, n, seconds = 0.0, 0.0, 0.0, 0, 0
     with torch.no_grad():
         for batch in loader:
             inputs, dv = _batch_inputs(batch, cfg, None, False, device, model.uses_raw)
@@ -175,10 +191,16 @@ def _evaluate(
             loss, _ = dvse_loss(out["dv"], dv, cfg.loss_config, out.get("turn"))
             total += float(loss) * dv.shape[0]
             mae += float((out["dv"].cumsum(1) - dv.cumsum(1)).abs().mean()) * dv.shape[0]
+            if "sigma" in out:
+                nll += float(spread_nll(out["dv"], dv, out["sigma"], out["beta"])) * dv.shape[0]
             n += dv.shape[0]
             seconds = dv.shape[1]
-    # stable name: the window length says the horizon (cumulative speed error from V_r)
-    return {"val_loss": total / max(n, 1), f"val_vel_mae_{seconds}s": mae / max(n, 1)}
+    # stable name: the window length says the horizon (cumulative speed error from V_r);
+    # val_loss, which selects the epoch, is the speed's loss alone
+    metrics = {"val_loss": total / max(n, 1), f"val_vel_mae_{seconds}s": mae / max(n, 1)}
+    if getattr(model, "spread", None) is not None:
+        metrics["val_spread_nll"] = nll / max(n, 1)
+    return metrics
 
 
 def train(
@@ -195,6 +217,7 @@ def train(
     if n_parameters(model) == 0:  # physics: nothing to learn, scored on val all the same
         return _untrained(model, cfg, val_ds, checkpoint_dir, device)
     ema = AveragedModel(model, avg_fn=_ema(cfg.ema_decay))
+    groups = _clip_groups(model)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs)
     use_amp = device.type == "cuda"
@@ -232,18 +255,24 @@ def train(
             with torch.autocast(device_type=device.type, dtype=torch.float16, enabled=use_amp):
                 out = model(**inputs)
                 loss, _ = dvse_loss(out["dv"].float(), dv, cfg.loss_config, out.get("turn"))
-            if not torch.isfinite(loss.detach()):
+                objective = loss
+                if "sigma" in out:  # reaches the spread head only (model.uncertainty)
+                    nll = spread_nll(
+                        out["dv"].float(), dv, out["sigma"].float(), out["beta"].float()
+                    )
+                    objective = loss + cfg.loss.spread * nll
+            if not torch.isfinite(objective.detach()):
                 raise TrainingDiverged(
                     f"epoch {state['epoch'] + 1} step {step}: loss is "
-                    f"{loss.item()} (check inputs for NaN, or lower lr)"
+                    f"{objective.item()} (check inputs for NaN, or lower lr)"
                 )
             opt.zero_grad(set_to_none=True)
-            scaler.scale(loss).backward()
+            scaler.scale(objective).backward()
             scaler.unscale_(opt)
             try:
-                torch.nn.utils.clip_grad_norm_(
-                    model.parameters(), cfg.clip_norm, error_if_nonfinite=True
-                )
+                # clipped apart: the speed's gradients are clipped as without the spread
+                for group in groups:
+                    torch.nn.utils.clip_grad_norm_(group, cfg.clip_norm, error_if_nonfinite=True)
             except RuntimeError as exc:
                 raise TrainingDiverged(
                     f"epoch {state['epoch'] + 1} step {step}: non-finite gradient norm ({exc})"
@@ -299,6 +328,14 @@ def train(
         state.get("stopped_early", False),
         state["history"],
     )
+
+
+def _clip_groups(model: torch.nn.Module) -> list[list[torch.nn.Parameter]]:
+    """The parameters clipped together: the speed's, and the spread head's apart."""
+    named = list(model.named_parameters())
+    speed = [p for n, p in named if not n.startswith("spread.")]
+    spread = [p for n, p in named if n.startswith("spread.")]
+    return [g for g in (speed, spread) if g]
 
 
 def _input_sample(

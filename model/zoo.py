@@ -23,9 +23,17 @@ ARCHS = MODEL_NAMES  # pipeline.constants owns the names; build_model maps each
 
 
 def build_model(cfg) -> nn.Module:
-    """The untrained model a ``TrainConfig`` describes."""
+    """The untrained model a ``TrainConfig`` describes (a baseline with ``calibrated``
+    reads DVSE's pre-outage calibrated frame instead of its own)."""
     if cfg.arch == "dvse":
         return DVSE(cfg.model)
+    model = _baseline(cfg)
+    if cfg.calibrated:
+        model.alignment = "calibrated"
+    return model
+
+
+def _baseline(cfg) -> nn.Module:
     if cfg.arch == "physics":
         return Physics()
     if cfg.arch == "deeptrack":
@@ -42,7 +50,7 @@ def build_model(cfg) -> nn.Module:
 def model_name(cfg) -> str:
     """How results name the model: the arch, with DVSE's variant or ablation if any."""
     if cfg.arch != "dvse":
-        return cfg.arch
+        return cfg.arch + ("[calibrated]" if cfg.calibrated else "")
     tags = []
     if not cfg.model.calibrate:
         tags.append("uncalibrated")
@@ -53,6 +61,8 @@ def model_name(cfg) -> str:
             tags.append("flat_offset")
         if not cfg.model.turns.use:
             tags.append("no_turns")
+    if cfg.model.use_noise and not cfg.model.hold.use:
+        tags.append("no_hold")
     if cfg.model.noise.kind != "gru":
         tags.append(cfg.model.noise.kind)
     if not cfg.model.use_noise:

@@ -227,7 +227,8 @@ def promote(state: State, run: str) -> None:
 def export_cmd(state: State, run: str) -> None:
     """Export a run to ONNX (per-second inputs in, dv and v out; see model/export.py),
     checked against PyTorch with ONNX Runtime; DVSE also as its streaming step
-    (model_step.onnx: one second and the state in, dv and the state out; see
+    (model_step.onnx: one second and the state in; dv, the speed to show, its standard
+    deviation and the state out; see
     model/export_step.py), checked closed loop over a whole test trajectory, GNSS in its
     first half (at most 120 s)."""
     from flows.registry import run_folder

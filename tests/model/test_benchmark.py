@@ -52,6 +52,7 @@ def _scored(name: str, level: float | None, seed: int, noise: float = 0.3) -> Sc
 LEVELS = {
     "physics": 6.0,
     "deeptrack": 3.0,
+    "deeptrack[calibrated]": 2.0,
     "vetorch": 4.5,
     "no_noise": 4.0,
     "matching": 1.5,
@@ -106,6 +107,9 @@ def test_findings_state_an_ordering_only_where_the_interval_excludes_zero():
     assert "test_split: matching beats full dvse" in text  # reported, not hidden
     assert "test_split: sim_only is worse than full dvse" in text  # the mix's comparison
     assert "test_split: sim_only beats constant_speed" in text
+    # what the calibration buys a baseline: the same baseline in its own frame beside it
+    assert "test_split: deeptrack[calibrated] beats deeptrack" in text
+    assert "test_split: physics[calibrated] beats physics" in text
     assert len(set(text.splitlines())) == len(text.splitlines())  # dvse in 4 tables: once
     line = next(x for x in text.splitlines() if "dvse beats physics" in x)
     assert "3/1 seeds, 32 windows, 8 trajectories" in line

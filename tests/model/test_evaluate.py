@@ -222,3 +222,30 @@ def test_intervals_resample_drives_not_the_pieces_of_one(shards):
     assert m1["trajectories_30s"] == 2 and m1["drives_30s"] == 1
     assert np.isnan(m1["vel_mae_30s_lo95"]) and m1["vel_mae_30s"] == m2["vel_mae_30s"]
     assert m2["drives_30s"] == 2 and m2["vel_mae_30s_lo95"] <= m2["vel_mae_30s"]
+
+
+class Unsure(Oracle):
+    """The oracle plus a known Gaussian error per second, reporting its deviation."""
+
+    def __init__(self, sd: float, claimed: float) -> None:
+        super().__init__()
+        self.sd, self.claimed = sd, claimed
+        self.gen = torch.Generator().manual_seed(0)
+
+    def report(self, enc, j, v):
+        noise = self.sd * torch.randn(v.shape, generator=self.gen, dtype=v.dtype)
+        return v + noise, torch.full_like(v, self.claimed)
+
+
+@pytest.mark.parametrize(("claimed", "inside"), [(1.0, 0.683), (0.5, 0.383), (2.0, 0.954)])
+def test_the_reported_deviation_is_scored_by_the_share_of_seconds_inside_it(
+    shards, claimed, inside
+):
+    m = model_scores(evaluate(Unsure(1.0, claimed), shards, ["a", "b"], name="u").results)
+    assert m["within_1sd_30s"] == pytest.approx(inside, abs=0.08)
+    assert m["sd_mean_60s"] == pytest.approx(claimed)
+    assert m["within_2sd_30s"] > m["within_1sd_30s"]
+    # a model that reports no deviation has no such metric, nor does the floor
+    plain = evaluate(Oracle(), shards, ["a", "b"], name="o").results
+    assert "within_1sd_30s" not in model_scores(plain)
+    assert "within_1sd_30s" not in plain["scores"][CONSTANT]["gnss"]

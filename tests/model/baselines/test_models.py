@@ -114,3 +114,20 @@ def test_the_cli_offers_every_model_of_the_zoo():
     train = cli.commands["train"]
     choice = next(p for p in train.params if p.name == "model_name").type
     assert tuple(choice.choices) == ARCHS
+
+
+@pytest.mark.parametrize("arch", ["physics", "vetorch", "deeptrack", "deepvip", "aiimu"])
+def test_a_calibrated_baseline_reads_dvses_calibrated_frame(arch):
+    from model.zoo import build_model, model_name
+
+    cfg = _cfg(arch, calibrated=True)
+    assert build_model(cfg).alignment == "calibrated"
+    assert model_name(cfg) == f"{arch}[calibrated]"
+    assert build_model(_cfg(arch)).alignment != "calibrated"
+
+
+def test_dvse_refuses_the_baselines_calibrated_flag():
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match=r"model\.calibrate"):
+        _cfg("dvse", calibrated=True)
