@@ -12,6 +12,10 @@ Two numbers fix the simulator's car and phone (docs/simulator.md says how they a
 - **Vibration**: the per-second standard deviation of |acc| (accelerometer magnitude, raw
   sample rate) in speed bands, for the real phone recordings (Sensor Logger, phyphox) and
   the simulated fleet, printed as quantiles and drawn side by side.
+- **Vibration spectrum**: the power of |acc| (resampled to 50 Hz, 4 s Hann segments,
+  each segment's mean taken out) in speed bands: the share in 0.5-3 Hz (body bounce,
+  driving), 3-8 Hz (seat and mount resonance) and 8-25 Hz (wheel hop, engine), printed
+  as medians over segments, and the median spectra drawn (``--spectrum-plot``).
 
 Everything is computed here from ``../shared/data/real`` and a fleet simulated in this run.
 """
@@ -170,6 +174,129 @@ def simulated(hours: float, seed: int) -> tuple[tuple[np.ndarray, np.ndarray], l
     return (np.concatenate(stds), np.concatenate(speeds)), gradients
 
 
+SPECTRUM_RATE = 50.0  # Hz: every recording resampled to it (the S24 logs ~59 Hz)
+SEGMENT_S = 4.0
+FREQ_BANDS = ((0.5, 3.0), (3.0, 8.0), (8.0, 25.0))  # Hz: bounce, mount, wheel hop
+
+
+def spectrum_segments(
+    t: np.ndarray, acc: np.ndarray, t_speed: np.ndarray, speed: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """|acc| resampled to :data:`SPECTRUM_RATE`, cut into :data:`SEGMENT_S` segments: the
+    frequencies, each segment's power spectrum (Hann window, mean removed) and its speed."""
+    mag = np.linalg.norm(acc, axis=1)
+    grid = np.arange(t[0], t[-1], 1.0 / SPECTRUM_RATE)
+    n = int(SEGMENT_S * SPECTRUM_RATE)
+    k = grid.size // n
+    x = np.interp(grid[: k * n], t, mag).reshape(k, n)
+    x = (x - x.mean(axis=1, keepdims=True)) * np.hanning(n)
+    power = np.abs(np.fft.rfft(x, axis=1)) ** 2
+    v = np.interp(grid[: k * n].reshape(k, n).mean(axis=1), t_speed, speed)
+    return np.fft.rfftfreq(n, 1.0 / SPECTRUM_RATE), power, v
+
+
+def power_shares(f: np.ndarray, power: np.ndarray) -> np.ndarray:
+    """Each segment's share of its 0.5-25 Hz power in each of :data:`FREQ_BANDS` (k, 3)."""
+    total = power[:, (f >= FREQ_BANDS[0][0]) & (f < FREQ_BANDS[-1][1])].sum(axis=1)
+    parts = [power[:, (f >= lo) & (f < hi)].sum(axis=1) for lo, hi in FREQ_BANDS]
+    return np.stack(parts, axis=1) / np.maximum(total, 1e-12)[:, None]
+
+
+def real_phone_spectra() -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Per real phone recording: :func:`spectrum_segments`."""
+    out = {}
+    sl = REAL / "sensorlogger" / "android_s24_test_car"
+    if sl.is_dir():
+        head, acc = _read_csv(sl / "AccelerometerUncalibrated.csv")
+        lh, loc = _read_csv(sl / "Location.csv")
+        xyz = acc[:, [head.index(k) for k in ("x", "y", "z")]]
+        out["Sensor Logger, Samsung S24+"] = spectrum_segments(
+            acc[:, head.index("time")] * 1e-9,
+            xyz,
+            loc[:, lh.index("time")] * 1e-9,
+            loc[:, lh.index("speed")],
+        )
+    ph = REAL / "phyphox" / "iphone_car_road_survey"
+    if ph.is_dir():
+        _, acc = _read_csv(ph / "Accelerometer.csv")
+        lh, loc = _read_csv(ph / "Location.csv")
+        v = loc[:, lh.index("Velocity (m/s)")]
+        ok = v >= 0
+        out["phyphox, iPhone"] = spectrum_segments(acc[:, 0], acc[:, 1:4], loc[ok, 0], v[ok])
+    return out
+
+
+def simulated_spectra(hours: float, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`spectrum_segments` of a simulated fleet (canonical trips of 30 min)."""
+    from pipeline.simulate.config import FleetConfig
+    from pipeline.simulate.fleet import plan_fleet
+    from pipeline.simulate.trip import simulate_trip
+
+    cfg = FleetConfig()
+    parts = []
+    for spec in plan_fleet(max(1, round(hours / 0.5)), 0.5, seed, "canonical", cfg):
+        imu = simulate_trip(spec, cfg).imu
+        parts.append(spectrum_segments(imu.t, imu.acc, imu.t, imu.truth["speed_mps"]))
+    return parts[0][0], np.concatenate([p[1] for p in parts]), np.concatenate([p[2] for p in parts])
+
+
+def spectrum_table(series: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]) -> str:
+    heads = " | ".join(f"{lo:g}–{hi:g} Hz" for lo, hi in FREQ_BANDS)
+    lines = [f"| source | speed band (m/s) | segments of 4 s | {heads} |", "|---" * 6 + "|"]
+    for name, (f, power, v) in series.items():
+        shares = power_shares(f, power)
+        for lo, hi in BANDS:
+            m = (v >= lo) & (v < hi)
+            if m.sum() < 5:
+                continue
+            cells = " | ".join(f"{x:.2f}" for x in np.median(shares[m], axis=0))
+            lines.append(f"| {name} | {lo:g}–{hi:g} | {int(m.sum())} | {cells} |")
+    return "\n".join(lines)
+
+
+def spectrum_plot(series: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]], path: Path) -> None:
+    """The median power spectrum of |acc| per speed band, each source normalised to its
+    0.5-25 Hz power, on log axes."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    bands = [
+        (lo, hi)
+        for lo, hi in BANDS[1:]
+        if any(((v >= lo) & (v < hi)).sum() >= 5 for *_, v in series.values())
+    ]
+    fig, axes = plt.subplots(1, len(bands), figsize=(3.6 * len(bands), 3.4), sharey=True)
+    axes = np.atleast_1d(axes)
+    for ax, (lo, hi) in zip(axes, bands, strict=True):
+        for color, (name, (f, power, v)) in enumerate(series.items()):
+            m = (v >= lo) & (v < hi)
+            if m.sum() < 5:
+                continue
+            keep = (f >= FREQ_BANDS[0][0]) & (f < FREQ_BANDS[-1][1])
+            p = power[m][:, keep]
+            p = p / p.sum(axis=1, keepdims=True)
+            label = f"{name} ({int(m.sum())})"
+            ax.loglog(f[keep], np.median(p, axis=0), label=label, lw=1.2, color=f"C{color}")
+        for edge in (3.0, 8.0):
+            ax.axvline(edge, color="grey", lw=0.6, ls=":")
+        ax.set_title(f"{lo:g}–{hi:g} m/s", fontsize=9)
+        ax.set_xlabel("Hz")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=6)
+    axes[0].set_ylabel("share of power per bin")
+    fig.suptitle(
+        "Vibration spectrum of |acc| (median of 4 s segments, each normalised to its "
+        "0.5–25 Hz power): simulator vs real phones",
+        fontsize=10,
+    )
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def band_table(series: dict[str, tuple[np.ndarray, np.ndarray]]) -> str:
     lines = [
         "| source | speed band (m/s) | seconds | mean | p10 | p50 | p90 |",
@@ -227,6 +354,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--hours", type=float, default=2.0, help="simulated driver-hours")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--plot", type=Path, default=None, help="write the vibration plot here")
+    ap.add_argument("--spectrum-plot", type=Path, default=None, help="write the spectrum plot here")
     args = ap.parse_args(argv)
 
     tar = next((REAL / "kitti_oxts").glob("*.tar.gz"), None)
@@ -254,6 +382,15 @@ def main(argv: list[str] | None = None) -> None:
     if args.plot:
         plot(series, args.plot)
         print(f"\nplot: {args.plot}")
+    spectra = {
+        **real_phone_spectra(),
+        f"simulator ({args.hours:g} h)": simulated_spectra(args.hours, args.seed),
+    }
+    print()
+    print(spectrum_table(spectra))
+    if args.spectrum_plot:
+        spectrum_plot(spectra, args.spectrum_plot)
+        print(f"\nplot: {args.spectrum_plot}")
 
 
 if __name__ == "__main__":

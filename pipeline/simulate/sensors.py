@@ -30,6 +30,22 @@ GEAR_RATIOS = (13.5, 8.3, 5.8, 4.5, 3.6, 3.0)  # overall (gearbox x final drive)
 # recordings' per-second std of |acc| per speed band (benchmarks/sim_vs_real.py).
 ROUGHNESS = (0.22, 0.62)
 ROUGHNESS_SPEED_EXPONENT = 0.4
+# The road's spectrum at the phone: body bounce (1-2.5 Hz), the seat and mount resonance
+# (3-8 Hz) and wheel hop (8-18 Hz), amplitudes of unit-variance band noises whose power
+# shares at speed (0.35, 0.18, 0.47) are the real phone recordings' median shares of |acc|
+# power in 0.5-3, 3-8 and 8-25 Hz over their moving 4 s segments (benchmarks/sim_vs_real.py;
+# the wheel hop alone with half a bounce, before 2026-12-17, put 0.75 above 8 Hz against
+# the phones' 0.19-0.56). The total is as before (sqrt(1.25)) at every speed: the
+# per-second level, fitted first, stays. Below ROAD_SPECTRUM_SPEED the higher bands fade
+# as (v / ROAD_SPECTRUM_SPEED)^exponent against the bounce: a road's roughness is a spatial spectrum (ISO 8608),
+# whose temporal frequencies are the speed times its wavenumbers, so a slow car feels less
+# of the high ones (the phones below 5 m/s: 0.47-0.61 of the power under 3 Hz).
+ROAD_SPECTRUM_SPEED = 8.0  # m/s
+ROAD_SPECTRUM = {  # band: (low Hz, high Hz, amplitude at speed, exponent below it)
+    "bounce": (1.0, 2.5, 0.661, 0.0),
+    "mount": (3.0, 8.0, 0.474, 0.25),
+    "wheel_hop": (8.0, 18.0, 0.766, 0.5),
+}
 
 
 @dataclass(frozen=True)
@@ -119,11 +135,19 @@ def vibration(
         acc += (amp * wave)[:, None] * direction
         gyr += (0.02 * amp * wave)[:, None] * direction[::-1]
     moving = np.clip(speed / 15.0, 0.0, 2.5) ** ROUGHNESS_SPEED_EXPONENT
-    wheel_hop = _bandpass(rng, n, rate, 8.0, 18.0)
-    bounce = _bandpass(rng, n, rate, 1.0, 2.5)
+    bands = {k: _bandpass(rng, n, rate, lo, hi) for k, (lo, hi, _, _) in ROAD_SPECTRUM.items()}
+    slow = np.clip(speed / ROAD_SPECTRUM_SPEED, 0.0, 1.0)
+    weights = {k: amp * slow**exponent for k, (_, _, amp, exponent) in ROAD_SPECTRUM.items()}
+    # the same total at every speed (the level was fitted per speed band): the spectrum
+    # moves, the power does not
+    total = np.sqrt(sum(w**2 for w in weights.values()))
+    at_speed = np.sqrt(sum(amp**2 for _, _, amp, _ in ROAD_SPECTRUM.values()))
+    norm = at_speed / np.maximum(total, 1e-12)
+    road = sum((w * norm)[:, None] * bands[k] for k, w in weights.items())
     axes = np.array([0.3, 0.4, 1.0])
-    acc += (veh.roughness * gain * moving)[:, None] * (wheel_hop + 0.5 * bounce) * axes
-    gyr += (0.04 * veh.roughness * gain * moving)[:, None] * (0.5 * wheel_hop + bounce)
+    acc += (veh.roughness * gain * moving)[:, None] * road * axes
+    turn = 0.5 * bands["wheel_hop"] + 0.5 * bands["mount"] + bands["bounce"]
+    gyr += (0.04 * veh.roughness * gain * moving)[:, None] * turn
     return acc, gyr
 
 

@@ -50,3 +50,29 @@ def test_simulator_matches_the_real_recordings(real_data):
                 assert 0.6 < ratio < 1.6, (lo, hi, ratio)
                 compared += 1
     assert compared >= 3
+
+
+def test_simulator_vibration_spectrum_is_within_the_real_phones(real_data):
+    """In every speed band where both real phones have 20 or more 4 s segments, the
+    simulator's median share of |acc| power in 0.5-3, 3-8 and 8-25 Hz lies within the
+    phones' medians, widened by a third (before 2026-12-17 it put 0.75 above 8 Hz, the
+    phones 0.19-0.56: this fails on it)."""
+    svr = _script()
+    real = svr.real_phone_spectra()
+    f, power, v = svr.simulated_spectra(1.5, seed=1)
+    sim = svr.power_shares(f, power)
+    compared = 0
+    for lo, hi in svr.BANDS[1:]:
+        medians = []
+        for rf, rp, rv in real.values():
+            m = (rv >= lo) & (rv < hi)
+            if m.sum() >= 20:
+                medians.append(np.median(svr.power_shares(rf, rp)[m], axis=0))
+        s = (v >= lo) & (v < hi)
+        if len(medians) < 2 or s.sum() < 20:
+            continue
+        got = np.median(sim[s], axis=0)
+        low, high = np.min(medians, axis=0) / 1.33, np.max(medians, axis=0) * 1.33
+        assert ((got >= low) & (got <= high)).all(), (lo, hi, got, low, high)
+        compared += 1
+    assert compared >= 2
