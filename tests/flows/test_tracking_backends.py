@@ -81,11 +81,16 @@ def test_benchmark_nests_its_entries_under_one_parent_run(fleet, tmp_path, monke
     settings = load_settings(workdir=tmp_path / "w")
     ws = settings.workspace.ensure()
     ingest_uploads(discover([fleet]), Lake(ws.lake).init(), ws.quarantine, b"k" * 32)
-    cfg = BenchmarkConfig(suites=("accuracy", "networks"), epochs=1, max_train_windows=64, seeds=1)
+    every = ["physics", "vetorch", "deeptrack", "deepvip", "aiimu", "dvse"]
+    # one calibrated baseline: its name reaches MLflow's metric keys, which refuse brackets
+    chosen = (*every, "deeptrack[calibrated]", "gru", "lstm", "tcn", "attention")
+    cfg = BenchmarkConfig(
+        suites=("accuracy", "networks"), entries=chosen, epochs=1, max_train_windows=64, seeds=1
+    )
     out = tracked_benchmark(settings, cfg)
     names = [o.entry.name for o in out.outcomes]
-    assert names[:6] == ["physics", "vetorch", "deeptrack", "deepvip", "aiimu", "dvse"]
-    assert names[6:] == ["gru", "lstm", "tcn", "attention"]
+    assert names[:7] == [*every, "deeptrack[calibrated]"]
+    assert names[7:] == ["gru", "lstm", "tcn", "attention"]
     for o in out.outcomes:
         (scored,) = o.scored("test_split")
         mine = scored.results["scores"][scored.results["model"]]["gnss"]
@@ -105,7 +110,8 @@ def test_benchmark_nests_its_entries_under_one_parent_run(fleet, tmp_path, monke
         filter_string=f"tags.mlflow.parentRunId = '{parent.info.run_id}'",
         output_format="list",
     )
-    assert len(children) == 10
+    assert len(children) == 11
+    assert "accuracy.deeptrack_calibrated.test_split.vel_mae_60s" in parent.data.metrics
     deployment = (
         Lake(ws.lake)
         .connect()

@@ -32,12 +32,12 @@ def test_the_nll_is_lowest_at_the_spread_of_the_errors():
     assert min(nll, key=nll.get) == 0.3, nll
 
 
-def _hold(context: torch.Tensor, outage_s: int, sigma: float, beta: float = 0.0):
+def _hold(context: torch.Tensor, outage_s: int, sigma: float, beta: float = 0.0, **cfg):
     """The hold's state over ``context`` (B, C) of GNSS speeds, then an outage."""
     b = context.shape[0]
     gnss = torch.cat([context, torch.full((b, outage_s), float("nan"))], dim=1)
     n = gnss.shape[1]
-    _, out = HoldPrior(HoldConfig()).encode(
+    _, out = HoldPrior(HoldConfig(**cfg)).encode(
         None, gnss, torch.full((b, n), sigma), torch.full((b, n), beta), None
     )
     return out
@@ -60,8 +60,10 @@ def test_a_change_the_integration_is_unsure_of_is_held_one_far_beyond_it_followe
 
 def test_the_reported_deviation_is_below_the_integrations_and_zero_with_gnss():
     """Where one branch explains the change the deviation is below the integration's
-    (a Kalman update); between them it may be above (the posterior has two modes)."""
-    hold = _hold(STEADY, 30, sigma=0.3, beta=0.05)
+    (a Kalman update); between them it may be above (the posterior has two modes). The
+    reported one is that times its calibration, ``sd_scale``."""
+    hold = _hold(STEADY, 30, sigma=0.3, beta=0.05, sd_scale=1.0)
+    wider = _hold(STEADY, 30, sigma=0.3, beta=0.05, sd_scale=1.4)
     for j in range(60, 90):
         for v in (20.1, 24.0, 45.0):
             speed, sd = report(hold, j, torch.tensor([v]))
@@ -69,6 +71,7 @@ def test_the_reported_deviation_is_below_the_integrations_and_zero_with_gnss():
             assert float(sd) > 0
             if v != 24.0:
                 assert float(sd) <= float(hold["P"][0, j].sqrt()) + 1e-6
+            assert float(report(wider, j, torch.tensor([v]))[1]) == pytest.approx(1.4 * float(sd))
     speed, sd = report(hold, 30, torch.tensor([20.0]))
     assert float(speed) == 20.0 and float(sd) == 0.0
 
