@@ -37,9 +37,10 @@ ROUGHNESS_SPEED_EXPONENT = 0.4
 # the wheel hop alone with half a bounce, before 2026-12-17, put 0.75 above 8 Hz against
 # the phones' 0.19-0.56). The total is as before (sqrt(1.25)) at every speed: the
 # per-second level, fitted first, stays. Below ROAD_SPECTRUM_SPEED the higher bands fade
-# as (v / ROAD_SPECTRUM_SPEED)^exponent against the bounce: a road's roughness is a spatial spectrum (ISO 8608),
-# whose temporal frequencies are the speed times its wavenumbers, so a slow car feels less
-# of the high ones (the phones below 5 m/s: 0.47-0.61 of the power under 3 Hz).
+# as (v / ROAD_SPECTRUM_SPEED)^exponent against the bounce: a road's roughness is a
+# spatial spectrum (ISO 8608), whose temporal frequencies are the speed times its
+# wavenumbers, so a slow car feels less of the high ones (the phones below 5 m/s:
+# 0.47-0.61 of the power under 3 Hz).
 ROAD_SPECTRUM_SPEED = 8.0  # m/s
 ROAD_SPECTRUM = {  # band: (low Hz, high Hz, amplitude at speed, exponent below it)
     "bounce": (1.0, 2.5, 0.661, 0.0),
