@@ -27,9 +27,13 @@ def simulate(
 
 @pytest.fixture(scope="session")
 def same_fleet(tmp_path_factory) -> dict[str, Path]:
-    """The same fleet (its drives) exported in every format."""
+    """The same fleet (its drives) exported in every format (seed 1: over 300 s of
+    trajectories past the privacy zones, which these 6-minute drives mostly are)."""
     base = tmp_path_factory.mktemp("same")
-    return {fmt: simulate(base / fmt, fmt) for fmt in ("canonical", "gnsslogger", "sensorlogger")}
+    return {
+        fmt: simulate(base / fmt, fmt, seed=1)
+        for fmt in ("canonical", "gnsslogger", "sensorlogger")
+    }
 
 
 @pytest.fixture(scope="session")

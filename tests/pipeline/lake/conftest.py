@@ -72,7 +72,8 @@ def fill(lake, quarantine, inbox, tmp_path) -> None:
 
 @pytest.fixture(scope="session")
 def small_inbox(tmp_path_factory):
-    return simulate(tmp_path_factory.mktemp("lake-in"), "mixed", drivers=3, hours=0.05, seed=4)
+    # seed 7: every one of the three uploads keeps a trajectory past its privacy zones
+    return simulate(tmp_path_factory.mktemp("lake-in"), "mixed", drivers=3, hours=0.05, seed=7)
 
 
 @pytest.fixture
