@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import tarfile
 from pathlib import Path
 
@@ -125,18 +126,20 @@ def _read_csv(path: Path) -> tuple[list[str], np.ndarray]:
     return rows[0], np.array([[float(x) for x in r] for r in rows[1:] if r], dtype=float)
 
 
-def real_phones() -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Per real phone recording: per-second std of |acc| and speed."""
+@functools.lru_cache(maxsize=1)
+def real_recordings() -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """Per real phone recording: accelerometer times (s) and samples (n, 3), GNSS fix
+    times (s) and speeds (m/s, the phyphox fixes without one dropped)."""
     out = {}
     sl = REAL / "sensorlogger" / "android_s24_test_car"
     if sl.is_dir():
         head, acc = _read_csv(sl / "AccelerometerUncalibrated.csv")
         lh, loc = _read_csv(sl / "Location.csv")
-        t = acc[:, head.index("time")] * 1e-9
-        xyz = acc[:, [head.index(k) for k in ("x", "y", "z")]]
-        tl = loc[:, lh.index("time")] * 1e-9
-        out["Sensor Logger, Samsung S24+"] = per_second_vibration(
-            t, xyz, tl, loc[:, lh.index("speed")]
+        out["Sensor Logger, Samsung S24+"] = (
+            acc[:, head.index("time")] * 1e-9,
+            acc[:, [head.index(k) for k in ("x", "y", "z")]],
+            loc[:, lh.index("time")] * 1e-9,
+            loc[:, lh.index("speed")],
         )
     ph = REAL / "phyphox" / "iphone_car_road_survey"
     if ph.is_dir():
@@ -144,22 +147,34 @@ def real_phones() -> dict[str, tuple[np.ndarray, np.ndarray]]:
         lh, loc = _read_csv(ph / "Location.csv")
         v = loc[:, lh.index("Velocity (m/s)")]
         ok = v >= 0
-        out["phyphox, iPhone"] = per_second_vibration(acc[:, 0], acc[:, 1:4], loc[ok, 0], v[ok])
+        out["phyphox, iPhone"] = (acc[:, 0], acc[:, 1:4], loc[ok, 0], v[ok])
     return out
+
+
+def real_phones() -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per real phone recording: per-second std of |acc| and speed."""
+    return {name: per_second_vibration(*rec) for name, rec in real_recordings().items()}
+
+
+@functools.lru_cache(maxsize=1)
+def simulated_trips(hours: float, seed: int) -> tuple:
+    """The simulated fleet's trips (canonical, 30 min each), simulated once per run."""
+    from pipeline.simulate.config import FleetConfig
+    from pipeline.simulate.fleet import plan_fleet
+    from pipeline.simulate.trip import simulate_trip
+
+    cfg = FleetConfig()
+    specs = plan_fleet(max(1, round(hours / 0.5)), 0.5, seed, "canonical", cfg)
+    return tuple(simulate_trip(spec, cfg) for spec in specs)
 
 
 def simulated(hours: float, seed: int) -> tuple[tuple[np.ndarray, np.ndarray], list[float]]:
     """The simulated fleet: per-second vibration and speed, and each trip's pitch gradient
     measured like KITTI's (from the true body pitch and speed)."""
-    from pipeline.simulate.config import FleetConfig
-    from pipeline.simulate.fleet import plan_fleet
-    from pipeline.simulate.trip import simulate_trip
     from pipeline.simulate.vehicle import DT
 
-    cfg = FleetConfig()
     stds, speeds, gradients = [], [], []
-    for spec in plan_fleet(max(1, round(hours / 0.5)), 0.5, seed, "canonical", cfg):
-        tr = simulate_trip(spec, cfg)
+    for tr in simulated_trips(hours, seed):
         imu = tr.imu
         s, v = per_second_vibration(imu.t, imu.acc, imu.t, imu.truth["speed_mps"])
         stds.append(s)
@@ -204,39 +219,15 @@ def power_shares(f: np.ndarray, power: np.ndarray) -> np.ndarray:
 
 def real_phone_spectra() -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Per real phone recording: :func:`spectrum_segments`."""
-    out = {}
-    sl = REAL / "sensorlogger" / "android_s24_test_car"
-    if sl.is_dir():
-        head, acc = _read_csv(sl / "AccelerometerUncalibrated.csv")
-        lh, loc = _read_csv(sl / "Location.csv")
-        xyz = acc[:, [head.index(k) for k in ("x", "y", "z")]]
-        out["Sensor Logger, Samsung S24+"] = spectrum_segments(
-            acc[:, head.index("time")] * 1e-9,
-            xyz,
-            loc[:, lh.index("time")] * 1e-9,
-            loc[:, lh.index("speed")],
-        )
-    ph = REAL / "phyphox" / "iphone_car_road_survey"
-    if ph.is_dir():
-        _, acc = _read_csv(ph / "Accelerometer.csv")
-        lh, loc = _read_csv(ph / "Location.csv")
-        v = loc[:, lh.index("Velocity (m/s)")]
-        ok = v >= 0
-        out["phyphox, iPhone"] = spectrum_segments(acc[:, 0], acc[:, 1:4], loc[ok, 0], v[ok])
-    return out
+    return {name: spectrum_segments(*rec) for name, rec in real_recordings().items()}
 
 
 def simulated_spectra(hours: float, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`spectrum_segments` of a simulated fleet (canonical trips of 30 min)."""
-    from pipeline.simulate.config import FleetConfig
-    from pipeline.simulate.fleet import plan_fleet
-    from pipeline.simulate.trip import simulate_trip
-
-    cfg = FleetConfig()
-    parts = []
-    for spec in plan_fleet(max(1, round(hours / 0.5)), 0.5, seed, "canonical", cfg):
-        imu = simulate_trip(spec, cfg).imu
-        parts.append(spectrum_segments(imu.t, imu.acc, imu.t, imu.truth["speed_mps"]))
+    """:func:`spectrum_segments` of the simulated fleet's trips."""
+    parts = [
+        spectrum_segments(tr.imu.t, tr.imu.acc, tr.imu.t, tr.imu.truth["speed_mps"])
+        for tr in simulated_trips(hours, seed)
+    ]
     return parts[0][0], np.concatenate([p[1] for p in parts]), np.concatenate([p[2] for p in parts])
 
 
