@@ -29,7 +29,7 @@ from model.evaluate import spread_metrics
 from model.experiment import load_model, selected_trajectories
 from model.outage import WindowSet, outage_windows
 from model.perturb import random_placement
-from model.streaming import stream
+from model.streaming import MAX_SPEED, stream
 from model.uncertainty import HoldConfig, HoldPrior, report
 from pipeline.lake import sql_text
 from pipeline.settings import Workspace, load_settings
@@ -55,21 +55,27 @@ def windows(model, lake, root: Path, digest: str, block: DataBlock, horizon: int
     return outage_windows(Shards(root), tids, horizon, perturb=perturb, alignment=model.alignment)
 
 
-def streamed(model, w: WindowSet) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """The integration's speeds ``(N, h)`` and the hold's inputs of every outage second
-    (model.uncertainty.HoldPrior.encode), streamed as model.outage.rollout does."""
+def streamed(model, w: WindowSet) -> tuple[np.ndarray, list[tuple]]:
+    """The integration's speeds ``(N, h)``, streamed as model.outage.rollout does, and
+    what the model's hold prior was given over each window's context and outage, per
+    batch of one context length: ``(windows, context, gnss, sigma, beta, turn gains)``,
+    the last four (B, context + h) (gains None without a turn observer)."""
     speeds = np.full((len(w), w.horizon), np.nan)
-    hold: dict[str, np.ndarray] = {}
-    seen: list[dict] = []
-    original = model.report
+    batches: list[tuple] = []
+    seen: list[tuple] = []
+    hold = model.hold
+    original = hold.encode
 
-    def record(enc, j, v):
-        if enc[3] is not None:  # the integration's own run has no hold
-            seen.append({k: x[:, j].clone() for k, x in enc[3].items()})
-        return original(enc, j, v)
+    def record(state, gnss, sigma, beta, gains):
+        seen.append((gnss, sigma, beta, gains))
+        return original(state, gnss, sigma, beta, gains)
+
+    def joined(k: int):
+        parts = [s[k] for s in seen]
+        return None if parts[0] is None else torch.cat(parts, dim=1)
 
     model.eval()
-    model.report = record
+    hold.encode = record
     try:
         for c in np.unique(w.context):
             idx = np.flatnonzero(w.context == c)
@@ -77,52 +83,28 @@ def streamed(model, w: WindowSet) -> tuple[np.ndarray, dict[str, np.ndarray]]:
             feats = torch.from_numpy(np.stack([w.features[i] for i in idx]))
             ctx = torch.from_numpy(np.stack([w.speeds[i] for i in idx]))
             stream(model, feats, ctx, int(c), clamp=True)
+            batches.append((idx, int(c), *(joined(k) for k in range(4))))
             with model.parts(hold=None):
                 speeds[idx] = stream(model, feats, ctx, int(c)).numpy()
-            for k in seen[0]:
-                hold.setdefault(k, np.full((len(w), w.horizon), np.nan))
-                hold[k][idx] = torch.stack([s[k] for s in seen], dim=1).numpy()
     finally:
-        model.report = original
-    return speeds, hold
+        del hold.encode  # the class's method again
+    return speeds, batches
 
 
-def held(w: WindowSet, speeds: np.ndarray, hold: dict, cfg: HoldConfig, recorded: HoldConfig):
-    """The hold of ``cfg`` applied to the integration: reported speeds and deviations
-    (``hold`` as :func:`streamed` recorded it under ``recorded``)."""
-    t = np.arange(1, w.horizon + 1)[None]
-    pi = context_holding(w, cfg)[:, None]
-    rescale = (cfg.spread_scale / recorded.spread_scale) ** 2
-    inputs = {
-        "v0": hold["v0"],
-        "P": hold["P"] * rescale,
-        "Qh": cfg.hold_rate * t + 0 * speeds,
-        "Qc": cfg.change_rate * t + 0 * speeds,
-        "holding": pi + 0 * speeds,
-        "sd_scale": cfg.sd_scale + 0 * speeds,
-    }
-    flat = {
-        k: torch.from_numpy(np.asarray(v, dtype=np.float64).reshape(-1, 1))
-        for k, v in inputs.items()
-    }
-    v, sd = report(flat, 0, torch.from_numpy(speeds.reshape(-1)))
-    return np.clip(v.numpy().reshape(speeds.shape), 0, None), sd.numpy().reshape(speeds.shape)
-
-
-def context_holding(w: WindowSet, cfg: HoldConfig) -> np.ndarray:
-    """``pi`` of every window from its context's GNSS, as HoldPrior computes it."""
-    prior = HoldPrior(cfg)
-    out = np.empty(len(w))
-    for i, s in enumerate(w.speeds):
-        g = np.asarray(s[1:], dtype=np.float64)  # at each context second's end
-        d = g[cfg.lag_s :] - g[: -cfg.lag_s] if len(g) > cfg.lag_s else np.zeros(0)
-        d = d[np.isfinite(d)]
-        state = {
-            "held": torch.tensor(float((np.abs(d) <= prior._held_within).sum())),
-            "n": torch.tensor(float(len(d))),
-        }
-        out[i] = float(prior.holding(state))
-    return out
+def held(w: WindowSet, speeds: np.ndarray, batches: list[tuple], cfg: HoldConfig):
+    """The hold of ``cfg`` (model.uncertainty, the model's own code) run on what the
+    model's hold was given, applied to the integration: reported speeds and deviations,
+    clamped as the stream clamps them."""
+    v_out = np.full(speeds.shape, np.nan)
+    sd_out = np.full(speeds.shape, np.nan)
+    for idx, c, gnss, sigma, beta, gains in batches:
+        _, hold = HoldPrior(cfg).encode(None, gnss, sigma, beta, gains)
+        v_int = torch.from_numpy(speeds[idx])
+        for j in range(w.horizon):
+            v, sd = report(hold, c + j, v_int[:, j].to(sigma.dtype))
+            v_out[idx, j] = v.clamp(0.0, MAX_SPEED).numpy()
+            sd_out[idx, j] = sd.numpy()
+    return v_out, sd_out
 
 
 def block_errors(model, lake, root, digest, block, h, cfg: HoldConfig):
@@ -130,8 +112,8 @@ def block_errors(model, lake, root, digest, block, h, cfg: HoldConfig):
     ok = np.isfinite(w.gnss).all(axis=1) if len(w) else np.zeros(0, dtype=bool)
     if not ok.any():
         return None
-    speeds, hold = streamed(model, w)
-    v, sd = held(w, speeds, hold, cfg, model.hold.cfg)
+    speeds, batches = streamed(model, w)
+    v, sd = held(w, speeds, batches, cfg)
     gnss = w.gnss[ok]
     err = {
         "constant_speed": np.abs(w.v0[ok, None] - gnss).mean(axis=1),
@@ -140,7 +122,7 @@ def block_errors(model, lake, root, digest, block, h, cfg: HoldConfig):
     }
     drive = {t: u for t, _, u in lake.connect().sql(sql_text("trajectory_groups")).fetchall()}
     units = np.asarray([drive.get(t, t) for t in w.trajectory[ok]], dtype=object)
-    return err, units, spread_metrics(v[ok], sd[ok], gnss, h), (w, speeds, hold, ok)
+    return err, units, spread_metrics(v[ok], sd[ok], gnss, h), (w, speeds, batches, ok)
 
 
 def table(models, lake, root) -> None:
@@ -201,8 +183,8 @@ def grid(models, lake, root) -> None:
     for values in itertools.product(*GRID.values()):
         cfg = HoldConfig(**dict(zip(GRID, values, strict=True)))
         mae, cover = {30: [], 60: []}, []
-        for (i, h), (_, _, _, (w, speeds, hold, ok)) in data.items():
-            v, sd = held(w, speeds, hold, cfg, models[i][0].hold.cfg)
+        for (_, h), (_, _, _, (w, speeds, batches, ok)) in data.items():
+            v, sd = held(w, speeds, batches, cfg)
             mae[h].append(np.abs(v[ok] - w.gnss[ok]).mean())
             if h == 60:
                 cover.append(spread_metrics(v[ok], sd[ok], w.gnss[ok], h)["within_1sd_60s"])
@@ -214,8 +196,8 @@ def grid(models, lake, root) -> None:
     # of the validation seconds inside one deviation (HoldConfig.sd_scale)
     cfg = HoldConfig(sd_scale=1.0)
     ratios = []
-    for (i, _), (_, _, _, (w, speeds, hold, ok)) in data.items():
-        v, sd = held(w, speeds, hold, cfg, models[i][0].hold.cfg)
+    for _, (_, _, _, (w, speeds, batches, ok)) in data.items():
+        v, sd = held(w, speeds, batches, cfg)
         r = np.abs(v[ok] - w.gnss[ok]) / sd[ok]
         ratios.append(r[np.isfinite(r)])
     r = np.concatenate(ratios)
