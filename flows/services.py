@@ -140,7 +140,9 @@ def tracked_train(
             {
                 "dataset_digest": run.digest,
                 "n_train_windows": run.n_train,
+                "n_train_real_windows": run.n_train_real,
                 "n_val_windows": run.n_val,
+                "n_val_real_windows": run.n_val_real,
             }
         )
         log_split(mlflow, lake, run.digest)
@@ -328,11 +330,10 @@ def tracked_benchmark(
     out_dir = ws.benchmarks / bench_id
     out_dir.mkdir(parents=True, exist_ok=True)
     digests: dict[str, str] = {}
-    # evaluation-only blocks take part where the lake holds such data
+    # evaluation-only blocks take part where the lake holds such data; a block of a
+    # split where the run's split gives it drives (else its reason says none)
     blocks = [
-        b
-        for b in benchmark.BLOCKS
-        if b.selection == "test" or selected_trajectories(lake, "", b.selection)
+        b for b in benchmark.BLOCKS if b.of_split or selected_trajectories(lake, "", b.selection)
     ]
 
     def digest_for(kind: str) -> str:

@@ -22,13 +22,16 @@ Tables (``SUITES``):
   finds the same frame);
 * ``generalization``: DVSE and DeepTrack on the traditional split against the trajectory
   split, and DVSE on the device-grouped split;
-* ``mix``: DVSE trained on the simulated fleet plus the real labelled drives ingested
-  ``--training-only`` (model.train.REAL_REPEAT) against DVSE on the simulator only, scored
-  on the real columns above all (docs/datasets.md).
+* ``mix``: DVSE trained on the simulated fleet plus the lake's real labelled drives
+  (model.train.REAL_REPEAT), against DVSE on the simulator only and DVSE trained on the
+  simulator then finetuned on the real drives alone, scored on the real columns above all
+  (docs/datasets.md).
 
 Each entry trains with ``seeds`` training seeds and every run is evaluated on each data
-block (``BLOCKS``) the lake has: the test split of its split kind, the evaluation-only KITTI
-drives in a seeded random phone pose, the evaluation-only real phone recordings. Every
+block (``BLOCKS``) the lake has: the simulated drives of the test split of its split kind,
+the real drives of its validation split (what model selection read) and of its test split,
+the evaluation-only KITTI drives, the evaluation-only real phone recordings (vehicle-frame
+drives in a seeded random phone pose). Every
 evaluation scores ``constant_speed`` and the true-pose integration on the same windows
 (model.evaluate); model.report turns the outcomes into tables and findings.
 """
@@ -122,6 +125,8 @@ ENTRIES: tuple[Entry, ...] = (
     Entry("dvse@device", "generalization", split="device"),
     Entry("dvse", "mix"),
     Entry("sim_only", "mix", {"real_repeat": 0}),
+    # the simulator, then the real training drives alone (model.train.FinetuneConfig)
+    Entry("finetune", "mix", {"real_repeat": 0, "finetune": {}}),
 )
 
 
@@ -135,9 +140,17 @@ class DataBlock:
     placement_seed: int | None = None
     label: str = ""
 
+    @property
+    def of_split(self) -> bool:
+        """Whether it reads a run's split (``test``, ``val``), whose drives each run's
+        own split decides, rather than data that no split holds."""
+        return bool({"test", "val"} & {f.strip() for f in self.selection.split(",")})
+
 
 BLOCKS: tuple[DataBlock, ...] = (
-    DataBlock("test_split", "test", None, "test split"),
+    DataBlock("test_split", "test,simulated", None, "test split, simulated drives"),
+    DataBlock("real_val", "val,real", 1, "validation split, real drives (model selection)"),
+    DataBlock("real_test", "test,real", 1, "test split, real drives"),
     DataBlock("kitti", "evaluation,format=kitti", 1, "KITTI, random phone pose (seed 1)"),
     DataBlock("phone", "evaluation,frame=phone", None, "real phone recordings"),
 )

@@ -1,7 +1,8 @@
 """Runs: train a model on a split of the lake, evaluate it, keep everything in one folder.
 
     <workdir>/runs/<run_id>/config.json     the full TrainConfig, split digest, data
-                           /checkpoints/    last.pt (resumable), best.pt (EMA weights)
+                           /checkpoints/    last.pt (resumable), best.pt (EMA weights);
+                                            pretrain/: the first stage of a finetuned run
                            /history.json    per-epoch metrics
                            /results-<selection>.json     an evaluation (model.evaluate)
                            /plots/<selection>/           speed traces, error CDFs
@@ -24,7 +25,7 @@ import torch
 from model.dataset import Shards, build
 from model.evaluate import WINDOW_COLUMNS, evaluate
 from model.outage import OutageProtocol
-from model.train import TrainConfig, train
+from model.train import TrainConfig, TrainResult, train
 from model.windows import WindowDataset
 from model.zoo import build_model, model_name
 from pipeline import atomic
@@ -132,7 +133,8 @@ class TrainedRun:
     digest: str
     n_train: int
     n_train_real: int
-    n_val: int
+    n_val: int  # the simulated ones where real ones are scored apart
+    n_val_real: int = 0
 
     @property
     def name(self) -> str:
@@ -150,7 +152,11 @@ def train_run(
     max_train_windows: int | None = None,
 ) -> TrainedRun:
     """Build features, train on the stored split ``digest``; returns the run.
-    ``max_train_windows`` trains on a subsample (seeded by the training seed)."""
+    ``max_train_windows`` trains on a subsample (seeded by the training seed). The epoch
+    mixes simulated and real windows (:func:`training_mix`); where validation holds both,
+    the real windows are scored apart and weigh in model selection
+    (``cfg.real_val_weight``); ``cfg.finetune`` adds a stage on the real drives alone
+    (:func:`finetune`)."""
     build(lake, shards_root, RATE)
     alignment = build_model(cfg).alignment
     try:
@@ -165,28 +171,91 @@ def train_run(
             f"split {digest[:16]}: {exc} (a trajectory split needs at least 3 trajectories "
             "with windows: one each for train, validation and test; simulate or ingest more)"
         ) from None
-    train_ds.windows, n_real = training_mix(lake, train_ds.windows, cfg, max_train_windows)
+    real = real_trajectories(lake)
+    real_val_ds, sim_val = val_ds.where(real), val_ds.where(real, inside=False)
+    if len(real_val_ds) and len(sim_val):  # both: selection weighs them (model.train)
+        val_ds = sim_val
+    else:  # one origin only: it is the validation
+        real_val_ds = None
+    pool = list(train_ds.windows)
+    train_ds.windows, n_real = training_mix(lake, pool, cfg, max_train_windows)
     paths = RunPaths(runs_dir / (run_id or new_run_id()))
     paths.root.mkdir(parents=True, exist_ok=True)
-    atomic.write_bytes(
-        paths.config,
-        json.dumps(
-            {
-                "model": model_name(cfg),
-                "train": cfg.model_dump(mode="json"),
-                "dataset_digest": digest,
-                "rate": RATE,
-                "window_s": WINDOW_S,
-                "n_train": len(train_ds),
-                "n_train_real": n_real,
-                "n_val": len(val_ds),
-            },
-            indent=2,
-        ).encode(),
+    facts = {
+        "model": model_name(cfg),
+        "train": cfg.model_dump(mode="json"),
+        "dataset_digest": digest,
+        "rate": RATE,
+        "window_s": WINDOW_S,
+        "n_train": len(train_ds),
+        "n_train_real": n_real,
+        "n_val": len(val_ds),
+        "n_val_real": len(real_val_ds) if real_val_ds is not None else 0,
+    }
+    atomic.write_bytes(paths.config, json.dumps(facts, indent=2).encode())
+    stage_dir = paths.checkpoints / "pretrain" if cfg.finetune else paths.checkpoints
+    result = train(cfg, train_ds, val_ds, stage_dir, on_epoch=on_epoch, real_val_ds=real_val_ds)
+    history = result.history
+    if cfg.finetune:
+        history = finetune(lake, cfg, result, train_ds, pool, val_ds, real_val_ds, paths, on_epoch)
+    atomic.write_bytes(paths.history, json.dumps(history, indent=2).encode())
+    return TrainedRun(paths.root, digest, len(train_ds), n_real, len(val_ds), facts["n_val_real"])
+
+
+def finetune(
+    lake: Lake,
+    cfg: TrainConfig,
+    first: TrainResult,
+    train_ds: WindowDataset,
+    pool: list[tuple[str, int]],
+    val_ds: WindowDataset,
+    real_val_ds: WindowDataset | None,
+    paths: RunPaths,
+    on_epoch: Callable[[dict], None] | None,
+) -> list[dict]:
+    """The second stage of ``cfg.finetune``: from the first stage's best weights, the
+    real training windows of ``pool`` alone, selected on the real validation windows
+    (the simulated ones where there are none); its best is the run's. Returns the history
+    of both stages, the second's epochs numbered on and marked ``stage`` 2."""
+    f = cfg.finetune
+    real_train, _ = training_mix(lake, pool, cfg, real_only=True)
+    if not real_train:
+        raise DvseError(
+            "finetune: the split has no real training windows (ingest real labelled drives "
+            "without --evaluation-only, or train without finetune)"
+        )
+    stage = cfg.model_copy(
+        update={
+            "epochs": f.epochs,
+            "lr": f.lr,
+            "batch_size": f.batch_size,
+            "patience": f.patience,
+            "real_val_weight": 1.0,
+            "finetune": None,
+        }
     )
-    result = train(cfg, train_ds, val_ds, paths.checkpoints, on_epoch=on_epoch)
-    atomic.write_bytes(paths.history, json.dumps(result.history, indent=2).encode())
-    return TrainedRun(paths.root, digest, len(train_ds), n_real, len(val_ds))
+    offset = first.epochs_run
+
+    def numbered(m: dict) -> dict:
+        return {**m, "epoch": offset + m["epoch"], "stage": 2}  # numbers only: MLflow
+
+    ds = train_ds.on(real_train)
+    init = {k: v.detach().clone() for k, v in first.model.state_dict().items()}
+    result = train(
+        stage,
+        ds,
+        val_ds,
+        paths.checkpoints,
+        on_epoch=(lambda m: on_epoch(numbered(m))) if on_epoch else None,
+        real_val_ds=real_val_ds,
+        init=init,
+    )
+    return first.history + [numbered(m) for m in result.history]
+
+
+def real_trajectories(lake: Lake) -> set[str]:
+    """The lake's real trajectories: those not made by the simulator."""
+    return {t for (t,) in lake.connect().sql(sql_text("real_trajectories")).fetchall()}
 
 
 def training_mix(
@@ -194,14 +263,19 @@ def training_mix(
     windows: list[tuple[str, int]],
     cfg: TrainConfig,
     max_train_windows: int | None = None,
+    real_only: bool = False,
 ) -> tuple[list[tuple[str, int]], int]:
     """The windows of one training epoch and how many of them are real: the simulated
-    (and other) windows, subsampled to ``max_train_windows`` (seeded by the training
-    seed), then every window of a training-only trajectory ``cfg.real_repeat`` times."""
+    windows, subsampled to ``max_train_windows`` (seeded by the training seed), then every
+    window of a real trajectory (split into train, or ingested ``--training-only``)
+    ``cfg.real_repeat`` times; ``real_only`` (the finetuning stage): the real ones alone,
+    once each."""
     import random
 
-    real_ids = {t for (t,) in lake.connect().sql(sql_text("training_only_trajectories")).fetchall()}
+    real_ids = real_trajectories(lake)
     real = [w for w in windows if w[0] in real_ids]
+    if real_only:
+        return sorted(real), len(real)
     rest = [w for w in windows if w[0] not in real_ids]
     if max_train_windows is not None and len(rest) > max_train_windows:
         rest = sorted(random.Random(cfg.seed).sample(rest, max_train_windows))
@@ -239,20 +313,24 @@ def load_model(run_dir: Path) -> tuple[torch.nn.Module, dict]:
 
 def selected_trajectories(lake: Lake, digest: str, selection: str) -> list[str]:
     """The trajectories of a data selection: comma-separated filters that all hold,
-    ``test`` (the test split of ``digest``), ``evaluation`` (evaluation-only data),
-    ``format=NAME``, ``frame=phone|vehicle``; e.g. ``evaluation,format=kitti``."""
-    params: dict = {"test": False, "digest": digest, "evaluation": False}
-    params |= {"format": None, "frame": None}
+    ``test`` / ``val`` (the test / validation split of ``digest``), ``evaluation``
+    (evaluation-only data), ``simulated`` / ``real`` (made by the simulator or not),
+    ``format=NAME``, ``frame=phone|vehicle``; e.g. ``evaluation,format=kitti``,
+    ``val,real``."""
+    params: dict = {"test": False, "val": False, "digest": digest, "evaluation": False}
+    params |= {"origin": None, "format": None, "frame": None}
     for part in selection.split(","):
         key, sep, value = part.strip().partition("=")
-        if not sep and key in ("test", "evaluation"):
+        if not sep and key in ("test", "val", "evaluation"):
             params[key] = True
+        elif not sep and key in ("simulated", "real"):
+            params["origin"] = key
         elif sep and key in ("format", "frame") and value:
             params[key] = value
         else:
             raise DvseError(
-                f"data selection {selection!r}: {part!r} is not one of test, evaluation, "
-                "format=NAME, frame=phone|vehicle (comma-separated filters)"
+                f"data selection {selection!r}: {part!r} is not one of test, val, evaluation, "
+                "simulated, real, format=NAME, frame=phone|vehicle (comma-separated filters)"
             )
     rows = lake.connect().sql(sql_text("selection"), params=params).fetchall()
     return [r[0] for r in rows]
@@ -333,12 +411,13 @@ def evaluate_run(
     protocol: OutageProtocol | None = None,
 ) -> dict:
     """Evaluate on ``selection`` (:func:`selected_trajectories`) under the outage
-    ``protocol``; with ``placement_seed`` every trajectory first gets a seeded random phone
-    pose and phone-grade noise (model.perturb); with ``digest``, the test split is that
+    ``protocol``; with ``placement_seed`` every trajectory but a real phone recording (a
+    phone ride already) first gets a seeded random phone pose and phone-grade noise
+    (model.perturb); with ``digest``, the test split is that
     split's instead of the run's own (champion against challenger on the challenger's
     split). Writes the results (JSON, plots) to the run folder, and to the lake's
     ``results`` and ``window_errors`` tables, under :func:`selection_label`."""
-    from model.perturb import random_placement
+    from model.perturb import placed_only, random_placement
 
     model, meta = load_model(run_dir)
     if placement_seed is not None and model.alignment == "world":
@@ -359,6 +438,14 @@ def evaluate_run(
     plots_dir = paths.plots(selection)
     plots_dir.mkdir(parents=True, exist_ok=True)
     facts = lake.connect().sql(sql_text("trajectory_groups")).fetchall()
+    perturb = None
+    if placement_seed is not None:
+        vehicle = {
+            t for (t,) in lake.connect().sql(sql_text("vehicle_frame_trajectories")).fetchall()
+        }
+        real = real_trajectories(lake)
+        placed = {t for t in trajectories if t not in real or t in vehicle}
+        perturb = placed_only(random_placement(placement_seed), placed)
     evaluation = evaluate(
         model,
         Shards(shards_root),
@@ -366,7 +453,7 @@ def evaluate_run(
         protocol,
         name=meta["model"],
         plots_dir=plots_dir,
-        perturb=None if placement_seed is None else random_placement(placement_seed),
+        perturb=perturb,
         alignment=model.alignment,
         with_raw=model.uses_raw,
         device_class={t: c for t, c, _ in facts},

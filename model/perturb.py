@@ -5,7 +5,8 @@ robustness. ``random_placement(seed)`` turns each trajectory into a phone ride: 
 uniform on SO(3) per trajectory (the phone sits somewhere and stays), a zero-g offset up to
 ±60 mg and a zero-rate offset up to ±1 °/s per trajectory, and white noise of 150 µg/√Hz
 and 0.005 °/s/√Hz, all drawn from ``(seed, trajectory)``: the same seed gives the same
-perturbation.
+perturbation. A real phone recording is already a phone ride: :func:`placed_only` leaves
+such trajectories as they were recorded.
 """
 
 from __future__ import annotations
@@ -38,3 +39,12 @@ def random_placement(seed: int) -> Perturb:
         return out
 
     return perturb
+
+
+def placed_only(perturb: Perturb, placed: set[str]) -> Perturb:
+    """``perturb`` on the trajectories of ``placed``; the others' samples as stored."""
+
+    def only(trajectory_id: str, raw: np.ndarray, rate: int) -> np.ndarray:
+        return perturb(trajectory_id, raw, rate) if trajectory_id in placed else raw
+
+    return only

@@ -34,13 +34,27 @@ from pipeline import atomic
 from pipeline.constants import MODEL_NAMES
 from pipeline.errors import DvseError
 
-# The sim + real mix (docs/datasets.md): each window of a real labelled drive ingested
-# `--training-only` counts twice per epoch.
+# The sim + real mix (docs/datasets.md): each training window of a real labelled drive
+# (any drive the simulator did not make) counts twice per epoch.
 REAL_REPEAT = 2
+# Model selection where the validation split holds real drives: their loss weighs half.
+REAL_VAL_WEIGHT = 0.5
 
 
 class TrainingDiverged(DvseError):
     """Non-finite loss or gradients: stopping beats training on garbage."""
+
+
+class FinetuneConfig(BaseModel):
+    """A second stage on the lake's real drives alone, from the first stage's best
+    weights (input scaling kept), selected on the real validation windows."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    epochs: int = Field(20, ge=1)
+    lr: float = Field(3e-4, gt=0)
+    batch_size: int = Field(64, ge=1, description="real drives are few: more, smaller steps")
+    patience: int = Field(5, ge=1)
 
 
 class TrainConfig(BaseModel):
@@ -73,9 +87,23 @@ class TrainConfig(BaseModel):
     real_repeat: int = Field(
         REAL_REPEAT,
         ge=0,
-        description="times each window of a training-only trajectory (real labelled drives, "
-        "`dvse ingest --training-only`) appears per epoch (0: none, the simulator only); a "
-        "cap on training windows subsamples the others only",
+        description="times each training window of a real trajectory (any the simulator did "
+        "not make: in the train split, or ingested `--training-only`) appears per epoch, "
+        "which sets the real share of an epoch (0: none, the simulator only); a cap on "
+        "training windows subsamples the simulated ones only",
+    )
+    real_val_weight: float = Field(
+        REAL_VAL_WEIGHT,
+        ge=0,
+        le=1,
+        description="weight of the real validation windows' loss in model selection (early "
+        "stopping, the best epoch) where the validation split has real drives; the "
+        "simulated ones weigh the rest (0: the simulator's alone)",
+    )
+    finetune: FinetuneConfig | None = Field(
+        None,
+        description="after training, a second stage on the real training windows alone "
+        "(e.g. with real_repeat=0: the simulator, then the crowd's drives)",
     )
     calibrated: bool = Field(
         False,
@@ -203,6 +231,26 @@ def _evaluate(
     return metrics
 
 
+def _validation(
+    model: torch.nn.Module,
+    loader: DataLoader,
+    real: DataLoader | None,
+    cfg: TrainConfig,
+    device: torch.device,
+) -> dict[str, float]:
+    """The validation metrics (``val_*``; the real drives' apart as ``val_real_*``) and
+    ``val_select``, the loss that selects the epoch: ``val_loss`` blended with
+    ``val_real_loss`` by ``cfg.real_val_weight`` where there are real windows."""
+    metrics = _evaluate(model, loader, cfg, device)
+    metrics["val_select"] = metrics["val_loss"]
+    if real is not None:
+        of_real = _evaluate(model, real, cfg, device)
+        metrics |= {f"val_real_{k.removeprefix('val_')}": v for k, v in of_real.items()}
+        w = cfg.real_val_weight
+        metrics["val_select"] = (1 - w) * metrics["val_loss"] + w * of_real["val_loss"]
+    return metrics
+
+
 def train(
     cfg: TrainConfig,
     train_ds: Dataset,
@@ -210,12 +258,20 @@ def train(
     checkpoint_dir: Path,
     resume: bool = True,
     on_epoch: Callable[[dict], None] | None = None,
+    real_val_ds: Dataset | None = None,
+    init: dict | None = None,
 ) -> TrainResult:
+    """Train ``cfg`` on ``train_ds``; the epoch kept is the one of least validation
+    loss, ``val_ds``'s, blended with ``real_val_ds``'s (real drives) by
+    ``cfg.real_val_weight`` where that has windows. ``init``: a state dict to start from
+    (a finetuning stage) instead of fresh weights and input scaling."""
     device = _device(cfg.device)
     torch.manual_seed(cfg.seed)
     model = build_model(cfg).to(device)
+    if init is not None:
+        model.load_state_dict(init)
     if n_parameters(model) == 0:  # physics: nothing to learn, scored on val all the same
-        return _untrained(model, cfg, val_ds, checkpoint_dir, device)
+        return _untrained(model, cfg, val_ds, checkpoint_dir, device, real_val_ds)
     ema = AveragedModel(model, avg_fn=_ema(cfg.ema_decay))
     groups = _clip_groups(model)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
@@ -242,11 +298,12 @@ def train(
     train_loader = DataLoader(
         train_ds, batch_size=cfg.batch_size, shuffle=True, generator=loader_gen, drop_last=False
     )
-    if state["epoch"] == 0 and hasattr(model, "fit_inputs"):
+    if state["epoch"] == 0 and init is None and hasattr(model, "fit_inputs"):
         model.fit_inputs(_input_sample(train_ds, cfg, device, model.uses_raw))
         ema.module.load_state_dict(model.state_dict())
     val_loader = DataLoader(val_ds, batch_size=cfg.batch_size)
-    stopped = False
+    real_loader = DataLoader(real_val_ds, cfg.batch_size) if real_val_ds else None
+    stopped = state.get("stopped_early", False)  # resumed after it stopped: stays stopped
     while state["epoch"] < cfg.epochs and not stopped:
         model.train()
         running, seen = 0.0, 0
@@ -288,11 +345,11 @@ def train(
             "epoch": state["epoch"],
             "train_loss": running / max(seen, 1),
             "lr": opt.param_groups[0]["lr"],
-            **_evaluate(ema.module, val_loader, cfg, device),
+            **_validation(ema.module, val_loader, real_loader, cfg, device),
         }
         state["history"].append(metrics)
-        if metrics["val_loss"] < state["best_val"]:
-            state["best_val"], state["bad_epochs"] = metrics["val_loss"], 0
+        if metrics["val_select"] < state["best_val"]:
+            state["best_val"], state["bad_epochs"] = metrics["val_select"], 0
             _save(
                 checkpoint_dir / "best.pt",
                 {"model": ema.module.state_dict(), "config": cfg.model_dump(), "metrics": metrics},
@@ -363,14 +420,23 @@ def _ema(decay: float):
 
 
 def _untrained(
-    model: torch.nn.Module, cfg: TrainConfig, val_ds: Dataset, checkpoint_dir: Path, device
+    model: torch.nn.Module,
+    cfg: TrainConfig,
+    val_ds: Dataset,
+    checkpoint_dir: Path,
+    device,
+    real_val_ds: Dataset | None = None,
 ) -> TrainResult:
-    metrics = {"epoch": 0, **_evaluate(model, DataLoader(val_ds, cfg.batch_size), cfg, device)}
+    real = DataLoader(real_val_ds, cfg.batch_size) if real_val_ds else None
+    metrics = {
+        "epoch": 0,
+        **_validation(model, DataLoader(val_ds, cfg.batch_size), real, cfg, device),
+    }
     _save(
         checkpoint_dir / "best.pt",
         {"model": model.state_dict(), "config": cfg.model_dump(), "metrics": metrics},
     )
-    return TrainResult(model.cpu().eval(), metrics["val_loss"], 0, False, [metrics])
+    return TrainResult(model.cpu().eval(), metrics["val_select"], 0, False, [metrics])
 
 
 def _save(path: Path, obj: dict) -> None:

@@ -21,6 +21,7 @@ recomputed, so a model never trains on a sensor that sits in the vehicle frame.
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 import numpy as np
@@ -93,6 +94,17 @@ class WindowDataset(Dataset):
         windows = [(t, s) for t, s, _ in rows]
         placed &= {t for t, _ in windows}
         return cls(windows, shards_root, rows[0][2], alignment, placed, placement_seed)
+
+    def on(self, windows: list[tuple[str, int]]) -> WindowDataset:
+        """The same dataset on ``windows`` instead; shards and caches are shared."""
+        out = copy.copy(self)
+        out.windows = windows
+        return out
+
+    def where(self, trajectories: set[str], inside: bool = True) -> WindowDataset:
+        """The same dataset on the windows of ``trajectories`` only (``inside=False``: on
+        the others' only)."""
+        return self.on([w for w in self.windows if (w[0] in trajectories) == inside])
 
     def __len__(self) -> int:
         return len(self.windows)

@@ -77,4 +77,6 @@ def model_name(cfg) -> str:
         tags.append(f"pose_prior={cfg.loss.pose_prior:g}")
     if cfg.real_repeat == 0:
         tags.append("sim_only")
+    if cfg.finetune is not None:
+        tags.append("finetune")
     return "dvse" + "".join(f"[{t}]" for t in tags)

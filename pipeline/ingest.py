@@ -276,6 +276,7 @@ def _tables(
                 "n_seconds": piece.n_seconds,
                 "n_labeled": int(lab["labeled"].sum()),
                 "has_truth": bool(np.isfinite(lab["truth_speed_mps"]).any()),
+                "simulated": rec.simulated,
                 "cut_before": piece.cut_before,
                 "cut_after": piece.cut_after,
                 "evaluation_only": provenance.evaluation_only,
@@ -529,6 +530,7 @@ def prepare(
             truth = _truth_sidecar(path)
             if truth is not None:
                 rec.truth_speed, rec.truth_pose = truth
+                rec.simulated = True
         rec = validate(rec, limits)
         if provenance.published:  # after validation: only the privacy zones change
             rec.public_benchmark = True

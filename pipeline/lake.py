@@ -83,6 +83,9 @@ SCHEMAS: dict[str, pa.Schema] = {
             ("cut_after", s),
             ("evaluation_only", pa.bool_()),
             ("training_only", pa.bool_()),
+            # made by the simulator (pipeline.simulate), not a real drive: what the sim +
+            # real training mix and the real validation and test blocks tell apart
+            ("simulated", pa.bool_()),
         ]
     ),
     "imu": pa.schema(

@@ -116,6 +116,7 @@ class Recording:
     model: str | None = None
     start_utc_ms: int | None = None  # wall clock at the start: only the day reaches the lake
     public_benchmark: bool = False  # published data set: no privacy zones to cut
+    simulated: bool = False  # made by pipeline.simulate (its truth sidecar): not a real drive
     dropped: Counter = field(default_factory=Counter)  # rows dropped while parsing, by reason
 
     def streams(self) -> dict[str, Stream]:

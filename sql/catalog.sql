@@ -13,10 +13,12 @@ FROM _raw_quarantine AS q
 SEMI JOIN uploads AS u ON u.upload_hash = q.upload_hash AND u.status = 'quarantined';
 
 -- `evaluation_only` and `training_only` came after schema 1: rows migrated from before
--- them read false.
+-- them read false. `simulated` came on 2026-12-18: before it, the simulator's drives were
+-- the only phone-frame drives with a ground truth.
 CREATE OR REPLACE VIEW trajectories AS
 SELECT t.* REPLACE (coalesce(t.evaluation_only, false) AS evaluation_only,
-                    coalesce(t.training_only, false) AS training_only)
+                    coalesce(t.training_only, false) AS training_only,
+                    coalesce(t.simulated, t.has_truth AND t.frame = 'phone') AS simulated)
 FROM _raw_trajectories AS t
 SEMI JOIN uploads AS u ON u.upload_hash = t.upload_hash AND u.status = 'ingested';
 

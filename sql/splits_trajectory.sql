@@ -5,17 +5,21 @@
 -- pose, a driver and a road. So neither early stopping nor the test sees a drive that
 -- training saw. The paper shuffles the non-test *windows* 8:2 into train and validation;
 -- that lets validation share drives with training and hides placement overfitting
--- (docs/datasets.md). Assignment is seeded with md5_number, which (unlike hash()) is
+-- (docs/datasets.md). Simulated and real drives are assigned apart, each 20/20/60, so
+-- that a lake with a few real drives among many simulated ones has real drives in
+-- validation (model selection reads them: model.train) and in test; a lake of one origin
+-- is assigned as before. Assignment is seeded with md5_number, which (unlike hash()) is
 -- stable across DuckDB versions. Reads `candidate_windows`. Parameters: $seed (INTEGER).
 WITH drive AS (
-    SELECT DISTINCT upload_hash FROM candidate_windows
+    SELECT DISTINCT upload_hash, simulated FROM candidate_windows
 ),
 ranked AS (
     SELECT
         upload_hash,
-        row_number() OVER (ORDER BY md5_number($seed::VARCHAR || ':' || upload_hash),
-                           upload_hash) AS r,
-        count(*) OVER () AS n
+        row_number() OVER (PARTITION BY simulated
+                           ORDER BY md5_number($seed::VARCHAR || ':' || upload_hash),
+                                    upload_hash) AS r,
+        count(*) OVER (PARTITION BY simulated) AS n
     FROM drive
 ),
 sized AS (

@@ -1,6 +1,6 @@
 -- Training windows as a table macro: every `window_s`-second span of a trajectory, at a
 -- 1 s stride, whose `window_s + 1` epochs are all labeled (n seconds have n speed
--- changes). Use: SELECT * FROM windows(10). Evaluation-only and training-only trajectories
+-- changes). Use: SELECT * FROM windows(10). `simulated`: made by the simulator. Evaluation-only and training-only trajectories
 -- are listed too (flagged); splits leave the first out and put the second in train
 -- (sql/candidate_windows.sql, sql/training_only_windows.sql).
 CREATE OR REPLACE MACRO windows(window_s) AS TABLE
@@ -21,7 +21,8 @@ SELECT
     t.device_pseudonym,
     t.driver_pseudonym,
     t.evaluation_only,
-    t.training_only
+    t.training_only,
+    t.simulated
 FROM per_second AS p
 JOIN trajectories AS t ON t.trajectory_id = p.trajectory_id
 WHERE p.n_epochs = window_s + 1 AND p.n_labeled = window_s + 1;

@@ -54,22 +54,38 @@ KITTI_DRIVES = (
 )
 
 
-@pytest.fixture(scope="session")
-def kitti_drives(tmp_path_factory) -> list[Path]:
-    """A few KITTI OXTS drive folders, extracted once per session."""
+# three more of 30-35 s: with 0009, four real drives a trajectory split can spread over
+# train, validation and test
+KITTI_SHORT_DRIVES = (
+    "2011_09_26_drive_0014_oxts",
+    "2011_09_26_drive_0091_oxts",
+    "2011_09_26_drive_0104_oxts",
+)
+
+
+def _kitti(out: Path, names: tuple[str, ...]) -> list[Path]:
     import tarfile
 
     if not KITTI_TAR.exists():
         pytest.skip(f"{KITTI_TAR} not found")
-    out = tmp_path_factory.mktemp("kitti")
     with tarfile.open(KITTI_TAR) as tf:
         members = [
-            m
-            for m in tf.getmembers()
-            if m.name.split("/")[1:2] and m.name.split("/")[1] in KITTI_DRIVES
+            m for m in tf.getmembers() if m.name.split("/")[1:2] and m.name.split("/")[1] in names
         ]
         tf.extractall(out, members=members, filter="data")
     return sorted(p for p in out.iterdir() if p.is_dir())
+
+
+@pytest.fixture(scope="session")
+def kitti_drives(tmp_path_factory) -> list[Path]:
+    """A few KITTI OXTS drive folders, extracted once per session."""
+    return _kitti(tmp_path_factory.mktemp("kitti"), KITTI_DRIVES)
+
+
+@pytest.fixture(scope="session")
+def kitti_short_drives(tmp_path_factory) -> list[Path]:
+    """Three KITTI drives of 30-35 s, extracted once per session."""
+    return _kitti(tmp_path_factory.mktemp("kitti_short"), KITTI_SHORT_DRIVES)
 
 
 class S3Server:

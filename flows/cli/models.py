@@ -98,17 +98,23 @@ def train(
 
     def show(m: dict) -> None:
         if not quiet:
+            real = f"val_real_loss {m['val_real_loss']:.4f}  " if "val_real_loss" in m else ""
             click.echo(
-                f"epoch {m['epoch']:3d}  train_loss {m['train_loss']:.4f}  "
-                f"val_loss {m['val_loss']:.4f}  "
-                + "".join(f"{k} {v:.3f} m/s  " for k, v in m.items() if k.startswith("val_vel"))
+                f"epoch {m['epoch']:3d}{'  finetune' if m.get('stage') == 2 else ''}  "
+                f"train_loss {m['train_loss']:.4f}  val_loss {m['val_loss']:.4f}  {real}"
+                + "".join(
+                    f"{k} {v:.3f} m/s  "
+                    for k, v in m.items()
+                    if k.startswith(("val_vel", "val_real_vel"))
+                )
                 + f"lr {m['lr']:.2e}"
             )
 
     run = tracked_train(settings, cfg, digest, on_epoch=show)
     click.echo(
-        f"run {run.name}: {run.run_dir} ({run.n_train} training, {run.n_val} validation "
-        "windows; logged to MLflow)"
+        f"run {run.name}: {run.run_dir} ({run.n_train} training windows, {run.n_train_real} "
+        f"of them real; {run.n_val + run.n_val_real} validation windows, {run.n_val_real} "
+        "of them real and scored apart; logged to MLflow)"
     )
 
 
@@ -119,9 +125,9 @@ def train(
     "selection",
     default="test",
     show_default=True,
-    help="Comma-separated filters: 'test' (the run's test split), 'evaluation' "
-    "(evaluation-only data), 'format=NAME', 'frame=phone|vehicle'; e.g. "
-    "evaluation,format=kitti.",
+    help="Comma-separated filters: 'test' / 'val' (the run's test / validation split), "
+    "'evaluation' (evaluation-only data), 'real' / 'simulated' (the drives' origin), "
+    "'format=NAME', 'frame=phone|vehicle'; e.g. evaluation,format=kitti or test,real.",
 )
 @click.option(
     "--placement",
@@ -129,7 +135,8 @@ def train(
     default="as-recorded",
     show_default=True,
     help="random: a seeded random phone pose and phone-grade noise per trajectory "
-    "(tests placement robustness on vehicle-frame sources such as KITTI).",
+    "(tests placement robustness on vehicle-frame sources such as KITTI); a real phone "
+    "recording, already a phone ride, stays as recorded.",
 )
 @click.option(
     "--seed",

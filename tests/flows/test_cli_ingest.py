@@ -195,6 +195,44 @@ def test_training_only_drives_are_trained_on_and_never_scored(
     assert meta["n_train_real"] == REAL_REPEAT * rows[0]["n"] > 0
 
 
+def test_real_drives_are_split_apart_selected_on_and_finetuned_on(
+    tmp_path, capsys, monkeypatch, kitti_drives, kitti_short_drives
+):
+    """Real drives ingested plainly are split apart from the simulated ones (some in
+    validation), lend their training windows to the mix, are scored apart in validation,
+    and a finetuning stage trains on them alone from the first stage's best weights."""
+    from model.train import REAL_REPEAT
+
+    monkeypatch.setenv("DVSE_WORKDIR", str(tmp_path / "ws"))
+    assert main(["simulate", "--drivers", "4", "--hours", "0.06", "-q", "--json"]) == 0
+    assert main(["ingest", "-q", "--json"]) == 0
+    drives = map(str, [*kitti_drives, *kitti_short_drives])  # four of them 30 s or more
+    assert main(["ingest", "--published", "-q", "--json", *drives]) == 0
+    assert main(["splits", "--seed", "4", "--json"]) == 0
+    capsys.readouterr()
+    sql = (
+        "SELECT s.split, count(DISTINCT trajectory_id) AS n FROM splits s "
+        "JOIN trajectories t USING (trajectory_id) WHERE NOT t.simulated GROUP BY s.split"
+    )
+    assert main(["query", sql, "--format", "json"]) == 0
+    real = {r["split"]: r["n"] for r in json.loads(capsys.readouterr().out)}
+    assert real == {"train": 2, "val": 1, "test": 1}, real
+    small = ["--set", "model.noise.gru_hidden=[8]", "--set", "model.mtn.channels=8"]
+    tune = ["--set", "finetune.epochs=2", "--set", "real_repeat=0"]
+    assert main(["train", "--epochs", "1", "-q", *small, *tune]) == 0
+    (run,) = (tmp_path / "ws" / "runs").iterdir()
+    meta = json.loads((run / "config.json").read_text())
+    assert meta["model"] == "dvse[sim_only][finetune]" and meta["n_train_real"] == 0
+    assert meta["n_val_real"] > 0
+    history = json.loads((run / "history.json").read_text())
+    assert [m["epoch"] for m in history] == [1, 2, 3]
+    assert [m.get("stage") for m in history] == [None, 2, 2]
+    assert all(m["val_select"] == m["val_real_loss"] for m in history[1:])
+    assert (run / "checkpoints" / "pretrain" / "best.pt").exists()
+    assert (run / "checkpoints" / "best.pt").exists()
+    assert REAL_REPEAT > 0
+
+
 def test_a_second_key_in_one_workspace_is_refused(tmp_path, capsys, monkeypatch):
     """With DVSE_SECRET, then without it (the workspace's own key): two pseudonyms for
     every driver unless the lake says no."""

@@ -213,3 +213,24 @@ def test_training_mix_keeps_every_real_window_and_caps_the_others(tmp_path):
     )
     same, _ = training_mix(lake, windows, TrainConfig(real_repeat=3), max_train_windows=50)
     assert same == mixed  # seeded by the training seed
+
+
+def test_every_real_drive_lends_its_windows_to_the_mix_not_only_training_only_ones(tmp_path):
+    """Real drives the split put in train (not ingested --training-only) are real windows
+    of the mix as well: repeated real_repeat times, and alone in the finetuning stage.
+    Before the lake knew a drive's origin, only training-only drives counted as real."""
+    from model.experiment import real_trajectories, training_mix
+    from model.train import TrainConfig
+    from tests.pipeline.splits.conftest import make_lake
+
+    lake = make_lake(tmp_path / "lake", n_traj=10, real=frozenset({1, 4}))
+    assert real_trajectories(lake) == {"t001", "t004"}
+    windows = [
+        tuple(w)
+        for w in lake.connect().sql("SELECT trajectory_id, start_sec FROM windows(10)").fetchall()
+    ]
+    real_w = [w for w in windows if w[0] in {"t001", "t004"}]
+    mixed, n_real = training_mix(lake, windows, TrainConfig(real_repeat=2))
+    assert n_real == 2 * len(real_w) > 0 and all(mixed.count(w) == 2 for w in real_w)
+    alone, n = training_mix(lake, windows, TrainConfig(real_repeat=0), real_only=True)
+    assert alone == sorted(real_w) and n == len(real_w)

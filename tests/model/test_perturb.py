@@ -17,3 +17,13 @@ def test_random_placement_is_seeded_per_trajectory_and_physical():
     assert abs(np.linalg.norm(a[..., 3:], axis=-1).mean() - 0.2) < 0.03
     g = a[..., :3].reshape(-1, 3).mean(axis=0)
     assert np.degrees(np.arccos(g[2] / np.linalg.norm(g))) > 1.0  # gravity left the z axis
+
+
+def test_placed_only_leaves_the_other_trajectories_as_recorded():
+    from model.perturb import placed_only, random_placement
+
+    raw = np.random.default_rng(0).normal(size=(4, 10, 6))
+    perturb = placed_only(random_placement(1), {"kitti"})
+    assert perturb("phone", raw, 10) is raw
+    np.testing.assert_array_equal(perturb("kitti", raw, 10), random_placement(1)("kitti", raw, 10))
+    assert not np.allclose(perturb("kitti", raw, 10), raw)

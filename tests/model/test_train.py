@@ -112,3 +112,39 @@ def test_only_the_calibrated_dvse_leaves_the_loss_matching_out_by_default():
     assert matched.loss_config.matching is True and model_name(matched) == "dvse[matching]"
     off = TrainConfig.layered({"model": {"calibrate": False}, "loss": {"matching": False}})
     assert model_name(off) == "dvse[uncalibrated][no_matching]"
+
+
+def test_real_validation_windows_are_scored_apart_and_weigh_in_the_selection(tmp_path):
+    """The epoch kept is the least of val_select, the blend of the simulated and the real
+    validation losses by real_val_weight: with weight 1 the real windows' loss alone,
+    with 0 the simulated ones' (as without real windows)."""
+    data, sim_val, real_val = Windows(128, 8), Windows(32, 9), Windows(32, 10)
+    for w in (0.0, 0.5, 1.0):
+        res = train(
+            _cfg(epochs=3, real_val_weight=w),
+            data,
+            sim_val,
+            tmp_path / f"w{w}",
+            real_val_ds=real_val,
+        )
+        for m in res.history:
+            assert m["val_select"] == pytest.approx(
+                (1 - w) * m["val_loss"] + w * m["val_real_loss"]
+            )
+            assert "val_real_vel_mae_10s" in m
+        assert res.best_val == min(m["val_select"] for m in res.history)
+    alone = train(_cfg(epochs=3), data, sim_val, tmp_path / "alone")
+    assert all(m["val_select"] == m["val_loss"] and "val_real_loss" not in m for m in alone.history)
+
+
+def test_init_starts_from_given_weights_and_keeps_their_input_scaling(tmp_path):
+    """A finetuning stage (model.experiment.finetune): the first epoch's validation is
+    near the given model's, not a fresh one's, and fit_inputs does not rescale."""
+    data, val = Windows(256, 0), Windows(64, 1)
+    first = train(_cfg(epochs=6, batch_size=16), data, val, tmp_path / "a")
+    init = first.model.state_dict()
+    again = train(_cfg(epochs=1, lr=1e-9), Windows(64, 11), val, tmp_path / "b", init=init)
+    fresh = train(_cfg(epochs=1, lr=1e-9), Windows(64, 11), val, tmp_path / "c")
+    assert again.history[0]["val_loss"] < 0.5 * fresh.history[0]["val_loss"]
+    scale = [k for k in init if ".scale." in k]
+    assert scale and all(torch.equal(again.model.state_dict()[k], init[k]) for k in scale)

@@ -89,6 +89,8 @@ def test_kitti_drives_import_as_vehicle_frame_benchmark_with_truth(kitti_drives,
         assert r.status == "ingested" or r.reason_code in ("too_short",), r.reason
     frames = ws.sql("SELECT DISTINCT frame, device_class, has_truth FROM trajectories")
     assert frames == [("vehicle", "vehicle-10hz", True)]
+    stored = ws.lake.read("trajectories", columns=["simulated"]).column(0).to_pylist()
+    assert set(stored) == {False}  # a ground truth, and real
     rows = np.array(ws.sql("SELECT speed_mps, truth_speed_mps FROM gnss WHERE labeled"))
     moving = rows[:, 1] > 2.0
     assert moving.sum() > 20

@@ -49,6 +49,8 @@ def test_zipped_uploads_and_truth_sidecars(tmp_path, ws):
     rows = np.array(ws.sql("SELECT speed_mps, truth_speed_mps FROM gnss WHERE labeled"))
     assert np.isfinite(rows[:, 1]).all()
     assert np.abs(rows[:, 0] - rows[:, 1]).mean() < 1.0  # GNSS noise and delay, no more
+    # the sidecar says the simulator made it: stored, not only inferred by the catalog
+    assert set(ws.lake.read("trajectories", columns=["simulated"]).column(0).to_pylist()) == {True}
 
 
 def test_ingesting_again_is_a_no_op(sim_inboxes, ws):

@@ -146,3 +146,25 @@ def test_the_lake_commands(lake_of_small_commits, backend, capsys, monkeypatch, 
     ] == 1
     assert main(["lake", "vacuum", "--table", "nope"]) == 2
     assert "nope" in capsys.readouterr().err
+
+
+def test_rows_from_before_the_origin_column_read_simulated_as_they_were_made(tmp_path):
+    """`trajectories.simulated` came later: a row without it (NULL) reads as simulated
+    where the simulator's drives were the only phone-frame ones with a ground truth."""
+    from pipeline.lake import SCHEMAS, UploadRows, arrow_table
+
+    lake = Lake(tmp_path / "lake").init()
+    batch = []
+    for i, (frame, truth) in enumerate([("phone", True), ("vehicle", True), ("phone", False)]):
+        h = f"{i:064x}"
+        row = {f.name: [None] for f in SCHEMAS["trajectories"]}
+        row |= {"trajectory_id": [f"t{i}"], "upload_hash": [h], "day": ["2026-03-01"]}
+        row |= {"frame": [frame], "has_truth": [truth]}
+        del row["simulated"]
+        manifest = {"upload_hash": h, "day": "2026-03-01", "status": "ingested"}
+        batch.append(UploadRows(h, manifest, {"trajectories": arrow_table("trajectories", row)}))
+    lake.commit_uploads(batch)
+    stored = lake.read("trajectories", columns=["simulated"]).column(0).to_pylist()
+    assert stored == [None] * 3
+    got = lake.connect().sql("SELECT trajectory_id, simulated FROM trajectories ORDER BY 1")
+    assert got.fetchall() == [("t0", True), ("t1", False), ("t2", False)]

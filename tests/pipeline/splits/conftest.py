@@ -17,12 +17,15 @@ def make_lake(
     gap_every: int = 0,
     evaluation_only: frozenset[int] = frozenset(),
     training_only: frozenset[int] = frozenset(),
+    real: frozenset[int] | None = None,
     pieces: int = 1,
     commit_every: int = 16,
 ) -> Lake:
     """``n_traj`` trajectories ``t000 ...``, ``pieces`` consecutive ones per upload (a drive
     cut into pieces); trajectory ``i`` on device ``i % n_devices``, driver ``i % n_drivers``;
-    ``commit_every`` uploads per commit, as ``dvse ingest`` batches them."""
+    ``commit_every`` uploads per commit, as ``dvse ingest`` batches them; ``real``: the
+    real drives (default: the training-only ones), the others simulated."""
+    real = training_only if real is None else real
     rng = np.random.default_rng(seed)
     lake = (root if isinstance(root, Lake) else Lake(root)).init()
     drives: dict[str, tuple[dict, dict]] = {}
@@ -51,6 +54,7 @@ def make_lake(
             "cut_after": ["privacy_zone"],
             "evaluation_only": [i in evaluation_only],
             "training_only": [i in training_only],
+            "simulated": [i not in real],
         }
         gnss = {
             "trajectory_id": [tid] * n_sec,

@@ -86,6 +86,25 @@ def test_evaluation_only_trajectories_are_in_no_split(tmp_path, kind):
     assert windows.fetchall()[0][0] > 0  # listed as windows, but never assigned
 
 
+def test_real_and_simulated_drives_are_assigned_apart(tmp_path):
+    """A few real drives among many simulated ones each get their 20/20/60 (at least one
+    in validation and one in test: model selection and the real test block read them),
+    and the simulated drives are assigned as in a lake of one origin. On the SQL before
+    the origin partition (checked) the real drives' shares were left to chance: 2/2/1."""
+    real = frozenset(range(0, 25, 5))
+    mixed = _by_split(assign(make_lake(tmp_path / "a", n_traj=25, real=real), "trajectory", 2))
+    parts = {k: {t for t, _ in v} for k, v in mixed.items()}
+    real_ids = {f"t{i:03d}" for i in real}
+    assert [len(parts[k] & real_ids) for k in ("train", "val", "test")] == [3, 1, 1]
+    sim = frozenset(range(25)) - real
+    alone = make_lake(tmp_path / "b", n_traj=25, evaluation_only=real, real=frozenset())
+    by = _by_split(assign(alone, "trajectory", 2))
+    assert {k: {t for t, _ in v} for k, v in by.items()} == {
+        k: v - real_ids for k, v in parts.items()
+    }
+    assert len(sim) == 20 and len(parts["test"] - real_ids) == 4  # 20 % of the 20
+
+
 @pytest.mark.parametrize("kind", ["trajectory", "traditional", "device", "driver"])
 def test_training_only_trajectories_are_all_in_train_and_shift_no_other(tmp_path, kind):
     real = frozenset(range(1, 30, 4))
