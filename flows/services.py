@@ -317,7 +317,7 @@ def tracked_benchmark(
     the report (model.report: tables as Markdown and Parquet, findings, bar charts) in
     ``<workdir>/benchmarks/<id>/`` and logged to the parent."""
     from model import benchmark, report
-    from model.experiment import new_run_id, selected_trajectories
+    from model.experiment import kept_epoch, new_run_id, selected_trajectories
     from model.export import peak_memory_mb
     from pipeline.errors import DvseError
     from pipeline.splits import assign, write
@@ -372,7 +372,8 @@ def tracked_benchmark(
             )
             rows = _deployment_rows(run, entry.name, entry.split, deployment)
             lake.write_results(run.name, "deployment", rows)
-        return benchmark.SeedRun(train_cfg.seed, run.name, scored, deployment)
+        kept = kept_epoch(run.run_dir)
+        return benchmark.SeedRun(train_cfg.seed, run.name, scored, deployment, kept)
 
     with mlflow.start_run(
         experiment_id=experiment_id(mlflow, settings, BENCHMARK), run_name=f"benchmark-{bench_id}"

@@ -220,6 +220,7 @@ class SeedRun:
     run_id: str
     blocks: dict[str, Scored | str]  # a str says why the block has no numbers
     deployment: Deployment | None = None
+    kept: dict = field(default_factory=dict)  # the kept epoch's metrics (kept_epoch)
 
 
 @dataclass(frozen=True)
@@ -260,7 +261,7 @@ def seed_run_from(run_dir, lake) -> SeedRun:
     """A finished run's evaluations on every data block, read back from its folder
     (model.experiment.RunPaths) and its per-window errors from the lake, for tables from
     runs of earlier benchmarks or trainings."""
-    from model.experiment import RunPaths, selection_label, window_errors
+    from model.experiment import RunPaths, kept_epoch, selection_label, window_errors
 
     paths = RunPaths(run_dir)
     meta = json.loads(paths.config.read_text())
@@ -272,7 +273,7 @@ def seed_run_from(run_dir, lake) -> SeedRun:
             blocks[b.name] = Scored(results, window_errors(lake, paths.root.name, sel))
         else:
             blocks[b.name] = "not evaluated on this block"
-    return SeedRun(meta["train"]["seed"], paths.root.name, blocks)
+    return SeedRun(meta["train"]["seed"], paths.root.name, blocks, kept=kept_epoch(run_dir))
 
 
 # (entry, TrainConfig, digest) -> SeedRun

@@ -253,6 +253,18 @@ def finetune(
     return first.history + [numbered(m) for m in result.history]
 
 
+def kept_epoch(run_dir: Path) -> dict:
+    """The metrics of the epoch a run kept (least ``val_select``, else ``val_loss`` for a
+    run from before it; a finetuned run keeps the best of its second stage); ``{}``
+    without a history."""
+    paths = RunPaths(run_dir)
+    if not paths.history.exists():
+        return {}
+    history = json.loads(paths.history.read_text())
+    last = [m for m in history if m.get("stage") == 2] or history
+    return min(last, key=lambda m: m.get("val_select", m["val_loss"])) if last else {}
+
+
 def real_trajectories(lake: Lake) -> set[str]:
     """The lake's real trajectories: those not made by the simulator."""
     return {t for (t,) in lake.connect().sql(sql_text("real_trajectories")).fetchall()}

@@ -221,9 +221,10 @@ def findings(
     reference: str = "gnss",
 ) -> list[str]:
     """Per data block and metric: every accuracy and mix entry against ``constant_speed``,
-    DVSE against each baseline, each ablation (and the simulator-only DVSE of the mix)
-    against full DVSE, each calibrated baseline against the same baseline in its own frame
-    (what the calibration buys it); the verdict from the interval of the difference
+    DVSE against each baseline, each ablation (and the simulator-only and finetuned DVSE
+    of the mix) against full DVSE, the finetuned against the simulator-only one it starts
+    from, each calibrated baseline against the same baseline in its own frame (what the
+    calibration buys it); the verdict from the interval of the difference
     ("beats" only where all of it is below zero)."""
     lines = []
     by = {(o.entry.suite, o.entry.name): o for o in outcomes if not o.skipped}
@@ -254,6 +255,14 @@ def findings(
                     c = compare(o.scored(name), by[(suite, own)].scored(name), metric, reference)
                     if c:
                         lines.append(_line(name, entry, own, metric, c))
+            # what the finetuning stage buys over the simulator-only model it starts from
+            tuned, start = by.get(("mix", "finetune")), by.get(("mix", "sim_only"))
+            if (
+                tuned
+                and start
+                and (c := compare(tuned.scored(name), start.scored(name), metric, reference))
+            ):
+                lines.append(_line(name, "finetune", "sim_only", metric, c))
     return list(dict.fromkeys(lines))  # dvse in two suites: one line
 
 
@@ -324,7 +333,41 @@ def body(outcomes: list[Outcome]) -> str:
             )
     for ref, label in REFERENCES.items():
         parts.append(f"## Against {label}\n\n" + markdown(outcomes, ref))
+    chosen = selection(outcomes)
+    if chosen:
+        parts.append(chosen)
     return "\n".join(parts)
+
+
+SELECTION_METRICS = ("val_vel_mae_10s", "val_real_vel_mae_10s")
+
+
+def selection(outcomes: list[Outcome]) -> str:
+    """What model selection read (model.train): per entry, the kept epoch and its
+    validation velocity MAE over 10 s windows on the simulated and on the real drives,
+    mean ± std over seeds; empty where no run scored real validation windows."""
+    rows = [o for o in outcomes if not o.skipped and o.runs]
+    if not any("val_real_vel_mae_10s" in r.kept for o in rows for r in o.runs):
+        return ""
+    parts = [
+        "## Model selection (validation at the kept epoch, 10 s windows)",
+        "",
+        "| suite | model | seeds | kept epochs | val sim vel_mae_10s | val real vel_mae_10s |",
+        "|---|---|---|---|---|---|",
+    ]
+    seen = set()
+    for o in rows:
+        if o.entry.training in seen:  # the same training in several tables
+            continue
+        seen.add(o.entry.training)
+        kept = [r.kept for r in o.runs if r.kept]
+        epochs = [float(k["epoch"]) for k in kept]
+        cells = [", ".join(f"{e:.0f}" for e in epochs) or "n/a"]
+        cells += [_cell([k[m] for k in kept if m in k], m) for m in SELECTION_METRICS]
+        parts.append(
+            f"| {o.entry.suite} | {o.entry.name} | {len(kept)} | " + " | ".join(cells) + " |"
+        )
+    return "\n".join(parts) + "\n"
 
 
 def document(outcomes: list[Outcome], cfg, bench_id: str) -> str:

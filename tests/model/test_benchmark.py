@@ -57,6 +57,7 @@ LEVELS = {
     "no_noise": 4.0,
     "matching": 1.5,
     "sim_only": 3.5,
+    "finetune": 2.0,
 }
 
 
@@ -107,6 +108,7 @@ def test_findings_state_an_ordering_only_where_the_interval_excludes_zero():
     assert "test_split: matching beats full dvse" in text  # reported, not hidden
     assert "test_split: sim_only is worse than full dvse" in text  # the mix's comparison
     assert "test_split: sim_only beats constant_speed" in text
+    assert "test_split: finetune beats sim_only" in text  # what the second stage buys
     # what the calibration buys a baseline: the same baseline in its own frame beside it
     assert "test_split: deeptrack[calibrated] beats deeptrack" in text
     assert "test_split: physics[calibrated] beats physics" in text
@@ -212,3 +214,40 @@ def test_the_network_table_shows_each_entrys_deployment():
     assert row.rstrip(" |").endswith("| 1234 | 2.0 | 3.5 | 0.250")
     lstm = next(x for x in networks.splitlines() if x.startswith("| lstm |"))
     assert lstm.rstrip(" |").endswith("| nan | nan | nan | nan")  # none measured: said so
+
+
+def test_the_model_selection_table_shows_what_each_training_kept_once():
+    """The kept epoch's validation on simulated and real drives, one row per training
+    (DVSE, in two tables, once); no table where no run scored real validation windows."""
+    cfg = BenchmarkConfig(epochs=1, seeds=2, suites=("accuracy", "mix"))
+    outcomes = benchmark.run(cfg, lambda k: k, _fake_runner([]))
+    assert report.selection(outcomes) == "" and "Model selection" not in report.body(outcomes)
+    for o in outcomes:
+        for r in o.runs:
+            r.kept = {"epoch": 3 + r.seed, "val_vel_mae_10s": 0.2, "val_real_vel_mae_10s": 0.4}
+    text = report.selection(outcomes)
+    rows = [line for line in text.splitlines() if line.startswith("| ") and "kept" not in line]
+    assert [line.split(" | ")[1] for line in rows].count("dvse") == 1
+    assert "| accuracy | dvse | 2 | 3, 4 | 0.20 ± 0.00 | 0.40 ± 0.00 |" in rows
+    assert "Model selection" in report.body(outcomes)
+
+
+def test_kept_epoch_is_the_least_selection_loss_of_the_last_stage(tmp_path):
+    import json
+
+    from model.experiment import RunPaths, kept_epoch
+
+    paths = RunPaths(tmp_path)
+    assert kept_epoch(tmp_path) == {}
+    history = [
+        {"epoch": 1, "val_loss": 0.5, "val_select": 0.2},
+        {"epoch": 2, "val_loss": 0.4, "val_select": 0.3},
+        {"epoch": 3, "val_loss": 0.9, "val_select": 0.6, "stage": 2},
+        {"epoch": 4, "val_loss": 0.8, "val_select": 0.7, "stage": 2},
+    ]
+    paths.history.write_text(json.dumps(history))
+    assert kept_epoch(tmp_path)["epoch"] == 3
+    paths.history.write_text(
+        json.dumps([{"epoch": 1, "val_loss": 0.5}, {"epoch": 2, "val_loss": 0.4}])
+    )
+    assert kept_epoch(tmp_path)["epoch"] == 2  # from before val_select: val_loss
