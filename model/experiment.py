@@ -30,7 +30,7 @@ from model.windows import WindowDataset
 from model.zoo import build_model, model_name
 from pipeline import atomic
 from pipeline.constants import RATE, WINDOW_S
-from pipeline.errors import DvseError
+from pipeline.errors import BadValue, DvseError
 from pipeline.lake import Lake, sql_text
 
 
@@ -121,7 +121,7 @@ def resolve_run(runs_dir: Path, run: str) -> Path:
         return done[-1]
     match = [p for p in done if p.name.startswith(run)]
     if len(match) != 1:
-        raise DvseError(f"run {run!r}: {len(match)} runs match in {runs_dir} (expected one)")
+        raise BadValue(f"run {run!r}: {len(match)} runs match in {runs_dir} (expected one)")
     return match[0]
 
 
@@ -323,13 +323,13 @@ def load_model(run_dir: Path) -> tuple[torch.nn.Module, dict]:
     return model.eval(), meta
 
 
-def selected_trajectories(lake: Lake, digest: str, selection: str) -> list[str]:
-    """The trajectories of a data selection: comma-separated filters that all hold,
-    ``test`` / ``val`` (the test / validation split of ``digest``), ``evaluation``
-    (evaluation-only data), ``simulated`` / ``real`` (made by the simulator or not),
-    ``format=NAME``, ``frame=phone|vehicle``; e.g. ``evaluation,format=kitti``,
-    ``val,real``."""
-    params: dict = {"test": False, "val": False, "digest": digest, "evaluation": False}
+def selection_filters(selection: str) -> dict:
+    """A data selection's filters as the parameters of ``sql/selection.sql``: comma-
+    separated filters that all hold, ``test`` / ``val`` (the test / validation split),
+    ``evaluation`` (evaluation-only data), ``simulated`` / ``real`` (made by the simulator
+    or not), ``format=NAME``, ``frame=phone|vehicle``; e.g. ``evaluation,format=kitti``,
+    ``val,real``. Anything else is a :class:`BadValue` naming it."""
+    params: dict = {"test": False, "val": False, "evaluation": False}
     params |= {"origin": None, "format": None, "frame": None}
     for part in selection.split(","):
         key, sep, value = part.strip().partition("=")
@@ -340,10 +340,17 @@ def selected_trajectories(lake: Lake, digest: str, selection: str) -> list[str]:
         elif sep and key in ("format", "frame") and value:
             params[key] = value
         else:
-            raise DvseError(
+            raise BadValue(
                 f"data selection {selection!r}: {part!r} is not one of test, val, evaluation, "
                 "simulated, real, format=NAME, frame=phone|vehicle (comma-separated filters)"
             )
+    return params
+
+
+def selected_trajectories(lake: Lake, digest: str, selection: str) -> list[str]:
+    """The trajectories of a data selection (:func:`selection_filters`) under the stored
+    split ``digest``."""
+    params = {**selection_filters(selection), "digest": digest}
     rows = lake.connect().sql(sql_text("selection"), params=params).fetchall()
     return [r[0] for r in rows]
 

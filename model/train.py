@@ -32,7 +32,7 @@ from model.uncertainty import spread_nll
 from model.zoo import build_model
 from pipeline import atomic
 from pipeline.constants import MODEL_NAMES
-from pipeline.errors import DvseError
+from pipeline.errors import BadValue, DvseError
 
 # The sim + real mix (docs/datasets.md): each training window of a real labelled drive
 # (any drive the simulator did not make) counts twice per epoch.
@@ -162,7 +162,7 @@ class TrainConfig(BaseModel):
             problems = "; ".join(
                 f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors()
             )
-            raise DvseError(f"invalid training config: {problems}") from None
+            raise BadValue(f"invalid training config: {problems}") from None
 
 
 def merged(base: dict, extra: dict) -> dict:

@@ -31,6 +31,13 @@ class ConfigError(DvseError):
     exit_code = 2
 
 
+class BadValue(DvseError):
+    """A value the user gave (an option, a parameter, a name) that is not valid: the CLI
+    exits 2, as for any bad option (README)."""
+
+    exit_code = 2
+
+
 class Rejected(DvseError):
     """An upload that cannot land: quarantined with a machine-readable ``code``.
 

@@ -225,6 +225,39 @@ def named_query(name: str) -> str | None:
     return None
 
 
+@dataclass(frozen=True)
+class NamedQuery:
+    name: str  # as `dvse query NAME` takes it (the analysts' without `results_`)
+    description: str  # the first sentence of its leading comment
+    parameters: tuple[str, ...]
+
+
+def named_queries() -> list[NamedQuery]:
+    """The queries ``dvse query NAME`` runs: every ``sql/*.sql`` that is one SELECT over
+    the catalog (not a view or macro definition, nor a split's step, which reads a
+    temporary table of pipeline.splits), the analysts' (``results_*``) first."""
+    out = []
+    for f in importlib.resources.files(SQL_PACKAGE).iterdir():
+        if not f.name.endswith(".sql"):
+            continue
+        text = f.read_text(encoding="utf-8")
+        comment = " ".join(
+            line.removeprefix("--").strip() for line in text.splitlines() if line.startswith("--")
+        )
+        body = "\n".join(line for line in text.splitlines() if not line.startswith("--"))
+        if not body.lstrip().upper().startswith(("SELECT", "WITH")) or "candidate_windows" in body:
+            continue
+        first = re.split(r"(?<!e\.g\.)(?<!i\.e\.)(?<=\.)\s", comment + " ", maxsplit=1)[0]
+        name = f.name.removesuffix(".sql")
+        out.append(
+            NamedQuery(name.removeprefix("results_"), first, tuple(sorted(sql_parameters(body))))
+        )
+    return sorted(out, key=lambda q: (q.name not in _ANALYSTS, q.name))
+
+
+_ANALYSTS = ("leaderboard", "by_device_class", "by_speed_band", "change")
+
+
 def sql_parameters(sql: str) -> set[str]:
     """The ``$name`` parameters a query of ``sql/`` expects."""
     return set(re.findall(r"\$(\w+)", sql))

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import pyarrow as pa
 
 from pipeline.constants import WINDOW_S
-from pipeline.errors import DvseError
+from pipeline.errors import BadValue, DvseError
 from pipeline.lake import Lake, sql_parameters, sql_text
 
 KINDS = {
@@ -53,9 +53,9 @@ def _params(sql: str, available: dict) -> dict:
 def assign(lake: Lake, kind: str, seed: int, window_s: int = WINDOW_S) -> Split:
     """Assign every window of the lake's committed trajectories to a split."""
     if kind not in KINDS:
-        raise DvseError(f"unknown split kind {kind!r}; expected one of {', '.join(KINDS)}")
+        raise BadValue(f"unknown split kind {kind!r}; expected one of {', '.join(KINDS)}")
     if window_s < 1:
-        raise DvseError(f"window_s: {window_s}, expected at least 1 second")
+        raise BadValue(f"window_s: {window_s}, expected at least 1 second")
     query, extra = KINDS[kind]
     lake = lake.at()  # every query below reads the same versions
     con = lake.connect()
@@ -130,7 +130,7 @@ def resolve(lake: Lake, digest: str | None = None, seed: int | None = None) -> t
             .fetchall()
         )
         if len(rows) != 1:
-            raise DvseError(f"split {digest!r}: {len(rows)} stored splits match (expected one)")
+            raise BadValue(f"split {digest!r}: {len(rows)} stored splits match (expected one)")
         d, kind, s = rows[0]
         return d, f"split {kind} seed {s} {d[:16]} (--digest)"
     if seed is None:

@@ -1,8 +1,9 @@
 -- Training windows as a table macro: every `window_s`-second span of a trajectory, at a
 -- 1 s stride, whose `window_s + 1` epochs are all labeled (n seconds have n speed
--- changes). Use: SELECT * FROM windows(10). `simulated`: made by the simulator. Evaluation-only and training-only trajectories
+-- changes). Use: SELECT * FROM windows(10). Evaluation-only and training-only trajectories
 -- are listed too (flagged); splits leave the first out and put the second in train
--- (sql/candidate_windows.sql, sql/training_only_windows.sql).
+-- (sql/candidate_windows.sql, sql/training_only_windows.sql); `simulated`: made by the
+-- simulator (the trajectory split assigns those and the real ones apart).
 CREATE OR REPLACE MACRO windows(window_s) AS TABLE
 WITH per_second AS (
     SELECT

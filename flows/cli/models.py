@@ -10,7 +10,7 @@ import click
 from flows.cli.options import CONTEXT, State, json_option, json_or_text, pairs, run_option
 from flows.cli.render import print_results
 from pipeline.constants import MODEL_NAMES, SUITES
-from pipeline.errors import DvseError
+from pipeline.errors import BadValue, DvseError
 
 
 def train_config(config_file: Path | None, overrides: tuple[str, ...], **flags):
@@ -25,7 +25,7 @@ def train_config(config_file: Path | None, overrides: tuple[str, ...], **flags):
         try:
             data = json.loads(text) if config_file.suffix == ".json" else tomllib.loads(text)
         except (ValueError, tomllib.TOMLDecodeError) as exc:
-            raise DvseError(f"{config_file}: not valid TOML/JSON ({exc})") from None
+            raise BadValue(f"{config_file}: not valid TOML/JSON ({exc})") from None
     nested: dict = {}
     for key, value in pairs(overrides, "--set", dotted=True):
         node = nested
@@ -118,6 +118,17 @@ def train(
     )
 
 
+def _selection(value: str) -> str:
+    """``--data`` checked as it is parsed: a bad filter is a usage error (exit 2)."""
+    from model.experiment import selection_filters
+
+    try:
+        selection_filters(value)
+    except DvseError as exc:
+        raise click.BadParameter(str(exc), param_hint="--data") from None
+    return value
+
+
 @click.command(context_settings=CONTEXT)
 @run_option()
 @click.option(
@@ -128,6 +139,7 @@ def train(
     help="Comma-separated filters: 'test' / 'val' (the run's test / validation split), "
     "'evaluation' (evaluation-only data), 'real' / 'simulated' (the drives' origin), "
     "'format=NAME', 'frame=phone|vehicle'; e.g. evaluation,format=kitti or test,real.",
+    callback=lambda ctx, param, value: _selection(value),
 )
 @click.option(
     "--placement",

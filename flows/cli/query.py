@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import click
 
 from flows.cli.options import CONTEXT, State, pairs
-from flows.cli.render import print_table
-from pipeline.errors import DvseError
+from flows.cli.render import json_values, print_table
+from pipeline.errors import BadValue, DvseError
 
 
 class _SqlCommand(click.Command):
@@ -58,6 +59,12 @@ class _SqlCommand(click.Command):
     metavar="NAME=VALUE",
     help="A $NAME parameter of a named query (repeatable).",
 )
+@click.option(
+    "--list",
+    "list_queries",
+    is_flag=True,
+    help="List the named queries: each one's description and parameters.",
+)
 @click.pass_obj
 def query(
     state: State,
@@ -66,6 +73,7 @@ def query(
     fmt: str,
     limit: int,
     params: tuple[str, ...],
+    list_queries: bool,
 ) -> None:
     """Run read-only SQL, or a named query of sql/, against the lake's catalog views.
 
@@ -77,7 +85,8 @@ def query(
     Named queries are sql/*.sql files without their extension (and without `results_`
     for the analysts' ones):
     `dvse query stats_split_hours --param digest=ab12`, `dvse query leaderboard`,
-    `dvse query by_device_class`, `dvse query by_speed_band`, `dvse query change`.
+    `dvse query by_device_class`, `dvse query by_speed_band`, `dvse query change`;
+    `dvse query --list` lists them all with their parameters.
     SQL may start with a `--` comment; `--file q.sql` reads it from a file.
 
         dvse query "SELECT source_format, count(*) FROM trajectories GROUP BY 1"
@@ -85,8 +94,20 @@ def query(
     import duckdb
 
     from pipeline import query_sandbox
-    from pipeline.lake import named_query, sql_parameters
+    from pipeline.lake import named_queries, named_query, sql_parameters
 
+    if list_queries:
+        listed = [
+            {"name": q.name, "parameters": ", ".join(q.parameters), "description": q.description}
+            for q in named_queries()
+        ]
+        _emit(
+            ["name", "parameters", "description"],
+            [list(r.values()) for r in listed],
+            fmt,
+            len(listed),
+        )
+        return
     if (sql is None) == (sql_file is None):
         raise click.UsageError("give the SQL (or a named query) or --file FILE, one of them")
     if sql_file is not None:
@@ -96,10 +117,17 @@ def query(
     lake = settings.open_lake().init()
     con = query_sandbox.connect(lake)
     bound = dict(pairs(params, "--param"))
-    sql = named_query(sql) or sql
+    if sql_file is None and re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", sql.strip()):
+        named = named_query(sql.strip())
+        if named is None:  # one word is a name, never SQL
+            raise BadValue(
+                f"no such named query {sql.strip()!r}{_did_you_mean(sql.strip())} "
+                "(dvse query --list)"
+            )
+        sql = named
     missing = sorted(sql_parameters(sql) - set(bound))
     if missing:
-        raise DvseError(f"query needs --param {' --param '.join(m + '=...' for m in missing)}")
+        raise BadValue(f"query needs --param {' --param '.join(m + '=...' for m in missing)}")
     query_sandbox.check(con, sql)
     try:
         rel = con.sql(sql, params=bound or None)
@@ -107,12 +135,13 @@ def query(
         raise DvseError(f"query failed: {str(exc).splitlines()[0]}") from None
     if rel is None:
         return
-    cols = rel.columns
-    rows = rel.fetchall()
+    _emit(rel.columns, rel.fetchall(), fmt, limit)
+
+
+def _emit(cols: list[str], rows: list, fmt: str, limit: int) -> None:
     if fmt == "json":
-        click.echo(
-            json.dumps([dict(zip(cols, r, strict=True)) for r in rows], default=str, indent=2)
-        )
+        records = [dict(zip(cols, r, strict=True)) for r in rows]
+        click.echo(json.dumps(json_values(records), default=str, indent=2, allow_nan=False))
     elif fmt == "csv":
         import csv
         import io
@@ -124,3 +153,12 @@ def query(
         click.echo(buf.getvalue(), nl=False)
     else:
         print_table(cols, rows, limit)
+
+
+def _did_you_mean(name: str) -> str:
+    import difflib
+
+    from pipeline.lake import named_queries
+
+    close = difflib.get_close_matches(name, [q.name for q in named_queries()], n=3, cutoff=0.6)
+    return f"; did you mean {' or '.join(close)}?" if close else ""

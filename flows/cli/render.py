@@ -178,15 +178,40 @@ def _cell(ms: dict, key: str, ci: bool) -> str:
 
 
 def print_table(cols: list[str], rows: list, limit: int = 50, title: str | None = None) -> None:
+    """Rows as a table as wide as the terminal (at least 100 columns): a value or a column
+    name that does not fit wraps, never cut; where the table is wider than that, a hint
+    (on stderr) names the formats that keep every value on one line."""
     from rich.console import Console
-    from rich.table import Table
+    from rich.table import Column, Table
 
-    table = Table(*cols, title=title)
+    table = Table(*(Column(c, overflow="fold") for c in cols), title=title)
     for r in rows[:limit]:
         table.add_row(*("" if v is None else str(v) for v in r))
-    Console(width=max(100, Console().width)).print(table)
+    console = Console(width=max(100, Console().width))
+    console.print(table)
     if len(rows) > limit:
         click.echo(f"({len(rows) - limit} more rows; use --format csv for all)")
+    elif (
+        console.measure(table, options=console.options.update_width(10**6)).maximum > console.width
+    ):
+        click.echo(
+            "(wrapped to the terminal's width: --format csv or json keeps each value on one line)",
+            err=True,
+        )
+
+
+def json_values(value):
+    """``value`` with every non-finite float (NaN, ±inf) as ``None``, at any depth: JSON
+    has no NaN, and parsers reject it."""
+    import math
+
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: json_values(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_values(v) for v in value]
+    return value
 
 
 def print_query(name: str, title: str, settings, columns: tuple[str, ...] = ()) -> None:

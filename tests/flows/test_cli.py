@@ -7,6 +7,7 @@ import sys
 import pytest
 
 from flows.cli import cli, main
+from pipeline.errors import DvseError
 
 
 def _commands(group, prefix=()):
@@ -156,6 +157,65 @@ def test_query_takes_sql_with_leading_comments_or_a_file(tmp_path, capsys):
     assert main([*ws, "query"]) == 2  # neither
     assert main([*ws, "query", "SELECT 1", "--file", str(q)]) == 2  # both
     assert "one of them" in capsys.readouterr().err
+
+
+def test_query_json_has_null_for_missing_values_and_a_list_of_named_queries(tmp_path, capsys):
+    """JSON has no NaN (parsers reject it): missing and non-finite values are null. Before,
+    json.dumps wrote NaN and Infinity (checked on the previous commit)."""
+    ws = ["--workdir", str(tmp_path / "ws")]
+    sql = "SELECT 'nan'::DOUBLE AS a, 'inf'::DOUBLE AS b, NULL AS c, 1.5::DOUBLE AS d"
+    assert main([*ws, "query", sql, "--format", "json"]) == 0
+    out = capsys.readouterr().out
+    assert "NaN" not in out and "Infinity" not in out
+    assert json.loads(out) == [{"a": None, "b": None, "c": None, "d": 1.5}]
+    assert main([*ws, "query", "--list", "--format", "json"]) == 0
+    listed = {q["name"]: q for q in json.loads(capsys.readouterr().out)}
+    assert listed["leaderboard"]["description"].startswith("Leaderboard: every model")
+    assert listed["stats_split_hours"]["parameters"] == "digest"
+    assert "catalog" not in listed and "splits_trajectory" not in listed  # not runnable alone
+    names = list(listed)
+    assert names[:4] == ["by_device_class", "by_speed_band", "change", "leaderboard"]
+
+
+def test_a_mistyped_named_query_or_missing_parameter_is_a_usage_error(tmp_path, capsys):
+    """Exit 2 with a suggestion, not DuckDB's parser error and exit 1 (checked)."""
+    ws = ["--workdir", str(tmp_path / "ws")]
+    assert main([*ws, "query", "leaderbord"]) == 2
+    err = capsys.readouterr().err
+    assert "no such named query 'leaderbord'; did you mean leaderboard?" in err
+    assert main([*ws, "query", "stats_split_hours"]) == 2
+    assert "query needs --param digest=..." in capsys.readouterr().err
+
+
+def test_a_bad_data_selection_or_training_value_exits_2(tmp_path, capsys):
+    """Values given to options that cannot be used exit 2, as README promises, before
+    anything is read or made (before: `--data bogus` and an invalid --set exited 1; a
+    run id that matches no run too)."""
+    from model.experiment import resolve_run
+
+    ws = ["--workdir", str(tmp_path / "ws")]
+    assert main([*ws, "evaluate", "--data", "bogus"]) == 2
+    assert "data selection 'bogus'" in capsys.readouterr().err
+    assert main([*ws, "train", "--set", "lr=-1", "-q"]) == 2
+    assert "invalid training config: lr" in capsys.readouterr().err
+    assert main([*ws, "splits", "--kind", "nosuch"]) == 2
+    capsys.readouterr()
+    (tmp_path / "runs" / "20260101-000000-abcdef" / "checkpoints").mkdir(parents=True)
+    (tmp_path / "runs" / "20260101-000000-abcdef" / "checkpoints" / "best.pt").touch()
+    with pytest.raises(DvseError, match="0 runs match") as caught:
+        resolve_run(tmp_path / "runs", "nosuchrun")
+    assert caught.value.exit_code == 2
+
+
+def test_a_wide_table_wraps_its_names_and_hints_at_csv(tmp_path, capsys):
+    """Column names are wrapped, never cut to `mo…`, and a table wider than the
+    terminal hints at csv and json (before: names cut, no hint)."""
+    ws = ["--workdir", str(tmp_path / "ws")]
+    cols = ", ".join(f"{i} AS a_rather_long_column_name_{i}" for i in range(12))
+    assert main([*ws, "query", f"SELECT {cols}"]) == 0
+    out, err = capsys.readouterr()
+    assert "…" not in out and "_11" in out
+    assert "--format csv or json" in err
 
 
 def test_key_value_options_refuse_malformed_items(tmp_path, capsys):

@@ -120,3 +120,16 @@ def test_breakdown_by_speed_band_is_empty_without_such_rows(lake):
 
 def test_named_queries_refuse_paths():
     assert named_query("../catalog") is None and named_query("leaderboard") is not None
+
+
+def test_speed_bands_come_in_order_of_speed_not_of_text(tmp_path):
+    """0-5, 5-15, 15-25, 25+ (as text they sort 0-5, 15-25, 25+, 5-15: checked on the
+    previous commit)."""
+    lake = Lake(tmp_path / "lake").init()
+    bands = {
+        ("speed_band", b): v for b, v in (("15-25", 2.0), ("25+", 3.0), ("0-5", 1.0), ("5-15", 1.5))
+    }
+    when = dt.datetime(2026, 12, 1, tzinfo=dt.UTC)
+    _write(lake, "r1", "dvse", when, {"vel_mae_60s": 2.0, "dist_mae_60s": 90.0}, groups=bands)
+    rows = _rows(lake, "by_speed_band")
+    assert [r["speed_band"] for r in rows] == ["0-5", "5-15", "15-25", "25+"]
