@@ -12,7 +12,7 @@ from pipeline.settings import Settings
 def prefect_environment(settings: Settings) -> None:
     """Prefect's home in the workspace, its API the configured one (else the ephemeral
     server), telemetry off, and a startup timeout a fresh database needs."""
-    ws = settings.workspace.ensure()
+    ws = settings.workspace  # made or required by the command or flow that runs
     os.environ.setdefault("PREFECT_HOME", str(ws.prefect_home.resolve()))
     os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
     os.environ.setdefault("DO_NOT_TRACK", "true")

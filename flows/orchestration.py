@@ -247,7 +247,7 @@ def build_dataset_flow(
     from pipeline.splits import assign, write
 
     settings = _settings(workdir)
-    ws = settings.workspace.ensure()
+    ws = settings.workspace.require()
     lake = settings.open_lake().init()
     digest = write(lake, assign(lake, kind, split_seed, WINDOW_S))
     summary = build(lake, ws.shards)

@@ -78,7 +78,7 @@ def run_folder(settings, run: str) -> Path:
     """``latest``, ``champion`` or a run id (or unique prefix) to the run folder."""
     from model.experiment import resolve_run
 
-    runs = settings.workspace.ensure().runs
+    runs = settings.workspace.require().runs
     return champion_run(settings, runs) if run == "champion" else resolve_run(runs, run)
 
 

@@ -105,7 +105,7 @@ def tracked_train(
     from model.zoo import model_name
 
     mlflow = connect_mlflow(settings)
-    ws = settings.workspace.ensure()
+    ws = settings.workspace.require()
     lake = settings.open_lake().init()
     warn_stale_readers(lake)
     run_id = new_run_id()
@@ -185,7 +185,7 @@ def tracked_evaluate(
     from model.evaluate import result_columns
     from model.experiment import evaluate_run, selection_slug
 
-    ws = settings.workspace.ensure()
+    ws = settings.workspace.require()
     lake = settings.open_lake().init()
     warn_stale_readers(lake)
     results = evaluate_run(lake, ws.shards, run_dir, selection, placement_seed, digest, protocol)
@@ -229,7 +229,7 @@ def tracked_export(settings: Settings, run_dir: Path) -> ExportedRun:
     from model.export import export, peak_memory_mb
     from model.export_step import export_step, streams_per_second, trajectory_inputs
 
-    ws = settings.workspace.ensure()
+    ws = settings.workspace.require()
     model, meta = load_model(run_dir)
     lake = settings.open_lake().init()
     real = v_r = raw = shard = None
@@ -323,7 +323,7 @@ def tracked_benchmark(
     from pipeline.splits import assign, write
 
     mlflow = connect_mlflow(settings)
-    ws = settings.workspace.ensure()
+    ws = settings.workspace.require()
     lake = settings.open_lake().init()
     warn_stale_readers(lake)
     bench_id = new_run_id()

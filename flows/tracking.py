@@ -30,8 +30,57 @@ def connect_mlflow(settings):
 
     logging.getLogger("mlflow").setLevel(logging.WARNING)  # no schema-migration chatter
 
+    if settings.mlflow_tracking_uri is None and settings.workspace.mlflow_db.is_file():
+        relocate_artifacts(settings.workspace.mlflow_db, settings.workspace.mlartifacts)
     mlflow.set_tracking_uri(settings.resolved_mlflow_uri)
     return mlflow
+
+
+# Where the embedded store (SQLite) records artifact locations: absolute file URIs
+ARTIFACT_COLUMNS = (
+    ("experiments", "artifact_location"),
+    ("runs", "artifact_uri"),
+    ("logged_models", "artifact_location"),
+    ("model_versions", "source"),
+    ("model_versions", "storage_location"),
+)
+
+
+def relocate_artifacts(db: Path, mlartifacts: Path) -> int:
+    """Re-point the embedded store's artifact locations at this workspace's
+    ``mlartifacts`` where they name another one's (the workspace was copied or moved:
+    MLflow stores absolute locations, and would write the copy's artifacts into the
+    original). Returns the rows changed; 0, touching nothing, where all are here."""
+    import sqlite3
+
+    new = mlartifacts.resolve().as_uri()
+    con = sqlite3.connect(db)
+    try:
+        tables = {t for (t,) in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+        if "experiments" not in tables:
+            return 0
+        olds = {
+            loc
+            for (loc,) in con.execute("SELECT artifact_location FROM experiments")
+            if loc and loc.startswith("file://") and loc.endswith("/mlartifacts") and loc != new
+        }
+        changed = 0
+        with con:
+            for old in olds:
+                for table, column in ARTIFACT_COLUMNS:
+                    if table not in tables or column not in {
+                        c for _, c, *_ in con.execute(f"PRAGMA table_info({table})")
+                    }:
+                        continue
+                    cur = con.execute(
+                        f"UPDATE {table} SET {column} = ? || substr({column}, ?) "
+                        f"WHERE substr({column}, 1, ?) = ?",
+                        (new, len(old) + 1, len(old), old),
+                    )
+                    changed += cur.rowcount
+        return changed
+    finally:
+        con.close()
 
 
 def experiment_id(mlflow, settings, name: str) -> str:

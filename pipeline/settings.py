@@ -301,11 +301,28 @@ def load_settings(settings_file: Path | None = None, **overrides: Any) -> Settin
         _SETTINGS_FILE.reset(token)
 
 
+WORKSPACE_MARKER = "dvse-workspace.json"  # what makes a folder a workspace (as dbt_project.yml)
+# what a workspace made before the marker (2026-12-18) holds: adopted, marker written
+_BEFORE_MARKER = ("lake", "runs", "mlflow.db", "secret.key", "uploads.db")
+
+
+class NotAWorkspace(ConfigError):
+    """A command that reads a workspace was pointed at a folder that is not one."""
+
+
 @dataclass(frozen=True)
 class Workspace:
-    """The on-disk layout of one workspace; every path of platform state comes from here."""
+    """The on-disk layout of one workspace; every path of platform state comes from here.
+    A workspace is a folder with ``dvse-workspace.json``: only the commands that make one
+    on purpose (``dvse init``, ``simulate``, ``ingest``, ``demo``, ``api``) call
+    :meth:`ensure`; every other one calls :meth:`require`, which refuses any other
+    folder and creates nothing there."""
 
     root: Path
+
+    @property
+    def marker(self) -> Path:
+        return self.root / WORKSPACE_MARKER
 
     @property
     def inbox(self) -> Path:
@@ -374,10 +391,33 @@ class Workspace:
         }
 
     def ensure(self) -> Workspace:
-        """Create the workspace folders (idempotent)."""
+        """Create the workspace: its folders and its marker (idempotent)."""
+        import json
+
+        from pipeline import atomic
+
         try:
             for path in self.folders().values():
                 path.mkdir(parents=True, exist_ok=True)
+            if not self.marker.is_file():
+                atomic.write_bytes(self.marker, json.dumps({"dvse_workspace": 1}).encode())
         except OSError as exc:
             raise ConfigError(f"cannot create workspace {self.root}: {exc.strerror}") from None
         return self
+
+    def exists(self) -> bool:
+        """A workspace: its marker, or what one made before the marker holds."""
+        return self.marker.is_file() or any((self.root / n).exists() for n in _BEFORE_MARKER)
+
+    def require(self) -> Workspace:
+        """The workspace, which must exist already (its folders completed: a copy may
+        lack the empty ones); a :class:`NotAWorkspace` (exit 2) for any other folder,
+        where nothing is created."""
+        if not self.exists():
+            what = "does not exist" if not self.root.exists() else "is not a DVSE workspace"
+            raise NotAWorkspace(
+                f"{self.root} {what} (no {WORKSPACE_MARKER}): `dvse --workdir {self.root} "
+                "init` makes one (simulate, ingest and demo make one too), or give the "
+                "workspace's own --workdir / DVSE_WORKDIR"
+            )
+        return self.ensure()

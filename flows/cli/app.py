@@ -62,6 +62,7 @@ def cli(
 
 
 for command in (
+    ops.init,
     ops.config,
     data.simulate,
     data.ingest,

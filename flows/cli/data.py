@@ -246,8 +246,7 @@ def splits(state: State, seed: int, kind: str, window_s: int, as_json: bool) -> 
     """
     from pipeline.splits import assign, write
 
-    settings = state.settings()
-    settings.workspace.ensure()
+    settings = state.existing()
     lake = settings.open_lake().init()
     split = assign(lake, kind, seed, window_s)
     if split.table.num_rows == 0:
@@ -291,8 +290,8 @@ def dataset_build(state: State, quiet: bool) -> None:
     from model.dataset import build
     from pipeline.lake import sql_text
 
-    settings = state.settings()
-    ws = settings.workspace.ensure()
+    settings = state.existing()
+    ws = settings.workspace
     lake = settings.open_lake().init()
     warn_stale_readers(lake)
     n = lake.connect().sql(sql_text("count_trajectories")).fetchall()[0][0]

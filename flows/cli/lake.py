@@ -38,7 +38,7 @@ def status(state: State, as_json: bool) -> None:
     uploads whose rows the catalog does not show: waiting for their manifest (an
     ingestion in flight, or killed: the next ingest of the upload completes it), or of a
     duplicate or quarantined upload (optimize removes them)."""
-    settings = state.settings()
+    settings = state.of_lake()
     lk = settings.open_lake().init()
     tables = lk.describe()
     stray = lk.stray_rows()
@@ -79,7 +79,7 @@ def optimize(state: State, tables: tuple[str, ...], target_mb: float, as_json: b
     the rest. Files of half the target size or more stay as they are. First removes the
     rows a killed run left of duplicate or quarantined uploads. Safe while ingestion
     runs; the nightly flow runs it too."""
-    lk = state.settings().open_lake().init()
+    lk = state.of_lake().open_lake().init()
     reports = lk.optimize(tables or TABLES, target_mb)
     if as_json:
         click.echo(json.dumps(reports, indent=2))
@@ -106,7 +106,7 @@ def vacuum(
     optimize replaced, or that a commit which lost a race wrote). Versions older than the
     retention can no longer be read (`Lake.at`, a split's lake_versions). The nightly flow
     runs it after optimize."""
-    settings = state.settings()
+    settings = state.of_lake()
     lk = settings.open_lake().init()
     hours = settings.lake.retention_hours if retention_hours is None else retention_hours
     reports = lk.vacuum(hours, dry_run, tables or TABLES)
@@ -136,7 +136,7 @@ def migrate(state: State, remove_old: bool, as_json: bool, quiet: bool) -> None:
     from pipeline.errors import DvseError
     from pipeline.lake_migrate import migrate as run_migration
 
-    settings = state.settings()
+    settings = state.of_lake()
     store = settings.lake_store()
     if store.local_path is None:
         raise DvseError(f"{store.uri}: only a local lake can be of the old layout")

@@ -92,7 +92,7 @@ def train(
     if digest is not None and split_seed is not None:
         raise click.UsageError("--digest and --split-seed name two different splits: pick one")
     cfg = train_config(config_file, overrides, epochs=epochs, seed=seed, arch=model_name)
-    settings = state.settings()
+    settings = state.existing()
     digest, how = resolve(settings.open_lake().init(), digest, split_seed)
     click.echo(f"data: {how}")
 
@@ -209,7 +209,7 @@ def evaluate(
         )
     except ValidationError as exc:
         raise click.BadParameter(exc.errors()[0]["msg"], param_hint="--max-context") from None
-    settings = state.settings()
+    settings = state.existing()
     run_dir = run_folder(settings, run)
     placement_seed = seed if placement == "random" else None
     results = tracked_evaluate(settings, run_dir, selection, placement_seed, protocol=protocol)
@@ -231,7 +231,7 @@ def promote(state: State, run: str) -> None:
     from flows.services import tracked_export
     from model.experiment import RunPaths
 
-    settings = state.settings()
+    settings = state.existing()
     run_dir = run_folder(settings, run)
     if not RunPaths(run_dir).onnx.exists():
         tracked_export(settings, run_dir)
@@ -253,7 +253,7 @@ def export_cmd(state: State, run: str) -> None:
     from flows.registry import run_folder
     from flows.services import tracked_export
 
-    settings = state.settings()
+    settings = state.existing()
     run_dir = run_folder(settings, run)
     r = tracked_export(settings, run_dir)
     o = r.onnx
@@ -344,7 +344,7 @@ def benchmark(
     except ValueError as exc:
         raise click.BadParameter(str(exc), param_hint="--entry") from None
     out = tracked_benchmark(
-        state.settings(), cfg, on_entry=lambda what: click.echo(f"benchmark: {what}", err=True)
+        state.existing(), cfg, on_entry=lambda what: click.echo(f"benchmark: {what}", err=True)
     )
     click.echo(out.text)
     click.echo(f"benchmark {out.id}: {out.dir}")

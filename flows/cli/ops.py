@@ -43,6 +43,19 @@ def config_show(state: State, as_json: bool) -> None:
     click.echo(tomli_w.dumps(data), nl=False)
 
 
+@click.command(context_settings=CONTEXT)
+@click.pass_obj
+def init(state: State) -> None:
+    """Make the workspace (--workdir, DVSE_WORKDIR or ./dvse-work): its folders and its
+    marker file, dvse-workspace.json. Every command that reads a workspace refuses a
+    folder without one (exit 2), so that a mistyped --workdir trains or queries nothing;
+    simulate, ingest, demo and api make one too. Idempotent."""
+    ws = state.settings().workspace
+    existed = ws.exists()
+    ws.ensure()
+    click.echo(f"workspace {ws.root.resolve()}: {'ready (it existed)' if existed else 'made'}")
+
+
 @click.command("flow", context_settings=CONTEXT)
 @click.argument("name", type=click.Choice(FLOW_NAMES))
 @click.option(
@@ -60,7 +73,7 @@ def flow_cmd(state: State, name: str, params: tuple[str, ...]) -> None:
     from flows.environment import prefect_environment
 
     settings = state.settings()
-    prefect_environment(settings)
+    prefect_environment(settings)  # before Prefect is imported: it reads them at import
     _hand_settings_file_to_flows(state)
     import inspect
 
@@ -74,6 +87,10 @@ def flow_cmd(state: State, name: str, params: tuple[str, ...]) -> None:
                 f"{key!r}: flow {name} takes {', '.join(accepted)}", param_hint="--param"
             )
         kwargs[key] = json_or_text(value)
+    if name == "ingest":  # makes a workspace on purpose, as `dvse ingest` does
+        settings.workspace.ensure()
+    else:
+        settings.workspace.require()
     if state.workdir is not None:
         kwargs.setdefault("workdir", str(state.workdir))
     result = run_flow(name, settings, **kwargs)
@@ -99,6 +116,7 @@ def serve(state: State, ingest_every: int, nightly_cron: str) -> None:
     from flows.environment import prefect_environment
 
     settings = state.settings()
+    settings.workspace.ensure()  # its ingestion makes one on purpose, as `dvse ingest`
     prefect_environment(settings)
     _hand_settings_file_to_flows(state)
     from prefect import serve as prefect_serve

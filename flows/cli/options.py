@@ -24,6 +24,22 @@ class State:
 
         return load_settings(settings_file=self.settings_file, workdir=self.workdir, **overrides)
 
+    def existing(self, **overrides: Any):
+        """The settings of a workspace that must exist already (pipeline.settings.
+        Workspace.require: any other folder is refused, exit 2, nothing created)."""
+        settings = self.settings(**overrides)
+        settings.workspace.require()
+        return settings
+
+    def of_lake(self):
+        """The settings of a command that reads only the lake: the workspace must exist
+        where the lake is the workspace's own (``lake.uri`` unset); a lake configured
+        elsewhere (``s3://...``, a folder) is checked by opening it."""
+        settings = self.settings()
+        if settings.lake.uri is None:
+            settings.workspace.require()
+        return settings
+
 
 def run_option(
     help_text: str = "'latest', 'champion' (the registry's alias) or a run id "

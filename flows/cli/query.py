@@ -112,11 +112,10 @@ def query(
         raise click.UsageError("give the SQL (or a named query) or --file FILE, one of them")
     if sql_file is not None:
         sql = sql_file.read_text()
-    settings = state.settings()
-    settings.workspace.ensure()
+    bound = dict(pairs(params, "--param"))  # a usage error before anything is opened
+    settings = state.existing()
     lake = settings.open_lake().init()
     con = query_sandbox.connect(lake)
-    bound = dict(pairs(params, "--param"))
     if sql_file is None and re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", sql.strip()):
         named = named_query(sql.strip())
         if named is None:  # one word is a name, never SQL

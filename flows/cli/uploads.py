@@ -34,6 +34,7 @@ def api(state: State, host: str, port: int) -> None:
         shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
         uploads = settings.uploads.model_copy(update={"public_url": f"http://{shown}:{port}"})
         settings = settings.model_copy(update={"uploads": uploads})
+    settings.workspace.ensure()  # it takes uploads: makes a workspace on purpose, as ingest
     prefect_environment(settings)
     app = create_app(settings)
     click.echo(
@@ -69,7 +70,7 @@ def add(state: State, driver: str, label, max_mb, per_hour, as_json: bool) -> No
     from flows.upload_service.ingestion import open_registry
     from pipeline.anonymize import pseudonym
 
-    settings = state.settings()
+    settings = state.existing()
     secret = settings.secret_bytes()
     device_id = f"dev-{secrets.token_hex(6)}"
     token = open_registry(settings).add_device(
@@ -93,7 +94,7 @@ def revoke(state: State, device_id: str) -> None:
     """Revoke a device's token: its next request is refused (401)."""
     from flows.upload_service.ingestion import open_registry
 
-    if not open_registry(state.settings()).revoke(device_id):
+    if not open_registry(state.existing()).revoke(device_id):
         raise click.ClickException(f"{device_id}: no such device, or revoked already")
     click.echo(f"revoked {device_id}")
 
@@ -105,7 +106,7 @@ def list_devices(state: State, as_json: bool) -> None:
     """Every device: id, label, driver pseudonym, created, revoked, uploads."""
     from flows.upload_service.ingestion import open_registry
 
-    rows = open_registry(state.settings()).devices()
+    rows = open_registry(state.existing()).devices()
     if as_json:
         click.echo(json.dumps(rows, indent=2))
         return

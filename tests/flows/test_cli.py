@@ -146,6 +146,8 @@ def test_the_settings_file_and_a_training_config_are_two_options(tmp_path, monke
 
 def test_query_takes_sql_with_leading_comments_or_a_file(tmp_path, capsys):
     ws = ["--workdir", str(tmp_path / "ws")]
+    assert main([*ws, "init"]) == 0
+    capsys.readouterr()
     assert main([*ws, "query", "-- how many\nSELECT 41 + 1 AS answer", "--format", "csv"]) == 0
     assert capsys.readouterr().out.splitlines() == ["answer", "42"]  # csv: CRLF rows
     q = tmp_path / "q.sql"
@@ -163,6 +165,8 @@ def test_query_json_has_null_for_missing_values_and_a_list_of_named_queries(tmp_
     """JSON has no NaN (parsers reject it): missing and non-finite values are null. Before,
     json.dumps wrote NaN and Infinity (checked on the previous commit)."""
     ws = ["--workdir", str(tmp_path / "ws")]
+    assert main([*ws, "init"]) == 0
+    capsys.readouterr()
     sql = "SELECT 'nan'::DOUBLE AS a, 'inf'::DOUBLE AS b, NULL AS c, 1.5::DOUBLE AS d"
     assert main([*ws, "query", sql, "--format", "json"]) == 0
     out = capsys.readouterr().out
@@ -180,6 +184,8 @@ def test_query_json_has_null_for_missing_values_and_a_list_of_named_queries(tmp_
 def test_a_mistyped_named_query_or_missing_parameter_is_a_usage_error(tmp_path, capsys):
     """Exit 2 with a suggestion, not DuckDB's parser error and exit 1 (checked)."""
     ws = ["--workdir", str(tmp_path / "ws")]
+    assert main([*ws, "init"]) == 0
+    capsys.readouterr()
     assert main([*ws, "query", "leaderbord"]) == 2
     err = capsys.readouterr().err
     assert "no such named query 'leaderbord'; did you mean leaderboard?" in err
@@ -211,6 +217,8 @@ def test_a_wide_table_wraps_its_names_and_hints_at_csv(tmp_path, capsys):
     """Column names are wrapped, never cut to `mo…`, and a table wider than the
     terminal hints at csv and json (before: names cut, no hint)."""
     ws = ["--workdir", str(tmp_path / "ws")]
+    assert main([*ws, "init"]) == 0
+    capsys.readouterr()
     cols = ", ".join(f"{i} AS a_rather_long_column_name_{i}" for i in range(12))
     assert main([*ws, "query", f"SELECT {cols}"]) == 0
     out, err = capsys.readouterr()

@@ -35,6 +35,7 @@ def test_ingest_then_query_in_every_format(tmp_path, capsys, monkeypatch):
 
 def test_query_errors_are_one_line(tmp_path, capsys, monkeypatch):
     monkeypatch.setenv("DVSE_WORKDIR", str(tmp_path / "ws"))
+    assert main(["init"]) == 0
     assert main(["query", "SELECT nope FROM uploads"]) == 1
     err = capsys.readouterr().err.strip()
     assert err.startswith("dvse: error: query failed") and len(err.splitlines()) == 1
@@ -72,7 +73,7 @@ def test_splits_dataset_and_named_stats_query(tmp_path, capsys, monkeypatch):
     )
     rows = json.loads(capsys.readouterr().out)
     assert rows and sum(r["windows"] for r in rows) == sum(split["windows"].values())
-    assert main(["query", "stats_split_hours"]) == 1
+    assert main(["query", "stats_split_hours"]) == 2  # a value missing: a usage error
     assert "--param digest=" in capsys.readouterr().err
     assert main(["query", "SELECT count(*) AS n FROM windows(10)", "--format", "csv"]) == 0
     assert int(capsys.readouterr().out.splitlines()[1]) == sum(split["windows"].values())
@@ -130,7 +131,7 @@ def test_train_and_evaluate_log_to_mlflow_and_the_lake(tmp_path, capsys, monkeyp
     assert "max |onnx - torch|" in out and "model_step.onnx: step of one second" in out
     logged = mlflow.get_run(run.info.run_id).data.metrics
     assert "onnx_max_abs_diff_random" in logged and logged["onnx_step_max_abs_diff_speed"] <= 1e-4
-    assert main(["train", "--set", "lr=-1"]) == 1
+    assert main(["train", "--set", "lr=-1"]) == 2
     assert "invalid training config: lr" in capsys.readouterr().err
 
 

@@ -362,6 +362,9 @@ def test_dvse_devices_add_list_revoke(tmp_path, capsys, monkeypatch):
     from flows.cli import main
 
     monkeypatch.setenv("DVSE_WORKDIR", str(tmp_path / "ws"))
+    assert main(["devices", "list"]) == 2  # no workspace yet: `dvse init` (or `dvse api`)
+    assert main(["init"]) == 0
+    capsys.readouterr()
     assert (
         main(
             ["devices", "add", "--driver", "kweber@example.org", "--label", "test phone", "--json"]
