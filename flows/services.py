@@ -395,3 +395,49 @@ def tracked_benchmark(
                         means[_metric_key(key)] = sum(v) / len(v)
         mlflow.log_metrics(means)
     return BenchmarkReport(bench_id, out_dir, outcomes, text)
+
+
+def erase_driver(settings: Settings, pseudonym: str, vacuum: bool = True) -> dict:
+    """A driver's erasure (GDPR Art. 17): every row of the driver's uploads and
+    trajectories in every lake table (pipeline.lake.ERASED_BY), their dataset shards,
+    then (``vacuum``) the replaced Parquet files, so the bytes are gone and no time travel
+    reads them. Writes an audit record to ``<workspace>/erasures/`` that names no one (an
+    id, a time and counts). Returns the record."""
+    import datetime as dt
+    import shutil
+    import uuid
+
+    from model.dataset import shard_dir
+    from pipeline import atomic
+    from pipeline.errors import BadValue
+
+    ws = settings.workspace.require()
+    lake = settings.open_lake().init()
+    trajectories, _, _ = lake.driver_rows(pseudonym)
+    if not trajectories:
+        raise BadValue(
+            f"driver {pseudonym!r}: the lake holds no trajectory of this pseudonym (as the "
+            "trajectories table shows it; or give the account id: --account)"
+        )
+    removed = lake.erase_driver(pseudonym)
+    shards = 0
+    for tid in trajectories:
+        d = shard_dir(ws.shards, tid)
+        if d.exists():
+            shutil.rmtree(d)
+            shards += 1
+    changed = [t for t, n in removed.items() if n]
+    deleted = lake.vacuum(0, tables=changed) if vacuum else []
+    record = {
+        "erasure_id": uuid.uuid4().hex,
+        "erased_at": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "rows_removed": removed,
+        "rows_left": lake.driver_rows(pseudonym)[2],
+        "dataset_shards_removed": shards,
+        "files_deleted": {r["table"]: r["files_deleted"] for r in deleted},
+        "vacuumed": vacuum,
+    }
+    out = ws.root / "erasures" / f"{record['erasure_id']}.json"
+    out.parent.mkdir(exist_ok=True)
+    atomic.write_bytes(out, json.dumps(record, indent=2).encode())
+    return record

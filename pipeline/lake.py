@@ -190,6 +190,18 @@ assert tuple(SCHEMAS) == TABLES, "pipeline.constants.LAKE_TABLES names every tab
 # read without the manifest (pandas, polars) rarely shows an uncommitted upload.
 DATA_TABLES = ("tracks", "imu", "gnss", "trajectories")
 UPLOAD_TABLES = (*DATA_TABLES, "quarantine")
+# What erasing a driver (Lake.erase_driver) removes, per table: the rows of the driver's
+# uploads, or of their trajectories (every table that names one; results are aggregates)
+ERASED_BY: dict[str, str] = {
+    "uploads": "upload_hash",
+    "trajectories": "upload_hash",
+    "imu": "upload_hash",
+    "gnss": "upload_hash",
+    "tracks": "upload_hash",
+    "quarantine": "upload_hash",
+    "splits": "trajectory_id",
+    "window_errors": "trajectory_id",
+}
 # Partitioned by the recording's day where a table is large and grows by day: compaction
 # and Z-order then rewrite only the days that received uploads (docs/lake.md).
 PARTITIONS: dict[str, list[str]] = {"imu": ["day"], "gnss": ["day"], "tracks": ["day"]}
@@ -975,6 +987,54 @@ class Lake:
                 continue  # another rewrite committed first: start again from its snapshot
             return chosen.num_rows, len(added)
         raise DvseError(f"{self.table_uri(table)}: the {op} kept conflicting; try again")
+
+    def driver_rows(self, pseudonym: str) -> tuple[list[str], list[str], dict[str, int]]:
+        """The driver ``pseudonym``'s trajectories and uploads (in the tables, committed
+        or not) and the rows each table of :data:`ERASED_BY` holds of them."""
+        import pyarrow.compute as pc
+
+        rows = (
+            self.connect()
+            .sql(
+                "SELECT DISTINCT trajectory_id, upload_hash FROM _raw_trajectories "
+                "WHERE driver_pseudonym = $p ORDER BY 1",
+                params={"p": pseudonym},
+            )
+            .fetchall()
+        )
+        tids = sorted({t for t, _ in rows})
+        hashes = sorted({h for _, h in rows})
+        keys = {"trajectory_id": tids, "upload_hash": hashes}
+        counts = {}
+        for table, column in ERASED_BY.items():
+            values = keys[column]
+            counts[table] = (
+                self.read(table, pc.field(column).isin(values), [column]).num_rows if values else 0
+            )
+        return tids, hashes, counts
+
+    def erase_driver(self, pseudonym: str) -> dict[str, int]:
+        """Remove every row of the driver ``pseudonym`` from every table that holds one
+        (:data:`ERASED_BY`): one rewrite per table, of the files whose statistics admit
+        its uploads or trajectories. The replaced files stay readable to time travel
+        until :meth:`vacuum` deletes them. Returns the rows removed per table."""
+        import pyarrow.compute as pc
+
+        tids, hashes, counts = self.driver_rows(pseudonym)
+        keys = {"trajectory_id": tids, "upload_hash": hashes}
+        for table, column in ERASED_BY.items():
+            values = keys[column]
+            if not counts[table]:
+                continue
+            match = pc.field(column).isin(values)
+            self.rewrite(
+                table,
+                lambda files, column=column, values=values: _files_holding(files, column, values),
+                lambda t, match=match: t.filter(~match | match.is_null()),
+                op="erase",
+                only_if_changed=True,
+            )
+        return counts
 
     def vacuum(
         self, retention_hours: int = 168, dry_run: bool = False, tables: Iterable[str] = TABLES

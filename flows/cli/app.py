@@ -16,7 +16,7 @@ from pathlib import Path
 
 import click
 
-from flows.cli import data, demo, lake, models, ops, query, uploads
+from flows.cli import data, demo, drivers, lake, models, ops, query, uploads
 from flows.cli.options import CONTEXT, State
 from pipeline.errors import DvseError
 
@@ -78,6 +78,7 @@ for command in (
     ops.serve,
     uploads.api,
     uploads.devices,
+    drivers.drivers,
     models.benchmark,
     demo.demo,
 ):
