@@ -349,9 +349,20 @@ def tracked_benchmark(
         windows = window_errors(lake, run_dir.name, results["selection"])
         return benchmark.Scored(results, windows)
 
+    total = len({(e.training, s) for e in benchmark.selected(cfg) for s in benchmark.seeds(e, cfg)})
+    started: list[float] = []
+
     def runner(entry, train_cfg, digest):
+        import time
+
+        started.append(time.monotonic())
         if on_entry:
-            on_entry(f"{entry.suite}/{entry.name} seed {train_cfg.seed} ({entry.split} split)")
+            n, elapsed = len(started), started[-1] - started[0]
+            eta = f", ETA {elapsed / (n - 1) * (total - n + 1) / 60:.0f} min" if n > 1 else ""
+            on_entry(
+                f"[{n}/{total}] {entry.suite}/{entry.name} seed {train_cfg.seed} "
+                f"({entry.split} split{eta})"
+            )
         run = tracked_train(
             settings,
             train_cfg,

@@ -339,12 +339,13 @@ def train(
             ema.update_parameters(model)
             running += loss.item() * dv.shape[0]
             seen += dv.shape[0]
+        lr = opt.param_groups[0]["lr"]  # this epoch's: after the step, the next one's
         sched.step()
         state["epoch"] += 1
         metrics = {
             "epoch": state["epoch"],
             "train_loss": running / max(seen, 1),
-            "lr": opt.param_groups[0]["lr"],
+            "lr": lr,
             **_validation(ema.module, val_loader, real_loader, cfg, device),
         }
         state["history"].append(metrics)

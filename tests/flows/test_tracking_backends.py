@@ -87,7 +87,11 @@ def test_benchmark_nests_its_entries_under_one_parent_run(fleet, tmp_path, monke
     cfg = BenchmarkConfig(
         suites=("accuracy", "networks"), entries=chosen, epochs=1, max_train_windows=64, seeds=1
     )
-    out = tracked_benchmark(settings, cfg)
+    said: list[str] = []
+    out = tracked_benchmark(settings, cfg, on_entry=said.append)
+    # n/N per training (11: one per entry, one seed), an ETA from the second on
+    assert said[0].startswith("[1/11] accuracy/physics seed 0") and "ETA" not in said[0]
+    assert said[-1].startswith("[11/11] ") and "min)" in said[-1]
     names = [o.entry.name for o in out.outcomes]
     assert names[:7] == [*every, "deeptrack[calibrated]"]
     assert names[7:] == ["gru", "lstm", "tcn", "attention"]

@@ -51,6 +51,9 @@ def test_training_reduces_the_validation_loss(tmp_path):
     assert res.epochs_run == 8 and len(h) == 8
     assert h[-1]["val_loss"] < 0.5 * h[0]["val_loss"], [x["val_loss"] for x in h]
     assert h[-1]["lr"] < h[0]["lr"]  # cosine annealing
+    # each epoch's own rate: the first is the configured one, the last not yet 0 (before,
+    # the history had the next epoch's: 0.00e+00 after the last)
+    assert h[0]["lr"] == 3e-3 and h[-1]["lr"] > 0
     assert (tmp_path / "ck" / "best.pt").exists() and res.best_val == min(x["val_loss"] for x in h)
 
 
