@@ -202,6 +202,33 @@ def _day(rec: Recording) -> str:
     return dt.datetime.fromtimestamp(rec.start_utc_ms / 1000, tz=dt.UTC).strftime("%Y-%m-%d")
 
 
+def _flags(evaluation_only: bool, training_only: bool) -> str:
+    if evaluation_only:
+        return "--evaluation-only"
+    return "--training-only" if training_only else "neither --evaluation-only nor --training-only"
+
+
+def _flags_differ(lake: Lake, h: str, provenance: Provenance) -> str | None:
+    """Why a re-ingest of upload ``h`` with other flags than it was stored with changes
+    nothing, ``None`` where they agree: an upload is never ingested twice, so the flags
+    it landed with stay (not a silent duplicate)."""
+    import pyarrow.compute as pc
+
+    rows = lake.read(
+        "trajectories", pc.field("upload_hash") == h, ["evaluation_only", "training_only"]
+    )
+    if rows.num_rows == 0:
+        return None
+    stored = (bool(rows.column(0)[0].as_py()), bool(rows.column(1)[0].as_py()))
+    if stored == (provenance.evaluation_only, provenance.training_only):
+        return None
+    return (
+        f"ingested before with {_flags(*stored)}, now given "
+        f"{_flags(provenance.evaluation_only, provenance.training_only)}: the stored flags "
+        "stay (an upload is never ingested twice)"
+    )
+
+
 def _truth_sidecar(path: Path) -> tuple[Stream, Stream] | None:
     """The simulator's evaluation-only truth: forward speed and phone pose (vector part of
     the unit quaternion ``R_v_p`` with ``w >= 0``)."""
@@ -500,8 +527,12 @@ def prepare(
         return Prepared(
             IngestResult(path, h, "quarantined", reason_code="unreadable", reason=reason), rows
         )
-    if h in pending.hashes or lake.committed(h):
+    if h in pending.hashes:
         return Prepared(IngestResult(path, h, "duplicate"))
+    if lake.committed(h):
+        return Prepared(
+            IngestResult(path, h, "duplicate", reason=_flags_differ(lake, h, provenance))
+        )
     fmt = None
 
     def refused(exc: Exception) -> Prepared:

@@ -108,7 +108,7 @@ def print_ingest(results, as_json: bool, stale=()) -> None:
         note = (
             f"{r['reason_code']}: {r['reason']}"
             if r["reason_code"]
-            else ", ".join(f"{k} ({v})" for k, v in r["dropped"].items())
+            else r["reason"] or ", ".join(f"{k} ({v})" for k, v in r["dropped"].items())
         )
         table.add_row(
             r["upload"],

@@ -184,3 +184,28 @@ def test_slips_change_the_pose_inside_a_trajectory_without_a_cut(tmp_path, ws):
         float(np.degrees(rot.geodesic_angle(R[tid == t][0], R[tid == t][-1]))) for t in set(tid)
     ]
     assert max(changed) > 10.0, changed
+
+
+def test_ingesting_again_with_other_flags_says_the_stored_ones_stay(sim_inboxes, ws):
+    """Before, a re-ingest with --evaluation-only (after forgetting the flag) was a
+    silent duplicate and the drive stayed in the training pool (checked)."""
+    from pipeline.ingest import Provenance, discover, ingest_uploads
+    from tests.pipeline.ingest.conftest import SECRET
+
+    first = ws.ingest(sim_inboxes["canonical"])
+    again = ingest_uploads(
+        discover([sim_inboxes["canonical"]]),
+        ws.lake,
+        ws.quarantine,
+        SECRET,
+        provenance=Provenance(evaluation_only=True),
+    )
+    assert [r.status for r in again] == ["duplicate"] * len(first)
+    assert all(
+        r.reason == "ingested before with neither --evaluation-only nor --training-only, now "
+        "given --evaluation-only: the stored flags stay (an upload is never ingested twice)"
+        for r in again
+    )
+    same = ws.ingest(sim_inboxes["canonical"])
+    assert all(r.reason is None for r in same)  # the same flags: a plain duplicate
+    assert ws.sql("SELECT DISTINCT evaluation_only FROM trajectories") == [(False,)]
