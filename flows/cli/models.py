@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 
 from flows.cli.options import CONTEXT, State, json_option, json_or_text, pairs, run_option
-from flows.cli.render import print_results
+from flows.cli.render import json_values, print_results
 from pipeline.constants import MODEL_NAMES, SUITES
 from pipeline.errors import BadValue, DvseError
 
@@ -214,7 +214,8 @@ def evaluate(
     placement_seed = seed if placement == "random" else None
     results = tracked_evaluate(settings, run_dir, selection, placement_seed, protocol=protocol)
     if as_json:
-        click.echo(json.dumps({"run": run_dir.name, "data": results["selection"], **results}))
+        out = {"run": run_dir.name, "data": results["selection"], **results}
+        click.echo(json.dumps(json_values(out), allow_nan=False))  # no NaN: null
         return
     print_results(run_dir.name, results)
 

@@ -104,7 +104,7 @@ def test_train_and_evaluate_log_to_mlflow_and_the_lake(tmp_path, capsys, monkeyp
     if mine["trajectories_30s"] >= 2:
         assert mine["vel_mae_30s_lo95"] <= mine["vel_mae_30s"] <= mine["vel_mae_30s_hi95"]
     else:  # one drive says nothing of the spread: no interval rather than a fake one
-        assert mine["vel_mae_30s_lo95"] != mine["vel_mae_30s_lo95"]  # NaN
+        assert mine["vel_mae_30s_lo95"] is None  # JSON null, never NaN
     assert (
         main(["query", "SELECT count(DISTINCT reference) AS n FROM results", "--format", "csv"])
         == 0
