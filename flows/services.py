@@ -91,6 +91,19 @@ def warn_stale_readers(lake: Lake) -> list[StaleReader]:
 _WARNED: set[tuple[str, str]] = set()
 
 
+# where each model's own network config sits in a TrainConfig (model.train)
+ARCH_FIELDS = {"dvse": "model", "deeptrack": "deeptrack", "vetorch": "vetorch"}
+ARCH_FIELDS |= {"aiimu": "aiimu", "deepvip": "deepvip"}
+
+
+def trained_params(cfg: TrainConfig) -> dict:
+    """The config of the model trained, as MLflow params: the other models' network
+    configs (``aiimu.*`` on a DVSE run ...) left out."""
+    data = cfg.model_dump(mode="json")
+    own = ARCH_FIELDS.get(cfg.arch)
+    return {k: v for k, v in data.items() if k not in ARCH_FIELDS.values() or k == own}
+
+
 def tracked_train(
     settings: Settings,
     cfg: TrainConfig,
@@ -115,7 +128,7 @@ def tracked_train(
         parent_run_id=parent_run_id,
         nested=mlflow.active_run() is not None,  # the parent, in this thread
     ) as active:
-        mlflow.log_params(flatten(cfg.model_dump(mode="json")))
+        mlflow.log_params(flatten(trained_params(cfg)))
         mlflow.set_tags({"git_commit": git_commit(), "model": model_name(cfg), "dvse_run": run_id})
 
         def log(metrics: dict) -> None:

@@ -57,6 +57,10 @@ def test_a_training_run_logs_and_registers(tracking_uri, fleet, tmp_path, monkey
     logged = mlflow.get_run(logged_run_id(run_dir))
     assert logged.data.params["model.noise.kind"] == "gru" and logged.data.params["epochs"] == "2"
     assert logged.data.params["n_train_windows"] == str(run.n_train)
+    # the trained model's params only (before: aiimu.*, deeptrack.* ... on a DVSE run too)
+    assert not any(
+        k.startswith(("aiimu.", "deeptrack.", "vetorch.", "deepvip.")) for k in logged.data.params
+    )
     assert len(logged.data.tags["git_commit"]) >= 7
     history = mlflow.MlflowClient().get_metric_history(logged.info.run_id, "val_vel_mae_10s")
     assert [m.step for m in history] == [1, 2]
