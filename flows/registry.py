@@ -21,8 +21,14 @@ CHAMPION = "champion"
 
 
 def register(settings, run_dir: Path, name: str = MODEL_NAME) -> str:
-    """Log the run's ONNX model and register it as a new version of ``name``."""
+    """Log the run's ONNX model and register it as a new version of ``name``: with its
+    signature and an input example (one 10 s window), ONNX Runtime on the CPU as its
+    provider, and the streaming step model (``model_step.onnx``, model.export_step) as an
+    extra file of the same version, where the run has one."""
     import onnx
+    from mlflow.models import infer_signature
+
+    from model.export import example_inputs
 
     paths = RunPaths(run_dir)
     if not paths.onnx.exists():
@@ -31,9 +37,17 @@ def register(settings, run_dir: Path, name: str = MODEL_NAME) -> str:
     logged = logged_run(mlflow, run_dir)
     if logged is None:
         raise DvseError(f"run {run_dir.name}: not in the tracking store, cannot register it")
+    example, outputs = example_inputs(paths.onnx)
+    step = [str(paths.onnx_step)] if paths.onnx_step.exists() else None
     with logged:
         info = mlflow.onnx.log_model(
-            onnx.load(paths.onnx), name="model", registered_model_name=name
+            onnx.load(paths.onnx),
+            name="model",
+            registered_model_name=name,
+            signature=infer_signature(example, outputs),
+            input_example=example,
+            onnx_execution_providers=["CPUExecutionProvider"],
+            extra_files=step,
         )
     version = str(info.registered_model_version)
     client = mlflow.MlflowClient()

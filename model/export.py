@@ -47,6 +47,20 @@ def _inputs(rng: np.random.Generator, batch: int, seconds: int, raw: bool) -> di
     return out
 
 
+def example_inputs(path: Path, seconds: int = 10) -> tuple[dict, dict]:
+    """An input example of the exported model at ``path`` (one window of ``seconds``, the
+    inputs its graph reads) and its outputs, by ONNX Runtime on the CPU: what a logged
+    model's signature and input example are made of."""
+    import onnxruntime as ort
+
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    names = {i.name for i in session.get_inputs()}
+    inputs = _inputs(np.random.default_rng(0), 1, seconds, "raw" in names)
+    inputs = {k: v for k, v in inputs.items() if k in names}
+    outputs = session.run(None, inputs)
+    return inputs, {o.name: v for o, v in zip(session.get_outputs(), outputs, strict=True)}
+
+
 @dataclass
 class ExportReport:
     path: str

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -70,6 +71,15 @@ def test_a_training_run_logs_and_registers(tracking_uri, fleet, tmp_path, monkey
     assert tags["split_kind"] == "trajectory" and len(tags["split_digest"]) == 64
     assert registry.champion(settings) == (version, run_dir.name)
     assert registry.run_folder(settings, "champion") == run_dir
+    # the registered version: a signature and an input example (before: Inputs (0) /
+    # Outputs (0), no example), the CPU as its provider, the step model beside it
+    info = mlflow.models.get_model_info(f"models:/{registry.MODEL_NAME}/{version}")
+    sig = info.signature.to_dict()
+    assert "features" in sig["inputs"] and "dv" in sig["outputs"]
+    assert info.saved_input_example_info is not None
+    assert info.flavors["onnx"]["providers"] == ["CPUExecutionProvider"]
+    files = mlflow.artifacts.download_artifacts(f"models:/{registry.MODEL_NAME}/{version}")
+    assert (Path(files) / "extra_files" / "model_step.onnx").is_file()
 
 
 def test_benchmark_nests_its_entries_under_one_parent_run(fleet, tmp_path, monkeypatch):
