@@ -55,7 +55,14 @@ def _first(outcomes: list[Outcome], block: str) -> list[Scored]:
 
 
 def _blocks_present(outcomes: list[Outcome]) -> list:
-    return [b for b in BLOCKS if any(o.scored(b.name) for o in outcomes)]
+    """The blocks some run scored windows on (a block of drives too short for an outage
+    window, such as real validation drives of 30-60 s, is left out)."""
+    return [b for b in BLOCKS if any(_has_windows(s) for o in outcomes for s in o.scored(b.name))]
+
+
+def _has_windows(s: Scored) -> bool:
+    floor = s.results["scores"].get(CONSTANT, {})
+    return any(ms.get(f"windows_{h}s", 0) > 0 for ms in floor.values() for h in (30, 60))
 
 
 def _window_counts(outcomes: list[Outcome], block: str, reference: str) -> str:

@@ -251,3 +251,15 @@ def test_kept_epoch_is_the_least_selection_loss_of_the_last_stage(tmp_path):
         json.dumps([{"epoch": 1, "val_loss": 0.5}, {"epoch": 2, "val_loss": 0.4}])
     )
     assert kept_epoch(tmp_path)["epoch"] == 2  # from before val_select: val_loss
+
+
+def test_a_block_without_windows_takes_no_column():
+    """Real validation drives of 30-60 s hold no outage window: their block is scored
+    but empty, and the tables leave it out instead of a column of n/a."""
+    empty = Scored(
+        {"model": "dvse", "scores": {"constant_speed": {"gnss": {"windows_30s": 0.0}}}}, {}
+    )
+    run = SeedRun(0, "r", {"test_split": _scored("dvse", 2.0, 0), "real_val": empty})
+    outcomes = [benchmark.Outcome(Entry("dvse", "accuracy"), [run])]
+    text = report.markdown(outcomes)
+    assert "test_split vel_mae_60s" in text and "real_val" not in text
