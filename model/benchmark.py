@@ -24,7 +24,7 @@ Tables (``SUITES``):
   split, and DVSE on the device-grouped split;
 * ``mix``: DVSE trained on the simulated fleet plus the lake's real labelled drives
   (model.train.REAL_REPEAT), against DVSE on the simulator only, DVSE whose epoch the
-  simulator's validation alone selects (``sim_selected``) and DVSE trained on the
+  real validation drives weigh in selecting (``real_selected``) and DVSE trained on the
   simulator then finetuned on the real drives alone, scored on the real columns above all
   (docs/datasets.md).
 
@@ -126,8 +126,8 @@ ENTRIES: tuple[Entry, ...] = (
     Entry("dvse@device", "generalization", split="device"),
     Entry("dvse", "mix"),
     Entry("sim_only", "mix", {"real_repeat": 0}),
-    # trained as DVSE, the epoch kept by the simulator's validation alone
-    Entry("sim_selected", "mix", {"real_val_weight": 0.0}),
+    # trained as DVSE, the epoch kept by the real validation drives' loss weighed half
+    Entry("real_selected", "mix", {"real_val_weight": 0.5}),
     # the simulator, then the real training drives alone (model.train.FinetuneConfig)
     Entry("finetune", "mix", {"real_repeat": 0, "finetune": {}}),
 )

@@ -37,8 +37,12 @@ from pipeline.errors import BadValue, DvseError
 # The sim + real mix (docs/datasets.md): each training window of a real labelled drive
 # (any drive the simulator did not make) counts twice per epoch.
 REAL_REPEAT = 2
-# Model selection where the validation split holds real drives: their loss weighs half.
-REAL_VAL_WEIGHT = 0.5
+# Model selection where the validation split holds real drives: their loss is scored apart
+# (val_real_*) and weighs nothing by default. Weighed half (real_selected, benchmark
+# 20261218-011433-a74f77), the 10 s windows of the three real validation drives (KITTI
+# drives of 30-60 s) kept epochs 2-4 and cost the held-out outages: the simulator at 60 s
+# 3.01 against 2.76 m/s, the held-out phones at 30 s 2.05 against 1.91 (docs/datasets.md).
+REAL_VAL_WEIGHT = 0.0
 
 
 class TrainingDiverged(DvseError):
@@ -98,7 +102,8 @@ class TrainConfig(BaseModel):
         le=1,
         description="weight of the real validation windows' loss in model selection (early "
         "stopping, the best epoch) where the validation split has real drives; the "
-        "simulated ones weigh the rest (0: the simulator's alone)",
+        "simulated ones weigh the rest (0, the default: the simulator's alone, the real "
+        "ones scored apart; docs/datasets.md says why)",
     )
     finetune: FinetuneConfig | None = Field(
         None,
