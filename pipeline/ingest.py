@@ -209,10 +209,14 @@ def _flags(evaluation_only: bool, training_only: bool) -> str:
 
 
 def _flags_differ(lake: Lake, h: str, provenance: Provenance) -> str | None:
-    """Why a re-ingest of upload ``h`` with other flags than it was stored with changes
+    """Why a re-ingest of upload ``h`` with a flag it was not stored with changes
     nothing, ``None`` where they agree: an upload is never ingested twice, so the flags
-    it landed with stay (not a silent duplicate)."""
+    it landed with stay (not a silent duplicate). Only a re-ingest that gives a flag reads
+    the stored ones: a plain rerun over the inbox (the common duplicate) reads no data."""
     import pyarrow.compute as pc
+
+    if not (provenance.evaluation_only or provenance.training_only):
+        return None
 
     rows = lake.read(
         "trajectories", pc.field("upload_hash") == h, ["evaluation_only", "training_only"]

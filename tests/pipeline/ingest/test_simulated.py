@@ -207,5 +207,5 @@ def test_ingesting_again_with_other_flags_says_the_stored_ones_stay(sim_inboxes,
         for r in again
     )
     same = ws.ingest(sim_inboxes["canonical"])
-    assert all(r.reason is None for r in same)  # the same flags: a plain duplicate
+    assert all(r.reason is None for r in same)  # a plain rerun: a plain duplicate
     assert ws.sql("SELECT DISTINCT evaluation_only FROM trajectories") == [(False,)]
