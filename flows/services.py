@@ -25,6 +25,7 @@ from flows.tracking import (
     experiment_id,
     flatten,
     git_commit,
+    log_evaluation_data,
     log_split,
     logged_run,
     results_markdown,
@@ -219,6 +220,8 @@ def tracked_evaluate(
                 if k.startswith(("windows_", "no_fix_", "short_trajectories_"))
             }
             mlflow.log_metrics({k: v for k, v in values.items() if math.isfinite(v)})
+            digest = json.loads(RunPaths(run_dir).config.read_text())["dataset_digest"]
+            log_evaluation_data(mlflow, lake, selection, digest, results["protocol"])
             name = selection_slug(selection)
             mlflow.log_text(
                 results_markdown(run_dir.name, selection, results), f"results/{name}.md"

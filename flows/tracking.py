@@ -143,6 +143,28 @@ def log_split(mlflow, lake, digest: str) -> None:
     mlflow.log_input(ds, context="training", tags={**tags, "split_digest": digest})
 
 
+def log_evaluation_data(mlflow, lake, selection: str, digest: str, protocol: dict) -> None:
+    """The data an evaluation scored as an MLflow input (``context="evaluation"``): the
+    lake's ``trajectories`` Delta table at the version read, the data selection, the split
+    it draws on and the protocol's window counts."""
+    import hashlib
+
+    from mlflow.data.delta_dataset_source import DeltaDatasetSource
+    from mlflow.data.meta_dataset import MetaDataset
+
+    ds = MetaDataset(
+        source=DeltaDatasetSource(
+            path=lake.table_uri("trajectories"),
+            delta_table_version=lake.version("trajectories"),
+        ),
+        name=f"evaluation-{selection}",
+        digest=hashlib.sha256(f"{selection}:{digest}".encode()).hexdigest()[:16],
+    )
+    tags = {"selection": selection, "split_digest": digest}
+    tags |= {k: str(v) for k, v in protocol.items() if k.startswith("windows_")}
+    mlflow.log_input(ds, context="evaluation", tags=tags)
+
+
 def logged_run_id(run_dir: Path) -> str | None:
     """The MLflow run id a run folder was logged to (``None``: never logged)."""
     link = RunPaths(run_dir).mlflow_link

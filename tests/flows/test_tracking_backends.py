@@ -66,9 +66,15 @@ def test_a_training_run_logs_and_registers(tracking_uri, fleet, tmp_path, monkey
     history = mlflow.MlflowClient().get_metric_history(logged.info.run_id, "val_vel_mae_10s")
     assert [m.step for m in history] == [1, 2]
     assert "gnss_vel_mae_60s" in logged.data.metrics
-    (dataset,) = logged.inputs.dataset_inputs
-    tags = {t.key: t.value for t in dataset.tags}
+    by_context = {
+        {t.key: t.value for t in d.tags}["mlflow.data.context"]: d for d in logged.inputs.dataset_inputs
+    }
+    tags = {t.key: t.value for t in by_context["training"].tags}
     assert tags["split_kind"] == "trajectory" and len(tags["split_digest"]) == 64
+    # the evaluation's data too (before: only the training split was an input)
+    scored = {t.key: t.value for t in by_context["evaluation"].tags}
+    assert scored["selection"] == "test" and scored["split_digest"] == tags["split_digest"]
+    assert int(scored["windows_60s"]) >= 0
     assert registry.champion(settings) == (version, run_dir.name)
     assert registry.run_folder(settings, "champion") == run_dir
     # the registered version: a signature and an input example (before: Inputs (0) /
