@@ -66,9 +66,8 @@ def test_a_training_run_logs_and_registers(tracking_uri, fleet, tmp_path, monkey
     history = mlflow.MlflowClient().get_metric_history(logged.info.run_id, "val_vel_mae_10s")
     assert [m.step for m in history] == [1, 2]
     assert "gnss_vel_mae_60s" in logged.data.metrics
-    by_context = {
-        {t.key: t.value for t in d.tags}["mlflow.data.context"]: d for d in logged.inputs.dataset_inputs
-    }
+    inputs = logged.inputs.dataset_inputs
+    by_context = {{t.key: t.value for t in d.tags}["mlflow.data.context"]: d for d in inputs}
     tags = {t.key: t.value for t in by_context["training"].tags}
     assert tags["split_kind"] == "trajectory" and len(tags["split_digest"]) == 64
     # the evaluation's data too (before: only the training split was an input)
