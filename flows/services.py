@@ -440,13 +440,12 @@ def erase_driver(settings: Settings, pseudonym: str, vacuum: bool = True) -> dic
 
     ws = settings.workspace.require()
     lake = settings.open_lake().init()
-    trajectories, _, _ = lake.driver_rows(pseudonym)
+    trajectories, removed = lake.erase_driver(pseudonym)
     if not trajectories:
         raise BadValue(
             f"driver {pseudonym!r}: the lake holds no trajectory of this pseudonym (as the "
             "trajectories table shows it; or give the account id: --account)"
         )
-    removed = lake.erase_driver(pseudonym)
     shards = 0
     for tid in trajectories:
         d = shard_dir(ws.shards, tid)

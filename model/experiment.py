@@ -178,7 +178,7 @@ def train_run(
     else:  # one origin only: it is the validation
         real_val_ds = None
     pool = list(train_ds.windows)
-    train_ds.windows, n_real = training_mix(lake, pool, cfg, max_train_windows)
+    train_ds.windows, n_real = training_mix(real, pool, cfg, max_train_windows)
     paths = RunPaths(runs_dir / (run_id or new_run_id()))
     paths.root.mkdir(parents=True, exist_ok=True)
     facts = {
@@ -197,13 +197,13 @@ def train_run(
     result = train(cfg, train_ds, val_ds, stage_dir, on_epoch=on_epoch, real_val_ds=real_val_ds)
     history = result.history
     if cfg.finetune:
-        history = finetune(lake, cfg, result, train_ds, pool, val_ds, real_val_ds, paths, on_epoch)
+        history = finetune(real, cfg, result, train_ds, pool, val_ds, real_val_ds, paths, on_epoch)
     atomic.write_bytes(paths.history, json.dumps(history, indent=2).encode())
     return TrainedRun(paths.root, digest, len(train_ds), n_real, len(val_ds), facts["n_val_real"])
 
 
 def finetune(
-    lake: Lake,
+    real: set[str],
     cfg: TrainConfig,
     first: TrainResult,
     train_ds: WindowDataset,
@@ -218,7 +218,7 @@ def finetune(
     (the simulated ones where there are none); its best is the run's. Returns the history
     of both stages, the second's epochs numbered on and marked ``stage`` 2."""
     f = cfg.finetune
-    real_train, _ = training_mix(lake, pool, cfg, real_only=True)
+    real_train, _ = training_mix(real, pool, cfg, real_only=True)
     if not real_train:
         raise DvseError(
             "finetune: the split has no real training windows (ingest real labelled drives "
@@ -271,7 +271,7 @@ def real_trajectories(lake: Lake) -> set[str]:
 
 
 def training_mix(
-    lake: Lake,
+    real_ids: set[str],
     windows: list[tuple[str, int]],
     cfg: TrainConfig,
     max_train_windows: int | None = None,
@@ -279,12 +279,11 @@ def training_mix(
 ) -> tuple[list[tuple[str, int]], int]:
     """The windows of one training epoch and how many of them are real: the simulated
     windows, subsampled to ``max_train_windows`` (seeded by the training seed), then every
-    window of a real trajectory (split into train, or ingested ``--training-only``)
-    ``cfg.real_repeat`` times; ``real_only`` (the finetuning stage): the real ones alone,
-    once each."""
+    window of a real trajectory (``real_ids``, :func:`real_trajectories`: split into train,
+    or ingested ``--training-only``) ``cfg.real_repeat`` times; ``real_only`` (the
+    finetuning stage): the real ones alone, once each."""
     import random
 
-    real_ids = real_trajectories(lake)
     real = [w for w in windows if w[0] in real_ids]
     if real_only:
         return sorted(real), len(real)

@@ -1013,11 +1013,12 @@ class Lake:
             )
         return tids, hashes, counts
 
-    def erase_driver(self, pseudonym: str) -> dict[str, int]:
+    def erase_driver(self, pseudonym: str) -> tuple[list[str], dict[str, int]]:
         """Remove every row of the driver ``pseudonym`` from every table that holds one
         (:data:`ERASED_BY`): one rewrite per table, of the files whose statistics admit
         its uploads or trajectories. The replaced files stay readable to time travel
-        until :meth:`vacuum` deletes them. Returns the rows removed per table."""
+        until :meth:`vacuum` deletes them. Returns the driver's trajectories (none: it
+        had nothing here, and nothing was done) and the rows removed per table."""
         import pyarrow.compute as pc
 
         tids, hashes, counts = self.driver_rows(pseudonym)
@@ -1034,7 +1035,7 @@ class Lake:
                 op="erase",
                 only_if_changed=True,
             )
-        return counts
+        return tids, counts
 
     def vacuum(
         self, retention_hours: int = 168, dry_run: bool = False, tables: Iterable[str] = TABLES

@@ -194,7 +194,7 @@ def test_vehicle_frame_trajectories_train_as_a_phone_would_record_them(tmp_path)
 
 
 def test_training_mix_keeps_every_real_window_and_caps_the_others(tmp_path):
-    from model.experiment import training_mix
+    from model.experiment import real_trajectories, training_mix
     from model.train import TrainConfig
     from tests.pipeline.splits.conftest import make_lake
 
@@ -203,15 +203,19 @@ def test_training_mix_keeps_every_real_window_and_caps_the_others(tmp_path):
     windows = lake.connect().sql("SELECT trajectory_id, start_sec FROM windows(10)").fetchall()
     windows = [(t, s) for t, s in windows]
     real_w = [w for w in windows if w[0] in {"t002", "t005"}]
-    mixed, n_real = training_mix(lake, windows, TrainConfig(real_repeat=3), max_train_windows=50)
+    mixed, n_real = training_mix(
+        real_trajectories(lake), windows, TrainConfig(real_repeat=3), max_train_windows=50
+    )
     assert n_real == 3 * len(real_w) and len(mixed) == 50 + n_real
     assert all(mixed.count(w) == 3 for w in real_w)
     assert mixed == sorted(mixed)
-    sim_only, n0 = training_mix(lake, windows, TrainConfig(real_repeat=0))
+    sim_only, n0 = training_mix(real_trajectories(lake), windows, TrainConfig(real_repeat=0))
     assert (
         n0 == 0 and not set(sim_only) & set(real_w) and len(sim_only) == len(windows) - len(real_w)
     )
-    same, _ = training_mix(lake, windows, TrainConfig(real_repeat=3), max_train_windows=50)
+    same, _ = training_mix(
+        real_trajectories(lake), windows, TrainConfig(real_repeat=3), max_train_windows=50
+    )
     assert same == mixed  # seeded by the training seed
 
 
@@ -230,7 +234,9 @@ def test_every_real_drive_lends_its_windows_to_the_mix_not_only_training_only_on
         for w in lake.connect().sql("SELECT trajectory_id, start_sec FROM windows(10)").fetchall()
     ]
     real_w = [w for w in windows if w[0] in {"t001", "t004"}]
-    mixed, n_real = training_mix(lake, windows, TrainConfig(real_repeat=2))
+    mixed, n_real = training_mix(real_trajectories(lake), windows, TrainConfig(real_repeat=2))
     assert n_real == 2 * len(real_w) > 0 and all(mixed.count(w) == 2 for w in real_w)
-    alone, n = training_mix(lake, windows, TrainConfig(real_repeat=0), real_only=True)
+    alone, n = training_mix(
+        real_trajectories(lake), windows, TrainConfig(real_repeat=0), real_only=True
+    )
     assert alone == sorted(real_w) and n == len(real_w)
