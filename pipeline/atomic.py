@@ -90,6 +90,17 @@ def sweep(root: Path, older_than_s: float = 600.0) -> int:
     return n
 
 
+def remove_tree(target: Path) -> None:
+    """Remove a folder at once: renamed to a hidden temporary first (what ``sweep``
+    collects, should a crash stop the deletion), so no half-deleted ``target`` is seen."""
+    if not target.exists():
+        return
+    gone = _tmp_sibling(target)
+    os.rename(target, gone)
+    _fsync_dir(target.parent)
+    shutil.rmtree(gone, ignore_errors=True)
+
+
 @contextlib.contextmanager
 def directory(target: Path, replace: bool = False) -> Iterator[Path]:
     """Yield a temporary folder to fill; it is renamed to ``target`` when the block succeeds.

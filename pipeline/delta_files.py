@@ -163,11 +163,13 @@ def commit_rewrite(
     added: list,
     op: str,
     data_change: bool = True,
+    apps: list[tuple[str, int]] = (),
 ) -> None:
     """:func:`commit` of a rewrite, serialised against every other rewrite of the table
-    (``maintenance:<table>`` at the next version); a compaction changes no data."""
+    (``maintenance:<table>`` at the next version), carrying the application transactions
+    ``apps`` too (an upload's release); a compaction changes no data."""
     k = dt_.transaction_version(maintenance_app(table)) or 0
-    apps = [(maintenance_app(table), k + 1)]
+    apps = [(maintenance_app(table), k + 1), *apps]
     commit(dt_, partitions, added, apps, op, removed, data_change=data_change)
 
 

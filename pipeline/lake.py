@@ -190,17 +190,20 @@ assert tuple(SCHEMAS) == TABLES, "pipeline.constants.LAKE_TABLES names every tab
 # read without the manifest (pandas, polars) rarely shows an uncommitted upload.
 DATA_TABLES = ("tracks", "imu", "gnss", "trajectories")
 UPLOAD_TABLES = (*DATA_TABLES, "quarantine")
-# What erasing a driver (Lake.erase_driver) removes, per table: the rows of the driver's
-# uploads, or of their trajectories (every table that names one; results are aggregates)
+# What removing uploads (Lake.release_uploads: `dvse uploads remove`, a driver's erasure,
+# a quarantine retry) removes, per table, in this order: the rows of their trajectories
+# (every table that names one; results are aggregates), then the uploads' rows, the
+# manifest last (the commit point, as for ingestion: a removal killed midway is still
+# listed, and run again completes it)
 ERASED_BY: dict[str, str] = {
-    "uploads": "upload_hash",
+    "splits": "trajectory_id",
+    "window_errors": "trajectory_id",
     "trajectories": "upload_hash",
     "imu": "upload_hash",
     "gnss": "upload_hash",
     "tracks": "upload_hash",
     "quarantine": "upload_hash",
-    "splits": "trajectory_id",
-    "window_errors": "trajectory_id",
+    "uploads": "upload_hash",
 }
 # Partitioned by the recording's day where a table is large and grows by day: compaction
 # and Z-order then rewrite only the days that received uploads (docs/lake.md).
@@ -288,6 +291,27 @@ def upload_app(upload_hash: str) -> str:
 def content_app(content_id: str) -> str:
     """The application transaction id that claims a recording's content."""
     return f"content:{content_id}"
+
+
+def holds(dt, app: str) -> bool:
+    """Whether the table ``dt`` holds the application transaction ``app`` (an upload's
+    rows, a content's claim): its version is odd. The first commit writes 1; a release
+    (``Lake.release_uploads``: an upload removed, erased or retried) writes the next even
+    version in the commit that removes the rows, and a later commit of the same upload
+    the next odd one: a released upload can be ingested again, and exactly once."""
+    version = dt.transaction_version(app)
+    return version is not None and version % 2 == 1
+
+
+def _claim(dt, app: str) -> tuple[str, int]:
+    """``app`` at the version that holds it (odd) next in the table ``dt``."""
+    version = dt.transaction_version(app) or 0
+    return app, version + 1 if version % 2 == 0 else version
+
+
+def _released(dt, app: str) -> tuple[str, int] | None:
+    """``app`` at the version that releases it (even) next, ``None`` where not held."""
+    return (app, dt.transaction_version(app) + 1) if holds(dt, app) else None
 
 
 def arrow_table(table: str, columns: dict | pa.Table) -> pa.Table:
@@ -540,7 +564,7 @@ class Lake:
     def committed(self, upload_hash: str) -> bool:
         """Whether the upload's manifest row is committed (ingested, quarantined or a
         duplicate): a lookup in the log, no data read."""
-        return self.table("uploads").transaction_version(upload_app(upload_hash)) is not None
+        return holds(self.table("uploads"), upload_app(upload_hash))
 
     def upload_row(self, upload_hash: str) -> dict | None:
         """The manifest's row of an upload (status, reason code, trajectories), if any."""
@@ -572,16 +596,12 @@ class Lake:
         keys_held, hashes = rows.column("key").to_pylist(), rows.column("upload_hash").to_pylist()
         gone = self._not_ingested(set(hashes))  # rows a killed run left behind
         uploads = self.table("uploads")
-        valid = {
-            h
-            for h in set(hashes)
-            if h not in gone and uploads.transaction_version(upload_app(h)) is not None
-        }
+        valid = {h for h in set(hashes) if h not in gone and holds(uploads, upload_app(h))}
         return {k: h for k, h in zip(keys_held, hashes, strict=True) if h in valid}
 
     def content_owner(self, content_id: str) -> str | None:
         """The ingested upload that holds this recording content, if any."""
-        if self.table("uploads").transaction_version(content_app(content_id)) is None:
+        if not holds(self.table("uploads"), content_app(content_id)):
             return None
         import pyarrow.compute as pc
 
@@ -608,7 +628,7 @@ class Lake:
             )
         for _ in range(MAX_COMMIT_ATTEMPTS):
             uploads = self.table("uploads")
-            for h in [h for h in todo if uploads.transaction_version(upload_app(h)) is not None]:
+            for h in [h for h in todo if holds(uploads, upload_app(h))]:
                 out[h] = Committed("duplicate", "committed by another writer meanwhile")
                 by_others.append(h)
                 del todo[h]
@@ -671,7 +691,7 @@ class Lake:
         for h, u in todo.items():
             if not _claims(u):
                 continue
-            if uploads.transaction_version(content_app(u.content_id)) is not None:
+            if holds(uploads, content_app(u.content_id)):
                 # read at the same snapshot: the commit's conflict check starts from it
                 owner = (
                     uploads.to_pyarrow_dataset()
@@ -698,7 +718,7 @@ class Lake:
 
         for table in DATA_TABLES if days else ():
             dt = self.table(table)
-            held = sorted(h for h in days if dt.transaction_version(upload_app(h)) is not None)
+            held = sorted(h for h in days if holds(dt, upload_app(h)))
             if not held:
                 continue
             wanted = {days[h] for h in held}
@@ -743,7 +763,7 @@ class Lake:
 
         for _ in range(MAX_COMMIT_ATTEMPTS):
             dt = self.table(table)
-            todo = {h: t for h, t in rows.items() if dt.transaction_version(upload_app(h)) is None}
+            todo = {h: t for h, t in rows.items() if not holds(dt, upload_app(h))}
             todo = {h: t for h, t in todo.items() if t.num_rows}
             if not todo:
                 return
@@ -758,8 +778,9 @@ class Lake:
     def _write(
         self, dt, table: str, data: pa.Table, apps: list[str], meta: dict | None = None
     ) -> None:
-        """Append ``data`` as one commit carrying the app transactions ``apps`` (version
-        1), a file per partition (pipeline.delta_files)."""
+        """Append ``data`` as one commit carrying the app transactions ``apps`` (each at
+        the version that holds it: :func:`holds`), a file per partition
+        (pipeline.delta_files)."""
         from pipeline import delta_files
 
         parts = PARTITIONS.get(table, [])
@@ -769,7 +790,7 @@ class Lake:
             delta_files.write_file(store, rows, part, _parquet_options(table))
             for part, rows in _by_partition(data, parts)
         ]
-        delta_files.commit(dt, parts, added, [(a, 1) for a in apps], "append", meta=meta)
+        delta_files.commit(dt, parts, added, [_claim(dt, a) for a in apps], "append", meta=meta)
 
     def append_migrated(self, table: str, data: pa.Table, apps: list[str]) -> None:
         """Rows of the old layout (pipeline.lake_migrate), with their transactions."""
@@ -943,13 +964,16 @@ class Lake:
         add: pa.Table | None = None,
         op: str = "rewrite",
         only_if_changed: bool = False,
+        release: Iterable[str] = (),
     ) -> tuple[int, int]:
         """Replace the files ``choose(files)`` picks (rows of :meth:`files`) by
         ``transform`` of their rows, plus the rows ``add``, in one commit
         (pipeline.delta_files: files written by pyarrow, rewrites serialised against
         each other, never against appends); with ``only_if_changed``, nothing is
-        committed where ``transform`` keeps every row. An ``optimize`` changes no data
-        (its actions say so: ``dataChange`` false). Returns (files removed, added)."""
+        committed where ``transform`` keeps every row. The same commit releases the
+        application transactions ``release`` the table holds (:func:`holds`; committed
+        even where no file changes). An ``optimize`` changes no data (its actions say so:
+        ``dataChange`` false). Returns (files removed, added)."""
         from deltalake.exceptions import CommitFailedError
 
         from pipeline import delta_files
@@ -959,8 +983,9 @@ class Lake:
         data_change = op != "optimize"
         for _ in range(MAX_COMMIT_ATTEMPTS):
             dt = self.table(table)
+            apps = [a for a in (_released(dt, r) for r in release) if a is not None]
             chosen = choose(delta_files.file_rows(dt))
-            if chosen.num_rows == 0 and (add is None or add.num_rows == 0):
+            if chosen.num_rows == 0 and (add is None or add.num_rows == 0) and not apps:
                 return 0, 0
             old = delta_files.read_files(store, chosen, parts) if chosen.num_rows else None
             kept = transform(old) if old is not None else None
@@ -970,7 +995,9 @@ class Lake:
                 and kept is not None
                 and kept.num_rows == old.num_rows
             ):
-                return 0, 0
+                if not apps:
+                    return 0, 0
+                chosen, kept = chosen.slice(0, 0), None  # the release alone
             new = [t for t in (kept, add) if t is not None]
             data = (
                 pa.concat_tables([arrow_table(table, t) for t in new], promote_options="permissive")
@@ -982,28 +1009,44 @@ class Lake:
                 for part, rows in _by_partition(data, parts)
             ]
             try:
-                delta_files.commit_rewrite(dt, table, parts, chosen, added, op, data_change)
+                delta_files.commit_rewrite(dt, table, parts, chosen, added, op, data_change, apps)
             except CommitFailedError:
                 continue  # another rewrite committed first: start again from its snapshot
             return chosen.num_rows, len(added)
         raise DvseError(f"{self.table_uri(table)}: the {op} kept conflicting; try again")
 
-    def driver_rows(self, pseudonym: str) -> tuple[list[str], list[str], dict[str, int]]:
-        """The driver ``pseudonym``'s trajectories and uploads (in the tables, committed
-        or not) and the rows each table of :data:`ERASED_BY` holds of them."""
-        import pyarrow.compute as pc
-
+    def find_uploads(self, prefix: str) -> list[str]:
+        """The manifest's uploads whose hash starts with ``prefix`` (hex, any case)."""
         rows = (
             self.connect()
             .sql(
-                "SELECT DISTINCT trajectory_id, upload_hash FROM _raw_trajectories "
-                "WHERE driver_pseudonym = $p ORDER BY 1",
-                params={"p": pseudonym},
+                "SELECT upload_hash FROM _raw_uploads WHERE starts_with(upload_hash, $p) "
+                "ORDER BY 1",
+                params={"p": prefix.lower()},
             )
             .fetchall()
         )
-        tids = sorted({t for t, _ in rows})
-        hashes = sorted({h for _, h in rows})
+        return [h for (h,) in rows]
+
+    def upload_rows(self, hashes: Iterable[str]) -> tuple[list[str], dict[str, int]]:
+        """The trajectories of these uploads (in the tables, committed or not) and the
+        rows each table of :data:`ERASED_BY` holds of them."""
+        import pyarrow.compute as pc
+
+        hashes = sorted(set(hashes))
+        tids = (
+            sorted(
+                set(
+                    self.read(
+                        "trajectories", pc.field("upload_hash").isin(hashes), ["trajectory_id"]
+                    )
+                    .column(0)
+                    .to_pylist()
+                )
+            )
+            if hashes
+            else []
+        )
         keys = {"trajectory_id": tids, "upload_hash": hashes}
         counts = {}
         for table, column in ERASED_BY.items():
@@ -1011,31 +1054,93 @@ class Lake:
             counts[table] = (
                 self.read(table, pc.field(column).isin(values), [column]).num_rows if values else 0
             )
-        return tids, hashes, counts
+        return tids, counts
 
-    def erase_driver(self, pseudonym: str) -> tuple[list[str], dict[str, int]]:
-        """Remove every row of the driver ``pseudonym`` from every table that holds one
-        (:data:`ERASED_BY`): one rewrite per table, of the files whose statistics admit
-        its uploads or trajectories. The replaced files stay readable to time travel
-        until :meth:`vacuum` deletes them. Returns the driver's trajectories (none: it
-        had nothing here, and nothing was done) and the rows removed per table."""
+    def driver_uploads(self, pseudonym: str) -> list[str]:
+        """The uploads that hold a trajectory of the driver ``pseudonym`` (committed or
+        not)."""
         import pyarrow.compute as pc
 
-        tids, hashes, counts = self.driver_rows(pseudonym)
+        rows = self.read("trajectories", pc.field("driver_pseudonym") == pseudonym, ["upload_hash"])
+        return sorted(set(rows.column(0).to_pylist()))
+
+    def release_uploads(
+        self, hashes: Iterable[str], op: str = "remove"
+    ) -> tuple[list[str], dict[str, int]]:
+        """Remove every row of these uploads, and of their trajectories, from every
+        table that holds one (:data:`ERASED_BY`, in its order: the manifest last), one
+        rewrite per table, of the files whose statistics admit them; each rewrite
+        releases the uploads' application transactions in that table (and the manifest's
+        their contents' claims), so that the same bytes can be ingested again, exactly
+        once. The replaced files stay readable to time travel until :meth:`vacuum`
+        deletes them. Returns the trajectories and the rows removed per table."""
+        import pyarrow.compute as pc
+
+        hashes = sorted(set(hashes))
+        tids, counts = self.upload_rows(hashes)
         keys = {"trajectory_id": tids, "upload_hash": hashes}
+        if not hashes:
+            return tids, counts
+        contents = (
+            self.read("uploads", pc.field("upload_hash").isin(hashes), ["content_id"])
+            .column(0)
+            .drop_null()
+            .to_pylist()
+        )
+        apps = [upload_app(h) for h in hashes]
         for table, column in ERASED_BY.items():
             values = keys[column]
-            if not counts[table]:
+            release = []
+            if table in UPLOAD_TABLES:
+                release = apps
+            elif table == "uploads":
+                release = [*apps, *(content_app(c) for c in sorted(set(contents)))]
+            if not counts[table] and not release:
                 continue
             match = pc.field(column).isin(values)
             self.rewrite(
                 table,
-                lambda files, column=column, values=values: _files_holding(files, column, values),
+                lambda files, column=column, values=values: (
+                    _files_holding(files, column, values) if values else files.slice(0, 0)
+                ),
                 lambda t, match=match: t.filter(~match | match.is_null()),
-                op="erase",
+                op=op,
                 only_if_changed=True,
+                release=release,
             )
         return tids, counts
+
+    def set_flags(self, upload_hash: str, evaluation_only: bool, training_only: bool) -> int:
+        """Set the ingestion flags of every trajectory of an upload (one rewrite of the
+        files that hold them; nothing where they carry these flags already). Returns the
+        trajectories that changed."""
+        import pyarrow.compute as pc
+
+        def reflag(t: pa.Table) -> pa.Table:
+            mine = pc.fill_null(pc.equal(t.column("upload_hash"), upload_hash), False)
+            for name, value in (
+                ("evaluation_only", evaluation_only),
+                ("training_only", training_only),
+            ):
+                i = t.schema.get_field_index(name)
+                t = t.set_column(i, name, pc.if_else(mine, value, t.column(name)))
+            return t
+
+        rows = self.read(  # compared here: a dataset filter on a bool misses rows
+            "trajectories",
+            pc.field("upload_hash") == upload_hash,
+            ["evaluation_only", "training_only"],
+        ).to_pylist()
+        wanted = {"evaluation_only": evaluation_only, "training_only": training_only}
+        changing = sum(r != wanted for r in rows)
+        if changing:
+            self.rewrite(
+                "trajectories",
+                lambda files: _files_holding(files, "upload_hash", [upload_hash]),
+                reflag,
+                op="set_flags",
+            )
+        return changing
 
     def vacuum(
         self, retention_hours: int = 168, dry_run: bool = False, tables: Iterable[str] = TABLES

@@ -81,3 +81,70 @@ def sweep(store: Store) -> int:
     """Remove the temporaries a killed writer left in a local quarantine."""
     local = store.local_path
     return atomic.sweep(local) if local is not None else 0
+
+
+def kept(store: Store) -> list[str]:
+    """The uploads the quarantine keeps (their hashes): folders with a reason."""
+    import pyarrow.fs as pafs
+
+    local = store.local_path
+    if local is not None:
+        if not local.is_dir():
+            return []
+        return sorted(
+            p.name
+            for p in local.iterdir()
+            if not p.name.startswith(".") and (p / REASON).is_file()  # not a temporary
+        )
+    fs, base = store.filesystem()
+    infos = fs.get_file_info(pafs.FileSelector(base, recursive=True, allow_not_found=True))
+    return sorted(
+        i.path[len(base) + 1 :].split("/")[0]
+        for i in infos
+        if i.type == pafs.FileType.File and i.path.endswith(f"/{REASON}")
+    )
+
+
+def reason(store: Store, h: str) -> dict:
+    """What :func:`keep` recorded of the upload ``h``: its reason code, reason, format and
+    name."""
+    return json.loads(store.read_bytes(f"{h}/{REASON}"))
+
+
+def restore(store: Store, h: str, into: Path) -> Path:
+    """Copy the upload ``h``'s original bytes (and side files) as they came into the
+    folder ``into``; returns the upload's path there."""
+    name = reason(store, h)["original"]
+    local = store.local_path
+    if local is not None:
+        for p in sorted((local / h / "original").iterdir()):
+            copy_as_is(p, into / p.name)
+        return into / name
+    fs, base = store.filesystem()
+    with tempfile.TemporaryDirectory(prefix="dvse-quarantine-") as d:
+        archive = Path(d) / ARCHIVE
+        with fs.open_input_stream(f"{base}/{h}/{ARCHIVE}") as src, open(archive, "wb") as dst:
+            while chunk := src.read(8 << 20):
+                dst.write(chunk)
+        with tarfile.open(archive) as tar:
+            tar.extractall(into, filter="tar")  # links as links; no path out of `into`
+    for p in sorted((into / "original").iterdir()):
+        p.rename(into / p.name)
+    (into / "original").rmdir()
+    return into / name
+
+
+def rewrite_reason(store: Store, h: str, code: str, why: str, fmt: str | None) -> None:
+    """Record a new reason for an upload kept already (a retry that failed again)."""
+    record = {**reason(store, h), "reason_code": code, "reason": why, "format": fmt}
+    store.write_bytes(f"{h}/{REASON}", (json.dumps(record, indent=2) + "\n").encode())
+
+
+def discard(store: Store, h: str) -> None:
+    """Delete what the quarantine keeps of the upload ``h`` (it landed, or was removed)."""
+    local = store.local_path
+    if local is not None:
+        atomic.remove_tree(local / h)
+        return
+    store.delete(f"{h}/{REASON}")  # first: without it the upload is no longer kept
+    store.delete(f"{h}/{ARCHIVE}")

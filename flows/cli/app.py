@@ -4,8 +4,8 @@ Each command is a thin shell over functions in ``pipeline/``, ``model/`` and
 ``flows/services.py``; heavy imports happen inside the commands so that ``dvse --help``
 stays instant. The commands live by group: data.py (simulate, ingest, splits, dataset),
 query.py, models.py (train, evaluate, promote, export, benchmark), ops.py (config, flow,
-serve), lake.py (the lake's tables), uploads.py (api, devices), demo.py; render.py
-prints, options.py holds what they share.
+serve), lake.py (the lake's tables), uploads.py (api, devices), decisions.py (uploads,
+quarantine), drivers.py, demo.py; render.py prints, options.py holds what they share.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import click
 
-from flows.cli import data, demo, drivers, lake, models, ops, query, uploads
+from flows.cli import data, decisions, demo, drivers, lake, models, ops, query, uploads
 from flows.cli.options import CONTEXT, State
 from pipeline.errors import DvseError
 
@@ -78,6 +78,8 @@ for command in (
     ops.serve,
     uploads.api,
     uploads.devices,
+    decisions.uploads,
+    decisions.quarantine,
     drivers.drivers,
     models.benchmark,
     demo.demo,

@@ -34,7 +34,9 @@ def drivers() -> None:
 def show(state: State, pseudonym: str | None, account: str | None, as_json: bool) -> None:
     """The rows each lake table holds of the driver's uploads and trajectories."""
     name = _pseudonym(state, pseudonym, account)
-    tids, hashes, counts = state.existing().open_lake().init().driver_rows(name)
+    lake = state.existing().open_lake().init()
+    hashes = lake.driver_uploads(name)
+    tids, counts = lake.upload_rows(hashes)
     out = {"trajectories": len(tids), "uploads": len(hashes), "rows": counts}
     if as_json:
         click.echo(json.dumps(out, indent=2))
@@ -67,10 +69,12 @@ def erase(
 ) -> None:
     """Erase a driver (GDPR Art. 17): every row of its uploads and trajectories in every
     lake table (uploads, trajectories, imu, gnss, tracks, quarantine, splits,
-    window_errors), its dataset shards, and (unless --no-vacuum) the old Parquet files,
-    so that the bytes are gone. An audit record that names no one goes to
-    <workdir>/erasures/. Aggregate results (the results table, MLflow metrics) stay."""
-    from flows.services import erase_driver
+    window_errors), its dataset shards, the quarantine's copies of its uploads (those
+    its devices sent through the upload service too), and (unless --no-vacuum) the old
+    Parquet files, so that the bytes are gone. An audit record that names no one goes
+    to <workdir>/erasures/. Aggregate results (the results table, MLflow metrics) stay.
+    Should the driver send the same recording again, it is ingested anew."""
+    from flows.decisions import erase_driver
 
     name = _pseudonym(state, pseudonym, account)
     settings = state.existing()
@@ -92,4 +96,8 @@ def erase(
             for t, n in record["rows_removed"].items()
         ],
     )
-    click.echo(f"{record['dataset_shards_removed']} dataset shards removed")
+    click.echo(
+        f"{record['uploads']} uploads, {record['trajectories']} trajectories; "
+        f"{record['dataset_shards_removed']} dataset shards and "
+        f"{record['quarantined_copies_removed']} quarantined copies removed"
+    )

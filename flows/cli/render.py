@@ -71,6 +71,7 @@ def print_ingest(results, as_json: bool, stale=()) -> None:
     rows = [
         {
             "upload": printable(r.path.name),
+            "upload_hash": r.upload_hash,  # what `dvse uploads show|set|remove` take
             "status": r.status,
             "format": r.source_format,
             "trajectories": r.n_trajectories,

@@ -305,12 +305,37 @@ class Registry:
             ).first()
         return row[0] if row else None
 
+    def sender(self, upload_hash: str) -> Device | None:
+        """The device that sent these bytes first, if they came through the service."""
+        upload_id = self.first_with_hash(upload_hash)
+        record = self.upload(upload_id) if upload_id is not None else None
+        return self.device(record.device_id) if record is not None else None
+
+    def hashes_of_driver(self, driver_pseudonym: str) -> list[str]:
+        """The bytes (upload hashes) the driver's devices sent, hashed by an ingestion."""
+        with self.engine.connect() as c:
+            rows = c.execute(
+                sa.select(UPLOADS.c.upload_hash)
+                .distinct()
+                .join(DEVICES, DEVICES.c.device_id == UPLOADS.c.device_id)
+                .where(DEVICES.c.driver_pseudonym == driver_pseudonym)
+                .where(UPLOADS.c.upload_hash.is_not(None))
+            ).all()
+        return sorted(r[0] for r in rows)
+
     def finish(
-        self, upload_id: str, status: str, reason_code: str | None, n_trajectories: int
+        self,
+        upload_id: str,
+        status: str,
+        reason_code: str | None,
+        n_trajectories: int,
+        was: str = "ingesting",
     ) -> None:
+        """The upload's ingestion ended so (``was="finished"``: a quarantine retry's
+        new outcome, which the phone's status poll then reads)."""
         self._move(
             upload_id,
-            UPLOADS.c.state == "ingesting",
+            UPLOADS.c.state == was,
             state="finished",
             lease_until=None,
             status=status,

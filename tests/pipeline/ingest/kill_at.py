@@ -48,6 +48,12 @@ def main() -> None:
     from pipeline.lake import release
 
     release()
+    # out without the interpreter's teardown, where a scanner thread of Arrow or
+    # delta-rs left alive still aborts now and then ("terminate called without an active
+    # exception": apache/arrow#34314), failing a run that did all it had to
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 if __name__ == "__main__":

@@ -168,3 +168,50 @@ def test_rows_from_before_the_origin_column_read_simulated_as_they_were_made(tmp
     assert stored == [None] * 3
     got = lake.connect().sql("SELECT trajectory_id, simulated FROM trajectories ORDER BY 1")
     assert got.fetchall() == [("t0", True), ("t1", False), ("t2", False)]
+
+
+def test_a_released_upload_lands_again_exactly_once_on_either_store(backend, small_inbox):
+    from pipeline.lake import ERASED_BY, upload_app
+
+    lake = backend.lake()
+    first = ingest_uploads(discover([small_inbox]), lake, backend.quarantine(), SECRET)
+    h = next(r.upload_hash for r in first if r.status == "ingested")
+    tids, before = lake.upload_rows([h])
+    assert before["imu"] and before["trajectories"] == len(tids)
+    others = {t: lake.count(t) - before[t] for t in ERASED_BY}
+    assert lake.release_uploads([h]) == (tids, before)
+    assert not lake.committed(h) and lake.upload_rows([h])[1] == dict.fromkeys(before, 0)
+    assert {t: lake.count(t) for t in ERASED_BY} == others
+    versions = {t: lake.table(t).transaction_version(upload_app(h)) for t in ("uploads", "imu")}
+    assert versions == {"uploads": 2, "imu": 2}  # released: even
+    again = ingest_uploads(discover([small_inbox]), lake, backend.quarantine(), SECRET)
+    assert {r.upload_hash: r.status for r in again} == {
+        r.upload_hash: "ingested" if r.upload_hash == h else "duplicate" for r in first
+    }
+    assert lake.upload_rows([h])[1] == before  # the same rows, once
+    assert lake.table("imu").transaction_version(upload_app(h)) == 3
+    (twice,) = [
+        r
+        for r in ingest_uploads(discover([small_inbox]), lake, backend.quarantine(), SECRET)
+        if r.upload_hash == h
+    ]
+    assert twice.status == "duplicate" and lake.upload_rows([h])[1] == before
+
+
+def test_the_quarantine_restores_and_discards_a_kept_upload_on_either_store(backend, tmp_path):
+    from pipeline import quarantine
+
+    bad = tmp_path / "trip_gnss_log.txt"
+    bad.write_bytes(b"# GnssLogger, not really\n\x00\x01")
+    (res,) = ingest_uploads([bad], backend.lake(), backend.quarantine(), SECRET)
+    store = backend.quarantine()
+    assert quarantine.kept(store) == [res.upload_hash]
+    out = tmp_path / "restored"
+    out.mkdir()
+    path = quarantine.restore(store, res.upload_hash, out)
+    assert path.name == bad.name and path.read_bytes() == bad.read_bytes()
+    assert sorted(p.name for p in out.iterdir()) == [bad.name]
+    quarantine.rewrite_reason(store, res.upload_hash, "other", "gnss: other", None)
+    assert quarantine.reason(store, res.upload_hash)["reason_code"] == "other"
+    quarantine.discard(store, res.upload_hash)
+    assert quarantine.kept(store) == [] and not store.exists(f"{res.upload_hash}/reason.json")
