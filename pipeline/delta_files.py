@@ -23,7 +23,9 @@ conflict in the log and the later one starts again from the new snapshot, while 
 from __future__ import annotations
 
 import datetime as dt
+import functools
 import json
+import operator
 import time
 import uuid
 from collections.abc import Callable
@@ -73,6 +75,51 @@ def stats_json(t: pa.Table) -> str:
 def file_rows(dt_) -> pa.Table:
     """The table's current files (add actions, flattened) at the snapshot ``dt_``."""
     return pa.table(dt_.get_add_actions(flatten=True))
+
+
+def dataset(dt_):
+    """The ``pyarrow.dataset`` of the snapshot ``dt_``'s files, each file's guarantee
+    made of what its statistics hold: its partition values, and the minimum and maximum
+    of the columns that have them. (``DeltaTable.to_pyarrow_dataset`` also writes
+    ``column >= null`` for a column without statistics, the floats and booleans here: a
+    filter on such a column then prunes every file and finds no row, deltalake 1.7.)"""
+    import pyarrow.dataset as ds
+
+    base = dt_.to_pyarrow_dataset()  # its filesystem, format and schema
+    files = file_rows(dt_)
+    names = set(files.column_names)
+    schema = base.schema
+    rows = files.to_pylist()
+    by_path = {unquote(r["path"]): r for r in rows} | {r["path"]: r for r in rows}
+    fragments = []
+    for frag in base.get_fragments():
+        row = by_path[frag.path]
+        terms = []  # partition values first: the scanner fills those columns from them
+        for f in sorted(schema, key=lambda f: f"partition.{f.name}" not in names):
+            part = f"partition.{f.name}"
+            if part in names:
+                value = row[part]
+                e = (
+                    pc.field(f.name).is_null()
+                    if value is None
+                    else (pc.field(f.name) == pa.scalar(value).cast(f.type))
+                )
+                terms.append(e)
+                continue
+            lo, hi = row.get(f"min.{f.name}"), row.get(f"max.{f.name}")
+            if lo is None or hi is None:
+                continue  # no statistics: no guarantee
+            bounds = (pc.field(f.name) >= pa.scalar(lo).cast(f.type)) & (
+                pc.field(f.name) <= pa.scalar(hi).cast(f.type)
+            )
+            if row.get(f"null_count.{f.name}"):
+                bounds = bounds | pc.field(f.name).is_null()
+            terms.append(bounds)
+        guarantee = functools.reduce(operator.and_, terms) if terms else pc.scalar(True)
+        fragments.append(
+            base.format.make_fragment(frag.path, base.filesystem, partition_expression=guarantee)
+        )
+    return ds.FileSystemDataset(fragments, schema, base.format, base.filesystem)
 
 
 def read_files(table_store: Store, files: pa.Table, partitions: list[str]) -> pa.Table:

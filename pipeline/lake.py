@@ -550,8 +550,10 @@ class Lake:
 
     def dataset(self, table: str):
         """A ``pyarrow.dataset`` of the table's current files (lazy: filters and column
-        selections read only what they need)."""
-        return self.table(table).to_pyarrow_dataset()
+        selections read only what they need; pipeline.delta_files.dataset)."""
+        from pipeline import delta_files
+
+        return delta_files.dataset(self.table(table))
 
     def read(self, table: str, filter=None, columns: list[str] | None = None) -> pa.Table:
         """Rows of ``table`` as stored (a ``pyarrow.compute`` expression filters them)."""

@@ -215,3 +215,41 @@ def test_the_quarantine_restores_and_discards_a_kept_upload_on_either_store(back
     assert quarantine.reason(store, res.upload_hash)["reason_code"] == "other"
     quarantine.discard(store, res.upload_hash)
     assert quarantine.kept(store) == [] and not store.exists(f"{res.upload_hash}/reason.json")
+
+
+def test_a_filter_on_any_column_finds_what_a_full_read_finds_on_either_store(full_lake):
+    """Filters on a boolean, a float, a partition value, a timestamp and a string, through
+    pyarrow and through DuckDB, against the rows a full read holds (deltalake 1.7's own
+    dataset pruned every file on a column without statistics: `labeled = true` found
+    nothing)."""
+    import datetime as dt
+
+    import pyarrow.compute as pc
+
+    lake = full_lake
+    gnss = lake.read("gnss").to_pylist()
+    day = gnss[0]["day"]
+    cases = {
+        ("gnss", "labeled"): (pc.field("labeled") == True, lambda r: r["labeled"] is True),  # noqa: E712
+        ("gnss", "speed"): (pc.field("speed_mps") > 5, lambda r: (r["speed_mps"] or 0) > 5),
+        ("gnss", "day"): (pc.field("day") == day, lambda r: r["day"] == day),
+        ("trajectories", "flag"): (
+            pc.field("evaluation_only") == False,  # noqa: E712
+            lambda r: r["evaluation_only"] is False,
+        ),
+        ("results", "time"): (
+            pc.field("evaluated_at") >= dt.datetime(2026, 12, 1, tzinfo=dt.UTC),
+            lambda r: r["evaluated_at"] >= dt.datetime(2026, 12, 1, tzinfo=dt.UTC),
+        ),
+        ("results", "string"): (pc.field("model") == "dvse", lambda r: r["model"] == "dvse"),
+    }
+    for (table, what), (expr, keep) in cases.items():
+        rows = gnss if table == "gnss" else lake.read(table).to_pylist()
+        want = sum(map(keep, rows))
+        assert want > 0, (table, what)
+        assert lake.read(table, expr).num_rows == want, (table, what)
+    con = lake.connect()
+    ((labeled,),) = con.sql("SELECT count(*) FROM _raw_gnss WHERE labeled = true").fetchall()
+    ((on_day,),) = con.sql(f"SELECT count(*) FROM gnss WHERE day = '{day}'").fetchall()
+    assert labeled == sum(r["labeled"] is True for r in gnss)
+    assert on_day == sum(r["day"] == day for r in gnss)
