@@ -1128,7 +1128,7 @@ class Lake:
                 t = t.set_column(i, name, pc.if_else(mine, value, t.column(name)))
             return t
 
-        rows = self.read(  # compared here: a dataset filter on a bool misses rows
+        rows = self.read(
             "trajectories",
             pc.field("upload_hash") == upload_hash,
             ["evaluation_only", "training_only"],

@@ -171,6 +171,26 @@ def test_canonical_upload_carries_identifiers_to_remove(tmp_path):
 
 
 def test_gnsslogger_text_is_time_ordered_across_streams(tmp_path):
+    """As the app writes its log: every record in the order it reached the app, by the
+    phone's monotonic clock (`elapsedRealtimeNanos`, where each header line puts it), the
+    sensors' and the fixes' records interleaved (a fix's own `UnixTimeMillis` is the GNSS
+    epoch, earlier than its arrival)."""
     specs = plan_fleet(1, 0.03, 9, "gnsslogger", SMALL)
     simulate_fleet(specs, SMALL, tmp_path, jobs=1)
-    assert gnsslogger.name(specs[0]) in {p.name for p in tmp_path.iterdir()}
+    text = (tmp_path / gnsslogger.name(specs[0])).read_text()
+    where = {}  # record type -> index of its time column, from the header lines
+    for line in text.splitlines():
+        if line.startswith("# ") and "," in line:
+            cols = line[2:].split(",")
+            if "elapsedRealtimeNanos" in cols:
+                where[cols[0]] = cols.index("elapsedRealtimeNanos")
+    times, kinds = [], []
+    for line in text.splitlines():
+        fields = line.split(",")
+        if line and not line.startswith("#") and fields[0] in where:
+            times.append(int(fields[where[fields[0]]]))
+            kinds.append(fields[0])
+    assert {"UncalAccel", "UncalGyro", "Fix"} <= set(kinds)  # as the Pixel's log has them
+    assert times == sorted(times)  # time-ordered
+    first_fix = kinds.index("Fix")
+    assert "UncalAccel" in kinds[:first_fix] and "UncalAccel" in kinds[first_fix:]
