@@ -207,12 +207,12 @@ def worker_threads(settings: Settings) -> None:
 
 
 def _log_counts(settings: Settings, counts: dict, n: int) -> None:
-    from flows.tracking import connect_mlflow, experiment_id
+    from flows.tracking import connect_mlflow, experiment_id, grouped_metrics
 
     mlflow = connect_mlflow(settings)
     with mlflow.start_run(experiment_id=experiment_id(mlflow, settings, INGESTION)):
-        mlflow.log_metrics({f"uploads_{k}": float(v) for k, v in counts.items()})
-        mlflow.log_metric("uploads", float(n))
+        # uploads/ingested, uploads/quarantined ..., uploads/total
+        mlflow.log_metrics(grouped_metrics("uploads", {**counts, "total": n}))
 
 
 # ------------------------------------------------------------------- lake-maintenance

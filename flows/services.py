@@ -3,10 +3,12 @@ MLflow (flows/tracking.py). The CLI, the Prefect flows and the demo call these; 
 else composes model/ with MLflow.
 
 Each training run records the full config (params), the git commit, the dataset digest,
-per-epoch metrics with stable names (``train_loss``, ``val_loss``, ``val_vel_mae_10s``:
+per-epoch metrics with stable names (``train/loss``, ``val/loss``, ``val/vel_mae_10s``:
 over the 10 s validation windows), the dataset and split as an MLflow input, and its
-artifacts; each evaluation adds ``<reference>_<metric>`` metrics (``gnss_vel_mae_60s``
-...) and a Markdown results table; an export adds the ONNX files and their checks.
+artifacts; each evaluation adds ``<selection>/<reference>_<metric>`` metrics
+(``test/gnss_vel_mae_60s`` ...), its data as an input and a Markdown results table; an
+export adds the ONNX files and their checks (``onnx/...``). Every MLflow metric is named
+by flows.tracking.mlflow_metric_name, ``<group>/<metric>``.
 """
 
 from __future__ import annotations
@@ -22,12 +24,15 @@ from flows.tracking import (
     BENCHMARK,
     TRAINING,
     connect_mlflow,
+    epoch_metrics,
     experiment_id,
     flatten,
     git_commit,
+    grouped_metrics,
     log_evaluation_data,
     log_split,
     logged_run,
+    mlflow_metric_name,
     results_markdown,
 )
 from model.experiment import RunPaths, TrainedRun, window_errors
@@ -37,6 +42,7 @@ if TYPE_CHECKING:
     from model.export import ExportReport
     from model.export_step import StepReport
     from model.outage import OutageProtocol
+    from model.progress import Progress
     from model.train import TrainConfig
     from pipeline.formats import StaleReader
     from pipeline.lake import Lake
@@ -113,8 +119,10 @@ def tracked_train(
     experiment: str = TRAINING,
     max_train_windows: int | None = None,
     parent_run_id: str | None = None,
+    progress: Progress | None = None,
 ) -> TrainedRun:
-    """Train and log; with ``parent_run_id`` (a benchmark) the run nests under it."""
+    """Train and log; with ``parent_run_id`` (a benchmark) the run nests under it.
+    ``progress`` (model.progress: the CLI's bar, none by default): the epochs."""
     from model.experiment import new_run_id, train_run
     from model.zoo import model_name
 
@@ -133,10 +141,7 @@ def tracked_train(
         mlflow.set_tags({"git_commit": git_commit(), "model": model_name(cfg), "dvse_run": run_id})
 
         def log(metrics: dict) -> None:
-            mlflow.log_metrics(
-                {k: float(v) for k, v in metrics.items() if k != "epoch"},
-                step=int(metrics["epoch"]),
-            )
+            mlflow.log_metrics(epoch_metrics(metrics), step=int(metrics["epoch"]))
             if on_epoch:
                 on_epoch(metrics)
 
@@ -149,6 +154,7 @@ def tracked_train(
             on_epoch=log,
             run_id=run_id,
             max_train_windows=max_train_windows,
+            progress=progress,
         )
         mlflow.log_params(
             {
@@ -189,11 +195,14 @@ def tracked_evaluate(
     placement_seed: int | None = None,
     digest: str | None = None,
     protocol: OutageProtocol | None = None,
+    progress: Progress | None = None,
 ) -> dict:
-    """model.experiment.evaluate_run, logged to the run's MLflow run: every estimator's
-    metrics (``gnss_vel_mae_60s`` for the model, ``constant_speed_gnss_...``,
-    ``true_pose_gnss_...``; prefixed by the selection unless it is ``test``), the window
-    counts of the protocol, a Markdown table, the plots and the per-window errors."""
+    """model.experiment.evaluate_run (``progress``: its stages, then the logging; none
+    by default), logged to the run's MLflow run: every estimator's
+    metrics grouped by the selection (``test/gnss_vel_mae_60s`` for the model,
+    ``test/constant_speed_gnss_...``, ``test/true_pose_gnss_...``,
+    ``val_real/gnss_...``), the window counts of the protocol (``test/protocol_...``), the
+    data scored as an input, a Markdown table, the plots and the per-window errors."""
     import math
 
     from model.evaluate import result_columns
@@ -202,24 +211,28 @@ def tracked_evaluate(
     ws = settings.workspace.require()
     lake = settings.open_lake().init()
     warn_stale_readers(lake)
-    results = evaluate_run(lake, ws.shards, run_dir, selection, placement_seed, digest, protocol)
+    results = evaluate_run(
+        lake, ws.shards, run_dir, selection, placement_seed, digest, protocol, progress
+    )
     selection = results["selection"]
+    tick = progress or (lambda stage, done, total: None)
+    tick("MLflow logging", 0, 1)
     mlflow = connect_mlflow(settings)
     logged = logged_run(mlflow, run_dir)
     if logged is not None:
         with logged:
-            tag = "" if selection == "test" else selection_slug(selection) + "_"
             values = {
-                f"{tag}{prefix}_{k}": v
+                f"{prefix}_{k}": v
                 for _, prefix, ms in result_columns(results)
                 for k, v in ms.items()
             }
             values |= {
-                f"{tag}protocol_{k}": float(v)
+                f"protocol_{k}": float(v)
                 for k, v in results["protocol"].items()
                 if k.startswith(("windows_", "no_fix_", "short_trajectories_"))
             }
-            mlflow.log_metrics({k: v for k, v in values.items() if math.isfinite(v)})
+            finite = {k: v for k, v in values.items() if math.isfinite(v)}
+            mlflow.log_metrics(grouped_metrics(selection_slug(selection), finite))
             digest = json.loads(RunPaths(run_dir).config.read_text())["dataset_digest"]
             log_evaluation_data(mlflow, lake, selection, digest, results["protocol"])
             name = selection_slug(selection)
@@ -230,14 +243,19 @@ def tracked_evaluate(
             plots = RunPaths(run_dir).plots(selection)
             if plots.is_dir():
                 mlflow.log_artifacts(str(plots), f"plots/{name}")
+    tick("MLflow logging", 1, 1)
     return results
 
 
-def tracked_export(settings: Settings, run_dir: Path) -> ExportedRun:
+def tracked_export(
+    settings: Settings, run_dir: Path, progress: Progress | None = None
+) -> ExportedRun:
     """ONNX export of a run, checked on random inputs and on 30 s of its test data; for a
     model that streams per second (DVSE), also its step (model.export_step), checked
     closed loop over a whole test trajectory (GNSS in its first half, at most 120 s).
-    Written to the run's ``export.json``."""
+    Written to the run's ``export.json``. ``progress`` (model.progress; none by default):
+    the stages of model.export.export and model.export_step.export_step, the peak memory
+    and the logging."""
     import numpy as np
 
     from model.dataset import Shards
@@ -257,12 +275,16 @@ def tracked_export(settings: Settings, run_dir: Path) -> ExportedRun:
         raw = np.asarray(shard["raw"][:n])[None]
         v_r = np.nan_to_num(np.asarray(shard["labels"][:1, 0]), nan=0.0).reshape(1, 1)
     paths = RunPaths(run_dir)
-    onnx = export(model, paths.onnx, real, v_r, real_raw=raw)
+    onnx = export(model, paths.onnx, real, v_r, real_raw=raw, progress=progress)
     step = step_peak = None
+    tick = progress or (lambda stage, done, total: None)
     if shard is not None and streams_per_second(model):
         features, context = trajectory_inputs(model, shard)
-        step = export_step(model, paths.onnx_step, features, context)
+        step = export_step(model, paths.onnx_step, features, context, progress=progress)
+        tick("step peak memory", 0, 1)
         step_peak = peak_memory_mb(paths.onnx_step)
+        tick("step peak memory", 1, 1)
+    tick("MLflow logging", 0, 1)
     exported = ExportedRun(onnx, step, step_peak)
     report = exported.to_dict()
     paths.export_report.write_text(json.dumps(report, indent=2))
@@ -275,23 +297,15 @@ def tracked_export(settings: Settings, run_dir: Path) -> ExportedRun:
             if step:
                 mlflow.log_artifact(str(paths.onnx_step), "onnx")
             mlflow.log_metrics(
-                {
-                    **{f"onnx_{k}": float(v) for k, v in report.items() if _number(v)},
-                    **{f"onnx_step_{k}": float(v) for k, v in step.items() if _number(v)},
-                }
+                grouped_metrics("onnx", {k: v for k, v in report.items() if _number(v)})
+                | grouped_metrics("onnx_step", {k: v for k, v in step.items() if _number(v)})
             )
+    tick("MLflow logging", 1, 1)
     return exported
 
 
 def _number(v) -> bool:
     return isinstance(v, int | float) and not isinstance(v, bool)
-
-
-def _metric_key(key: str) -> str:
-    """An entry's metric name as MLflow accepts it (no ``@``, ``[`` or ``]``):
-    ``dvse@traditional`` -> ``dvse_at_traditional``, ``deeptrack[calibrated]`` ->
-    ``deeptrack_calibrated``."""
-    return key.replace("@", "_at_").replace("[", "_").replace("]", "")
 
 
 def _deployment_rows(run: TrainedRun, model: str, split: str, d: Deployment) -> dict[str, list]:
@@ -324,14 +338,17 @@ def _deployment_rows(run: TrainedRun, model: str, split: str, d: Deployment) -> 
 def tracked_benchmark(
     settings: Settings,
     cfg: BenchmarkConfig,
-    on_entry: Callable[[str], None] | None = None,
+    on_entry: Callable[[int, int, str], None] | None = None,
     execute=None,
 ) -> BenchmarkReport:
     """Every selected entry of model.benchmark trained with each seed and evaluated on
     every data block the lake has (model.benchmark.BLOCKS; for the network table also
     exported), as nested MLflow runs under one parent in the ``benchmark`` experiment;
     the report (model.report: tables as Markdown and Parquet, findings, bar charts) in
-    ``<workdir>/benchmarks/<id>/`` and logged to the parent."""
+    ``<workdir>/benchmarks/<id>/`` and logged to the parent. ``on_entry(done, total,
+    what)`` as each training starts (``done`` of the ``total`` trainings started before
+    it, ``what`` this one: ``accuracy/dvse seed 0 (trajectory split)``), and ``(total,
+    total, "")`` once all are done."""
     from model import benchmark, report
     from model.experiment import kept_epoch, new_run_id, selected_trajectories
     from model.export import peak_memory_mb
@@ -366,19 +383,13 @@ def tracked_benchmark(
         return benchmark.Scored(results, windows)
 
     total = len({(e.training, s) for e in benchmark.selected(cfg) for s in benchmark.seeds(e, cfg)})
-    started: list[float] = []
+    started: list[str] = []
 
     def runner(entry, train_cfg, digest):
-        import time
-
-        started.append(time.monotonic())
-        if on_entry:
-            n, elapsed = len(started), started[-1] - started[0]
-            eta = f", ETA {elapsed / (n - 1) * (total - n + 1) / 60:.0f} min" if n > 1 else ""
-            on_entry(
-                f"[{n}/{total}] {entry.suite}/{entry.name} seed {train_cfg.seed} "
-                f"({entry.split} split{eta})"
-            )
+        what = f"{entry.suite}/{entry.name} seed {train_cfg.seed} ({entry.split} split)"
+        if on_entry:  # run one after another: those started before have finished
+            on_entry(len(started), total, what)
+        started.append(what)
         run = tracked_train(
             settings,
             train_cfg,
@@ -409,6 +420,8 @@ def tracked_benchmark(
         mlflow.log_params(flatten(cfg.model_dump(mode="json")))
         mlflow.set_tags({"git_commit": git_commit(), "benchmark": bench_id})
         outcomes = benchmark.run(cfg, digest_for, runner, execute or benchmark.sequential)
+        if on_entry:
+            on_entry(total, total, "")
         text = report.document(outcomes, cfg, bench_id)
         report.save(out_dir, outcomes, text)
         mlflow.log_artifacts(str(out_dir))
@@ -417,9 +430,8 @@ def tracked_benchmark(
             for b in blocks:
                 for m in ("vel_mae_60s", "dist_mae_60s", "skill_60s"):
                     v = report.seed_values(o.scored(b.name), None, "gnss", m)
-                    if v:
-                        key = f"{o.entry.suite}.{o.entry.name}.{b.name}.{m}"
-                        means[_metric_key(key)] = sum(v) / len(v)
+                    if v:  # per block: test_split/accuracy.dvse.vel_mae_60s
+                        key = mlflow_metric_name(b.name, f"{o.entry.suite}.{o.entry.name}.{m}")
+                        means[key] = sum(v) / len(v)
         mlflow.log_metrics(means)
     return BenchmarkReport(bench_id, out_dir, outcomes, text)
-

@@ -3,7 +3,9 @@ was logged to, and how configs, splits and results are written there.
 
 The embedded default is ``sqlite:///<workdir>/mlflow.db`` with artifacts under
 ``<workdir>/mlartifacts``; the tracking URI (and telemetry off) is set when a command
-connects, never at import. The use cases that log here live in flows/services.py.
+connects, never at import. The use cases that log here live in flows/services.py; every
+metric they log is named by :func:`mlflow_metric_name`, ``<group>/<metric>``
+(docs/tracking.md).
 """
 
 from __future__ import annotations
@@ -91,6 +93,44 @@ def experiment_id(mlflow, settings, name: str) -> str:
     if settings.mlflow_tracking_uri is None:  # embedded: artifacts in the workspace
         location = settings.workspace.mlartifacts.resolve().as_uri()
     return mlflow.create_experiment(name, artifact_location=location)
+
+
+def mlflow_metric_name(group: str, metric: str) -> str:
+    """The name every metric the platform logs to MLflow has: ``<group>/<metric>``, where
+    the group is the data the number is of (an evaluation's selection ``test``,
+    ``val_real``, ``evaluation_format-kitti_placement-random-1``; the per-epoch ``train``,
+    ``val``, ``val_real``; a benchmark block ``test_split``) or the thing measured
+    (``onnx``, ``onnx_step``, ``uploads``): MLflow's UI charts each group in a section of
+    its own. Characters MLflow refuses are replaced (``dvse@traditional`` ->
+    ``dvse_at_traditional``, ``deeptrack[calibrated]`` -> ``deeptrack_calibrated``), and
+    the group holds no ``/`` of its own."""
+
+    def clean(part: str) -> str:
+        return part.replace("@", "_at_").replace("[", "_").replace("]", "")
+
+    return f"{clean(group).replace('/', '_')}/{clean(metric)}"
+
+
+def grouped_metrics(group: str, values: dict) -> dict[str, float]:
+    """``values`` (metric -> number) named by :func:`mlflow_metric_name`."""
+    return {mlflow_metric_name(group, k): float(v) for k, v in values.items()}
+
+
+# A training epoch's history keys (model.train) by group: ``val_real_loss`` ->
+# ``val_real/loss``, ``val_vel_mae_10s`` -> ``val/vel_mae_10s``, ``train_loss`` ->
+# ``train/loss``; the rest (``lr``, ``stage``) are the training's: ``train/lr``
+EPOCH_GROUPS = ("val_real", "val", "train")
+
+
+def epoch_metrics(metrics: dict) -> dict[str, float]:
+    """One epoch of the training history as MLflow metrics (its ``epoch`` is the step)."""
+    out: dict[str, float] = {}
+    for key, value in metrics.items():
+        if key == "epoch":
+            continue
+        group = next((g for g in EPOCH_GROUPS if key.startswith(f"{g}_")), "train")
+        out |= grouped_metrics(group, {key.removeprefix(f"{group}_"): value})
+    return out
 
 
 def flatten(d: dict, prefix: str = "") -> dict[str, str]:

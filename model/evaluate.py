@@ -38,6 +38,7 @@ import torch
 from model.confidence import DriveBootstrap, interval
 from model.dataset import Shards
 from model.outage import OutageProtocol, WindowSet, outage_windows, rollout
+from model.progress import Progress, bound
 from model.streaming import MAX_SPEED
 from pipeline.errors import DvseError
 
@@ -138,12 +139,16 @@ def evaluate(
     with_raw: bool = False,
     device_class: dict[str, str] | None = None,
     drive: dict[str, str] | None = None,
+    progress: Progress | None = None,
 ) -> Evaluation:
     """Score ``model`` (named ``name``) beside the two references on ``trajectories``;
     with ``plots_dir``, speed traces and error CDFs as PNG files there; breakdowns per
     speed band (the window's mean GNSS speed) and, given ``device_class``, per device
     class. ``drive`` (trajectory to upload) names the unit the intervals resample; without
-    it every trajectory is its own drive."""
+    it every trajectory is its own drive. ``progress`` (model.progress), per horizon:
+    the windows read (per trajectory), the model streamed over them (per window), every
+    estimator scored (the model, constant_speed, the true pose; per reference speed); then
+    the error CDFs."""
     from model import plots
 
     protocol = protocol or OutageProtocol()
@@ -154,7 +159,16 @@ def evaluate(
     rows: dict[str, list] = defaultdict(list)
     errors: dict[str, dict] = {r: {} for r in REFERENCES}
     for h in protocol.horizons:
-        w = outage_windows(shards, trajectories, h, protocol, perturb, alignment, with_raw)
+        w = outage_windows(
+            shards,
+            trajectories,
+            h,
+            protocol,
+            perturb,
+            alignment,
+            with_raw,
+            progress=bound(progress, f"{h} s windows: trajectory"),
+        )
         counts.update(
             {
                 f"windows_{h}s": len(w),
@@ -164,13 +178,22 @@ def evaluate(
         )
         if not len(w):
             continue
-        v_model, sd_model = rollout(model, w, protocol, with_sd=True)
+        v_model, sd_model = rollout(
+            model,
+            w,
+            protocol,
+            with_sd=True,
+            progress=bound(progress, f"{h} s outages, {name} streamed: window"),
+        )
         if not np.isfinite(v_model).all():
             bad = int((~np.isfinite(v_model)).any(axis=1).sum())
             raise DvseError(f"{name}: non-finite speed estimates in {bad} of the {h} s outages")
         est = {name: v_model, CONSTANT: constant_speed(w), TRUE_POSE: true_pose_integration(w)}
         units = np.asarray([(drive or {}).get(t, t) for t in w.trajectory], dtype=object)
-        for ref in REFERENCES:
+        scoring = bound(progress, f"{h} s scores of {', '.join(est)}: reference")
+        for i, ref in enumerate(REFERENCES):
+            if scoring is not None:
+                scoring(i, len(REFERENCES))
             values = getattr(w, ref)
             ok = np.isfinite(values).all(axis=1)
             if not ok.any():
@@ -186,9 +209,16 @@ def evaluate(
                 plots.speed_traces(
                     w, est, values, ok, name, ref, plots_dir / f"traces_{ref}_{h}s.png"
                 )
+        if scoring is not None:
+            scoring(len(REFERENCES), len(REFERENCES))
     if plots_dir is not None:
-        for ref, errs in errors.items():
+        cdfs = bound(progress, "error CDFs: reference")
+        for i, (ref, errs) in enumerate(errors.items()):
+            if cdfs is not None:
+                cdfs(i, len(errors))
             plots.error_cdfs(errs, ref, plots_dir / f"error_cdf_{ref}.png")
+        if cdfs is not None:
+            cdfs(len(errors), len(errors))
     results = {
         "model": name,
         "protocol": {**protocol.model_dump(mode="json"), **counts},

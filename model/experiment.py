@@ -25,6 +25,7 @@ import torch
 from model.dataset import Shards, build
 from model.evaluate import WINDOW_COLUMNS, evaluate
 from model.outage import OutageProtocol
+from model.progress import Progress
 from model.train import TrainConfig, TrainResult, train
 from model.windows import WindowDataset
 from model.zoo import build_model, model_name
@@ -150,13 +151,15 @@ def train_run(
     on_epoch: Callable[[dict], None] | None = None,
     run_id: str | None = None,
     max_train_windows: int | None = None,
+    progress: Progress | None = None,
 ) -> TrainedRun:
     """Build features, train on the stored split ``digest``; returns the run.
     ``max_train_windows`` trains on a subsample (seeded by the training seed). The epoch
     mixes simulated and real windows (:func:`training_mix`); where validation holds both,
     the real windows are scored apart and weigh in model selection
     (``cfg.real_val_weight``); ``cfg.finetune`` adds a stage on the real drives alone
-    (:func:`finetune`)."""
+    (:func:`finetune`). ``progress`` (model.progress): the epochs (model.train.train),
+    those of the finetuning stage as ``finetune epoch``."""
     build(lake, shards_root, RATE)
     alignment = build_model(cfg).alignment
     try:
@@ -194,10 +197,20 @@ def train_run(
     }
     atomic.write_bytes(paths.config, json.dumps(facts, indent=2).encode())
     stage_dir = paths.checkpoints / "pretrain" if cfg.finetune else paths.checkpoints
-    result = train(cfg, train_ds, val_ds, stage_dir, on_epoch=on_epoch, real_val_ds=real_val_ds)
+    result = train(
+        cfg,
+        train_ds,
+        val_ds,
+        stage_dir,
+        on_epoch=on_epoch,
+        real_val_ds=real_val_ds,
+        progress=progress,
+    )
     history = result.history
     if cfg.finetune:
-        history = finetune(real, cfg, result, train_ds, pool, val_ds, real_val_ds, paths, on_epoch)
+        history = finetune(
+            real, cfg, result, train_ds, pool, val_ds, real_val_ds, paths, on_epoch, progress
+        )
     atomic.write_bytes(paths.history, json.dumps(history, indent=2).encode())
     return TrainedRun(paths.root, digest, len(train_ds), n_real, len(val_ds), facts["n_val_real"])
 
@@ -212,6 +225,7 @@ def finetune(
     real_val_ds: WindowDataset | None,
     paths: RunPaths,
     on_epoch: Callable[[dict], None] | None,
+    progress: Progress | None = None,
 ) -> list[dict]:
     """The second stage of ``cfg.finetune``: from the first stage's best weights, the
     real training windows of ``pool`` alone, selected on the real validation windows
@@ -249,6 +263,7 @@ def finetune(
         on_epoch=(lambda m: on_epoch(numbered(m))) if on_epoch else None,
         real_val_ds=real_val_ds,
         init=init,
+        progress=(lambda s, done, n: progress(f"finetune {s}", done, n)) if progress else None,
     )
     return first.history + [numbered(m) for m in result.history]
 
@@ -427,6 +442,7 @@ def evaluate_run(
     placement_seed: int | None = None,
     digest: str | None = None,
     protocol: OutageProtocol | None = None,
+    progress: Progress | None = None,
 ) -> dict:
     """Evaluate on ``selection`` (:func:`selected_trajectories`) under the outage
     ``protocol``; with ``placement_seed`` every trajectory but a real phone recording (a
@@ -434,7 +450,8 @@ def evaluate_run(
     (model.perturb); with ``digest``, the test split is that
     split's instead of the run's own (champion against challenger on the challenger's
     split). Writes the results (JSON, plots) to the run folder, and to the lake's
-    ``results`` and ``window_errors`` tables, under :func:`selection_label`."""
+    ``results`` and ``window_errors`` tables, under :func:`selection_label`. ``progress``:
+    model.evaluate.evaluate's."""
     from model.perturb import placed_only, random_placement
 
     model, meta = load_model(run_dir)
@@ -476,6 +493,7 @@ def evaluate_run(
         with_raw=model.uses_raw,
         device_class={t: c for t, c, _ in facts},
         drive={t: u for t, _, u in facts},
+        progress=progress,
     )
     results = {"selection": selection, **evaluation.results}
     lake.write_results(

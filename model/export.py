@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from model.networks import n_parameters
+from model.progress import Progress
 from pipeline import atomic
 from pipeline.constants import RATE
 
@@ -79,11 +80,16 @@ def export(
     real_v_r: np.ndarray | None = None,
     opset: int = 17,
     real_raw: np.ndarray | None = None,
+    progress: Progress | None = None,
 ) -> ExportReport:
     """Write ``path`` and check it: random inputs, and ``real`` per-second inputs if given
-    (with ``real_raw`` for a model that reads raw samples)."""
+    (with ``real_raw`` for a model that reads raw samples). ``progress``
+    (model.progress): the export, the check (per window: 4 random, then ``real``'s) and
+    the latency."""
     import onnxruntime as ort
 
+    tick = progress or (lambda stage, done, total: None)
+    tick("ONNX export", 0, 1)
     model = model.eval()
     wrapper = _Wrapper(model)
     uses_raw = bool(getattr(model, "uses_raw", False))
@@ -114,6 +120,7 @@ def export(
                 "v": {0: "batch", **time_axis},
             },
         )
+    tick("ONNX export", 1, 1)
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = 1
     session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
@@ -126,7 +133,10 @@ def export(
         dv_o, v_o = session.run(None, feed)
         return float(max(np.abs(dv_o - dv_t.numpy()).max(), np.abs(v_o - v_t.numpy()).max()))
 
+    checked = 4 + (0 if real is None else real.shape[0])
+    tick("ONNX vs PyTorch: window", 0, checked)
     d_random = diff(_inputs(rng, 4, fixed or 30, uses_raw))
+    tick("ONNX vs PyTorch: window", 4, checked)
     d_real = None
     if real is not None:
         n = fixed or real.shape[1]
@@ -134,7 +144,9 @@ def export(
         if uses_raw:
             inputs["raw"] = real_raw[:, :n].astype(np.float32)
         d_real = diff(inputs)
+        tick("ONNX vs PyTorch: window", checked, checked)
     one = {k: v for k, v in _inputs(rng, 1, 10, uses_raw).items() if k in graph_inputs}
+    tick("ONNX latency", 0, 1)  # not inside the timed runs
     for _ in range(5):
         session.run(None, one)
     t0 = time.perf_counter()
@@ -142,6 +154,7 @@ def export(
     for _ in range(n):
         session.run(None, one)
     latency = (time.perf_counter() - t0) / n * 1e3
+    tick("ONNX latency", 1, 1)
     return ExportReport(
         str(path), n_parameters(model), path.stat().st_size, d_random, d_real, latency, opset
     )

@@ -36,6 +36,7 @@ import numpy as np
 import torch
 from torch.utils import _pytree as pytree
 
+from model.progress import Progress, bound
 from model.streaming import MAX_SPEED, Block, context_gnss, stream
 from pipeline import atomic
 from pipeline.errors import DvseError
@@ -134,14 +135,17 @@ def export_step(
     features: np.ndarray,
     speeds: np.ndarray | float,
     opset: int = 17,
+    progress: Progress | None = None,
 ) -> StepReport:
     """Write the step graph to ``path`` and check it closed loop over ``features``
     ``(T, 39)`` (a whole trajectory's per-second inputs). ``speeds`` (c + 1,) is a
     context of ``c`` seconds (GNSS at the start of each and at the end of the last, NaN
     where unknown; :func:`trajectory_inputs`), or one speed, the start of an outage of
-    the whole trajectory."""
+    the whole trajectory. ``progress`` (model.progress): the export, then the closed loop
+    per second on ONNX Runtime and on PyTorch."""
     import onnxruntime as ort
 
+    tick = progress or (lambda stage, done, total: None)
     if getattr(model, "uses_raw", False):
         raise DvseError(f"{type(model).__name__}: reads raw samples, no per-second step")
     model = model.eval()
@@ -167,6 +171,7 @@ def export_step(
         torch.tensor([float("nan")]),
         *leaves,
     )
+    tick("step export", 0, 1)
     with atomic.file(path) as tmp, warnings.catch_warnings():
         warnings.simplefilter("ignore", torch.jit.TracerWarning)
         warnings.simplefilter("ignore", UserWarning)
@@ -180,6 +185,7 @@ def export_step(
             opset_version=opset,
             dynamo=False,
         )
+    tick("step export", 1, 1)
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = 1
     session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
@@ -198,14 +204,18 @@ def export_step(
 
     state = [x.numpy() for x in leaves]
     v, onnx_speeds, latencies = float(v0), [], []
-    for t in range(feats.shape[1]):
+    seconds = feats.shape[1]
+    tick("step closed loop on ONNX Runtime: second", 0, seconds)
+    for t in range(seconds):
         t0 = time.perf_counter()
         dv, shown, state = run(t, v, state, t == 0)
         latencies.append(time.perf_counter() - t0)
         v = float(gnss[t]) if np.isfinite(gnss[t]) else min(max(v + dv, 0.0), MAX_SPEED)
         if t >= c:  # the outage: what the stream returns, the reported speed
             onnx_speeds.append(shown)
-    torch_speeds = stream(model, feats, context, c)[0].numpy()
+        tick("step closed loop on ONNX Runtime: second", t + 1, seconds)
+    on_torch = bound(progress, "step closed loop on PyTorch: second")
+    torch_speeds = stream(model, feats, context, c, progress=on_torch)[0].numpy()
     return StepReport(
         str(path),
         len(leaves),

@@ -25,6 +25,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from model.dataset import Shards
+from model.progress import Count
 from pipeline.errors import DvseError
 
 
@@ -101,11 +102,13 @@ def outage_windows(
     perturb=None,
     alignment: str | None = None,
     with_raw: bool = False,
+    progress: Count | None = None,
 ) -> WindowSet:
     """Windows of ``horizon`` seconds. ``perturb(tid, raw, rate)`` (model.perturb) makes a
     trajectory's raw samples a phone's first; ``alignment`` (model.baselines.alignment)
     then rotates each window's samples into the frame a baseline expects, from the
-    window's context only; the per-second inputs are recomputed from the samples."""
+    window's context only; the per-second inputs are recomputed from the samples.
+    ``progress(trajectories done, of all)`` after each (model.progress)."""
     from model.features import per_second
 
     protocol = protocol or OutageProtocol()
@@ -113,7 +116,11 @@ def outage_windows(
         k: [] for k in ("tid", "start", "ctx", "feat", "raw", "speeds", "gnss", "truth", "pose_dv")
     }
     short = no_fix = 0
-    for tid in trajectories:
+    if progress is not None:
+        progress(0, len(trajectories))
+    for i, tid in enumerate(trajectories, 1):
+        if progress is not None and i > 1:
+            progress(i - 1, len(trajectories))
         s = shards.get(tid)
         labels = np.asarray(s["labels"], dtype=np.float64)
         n = labels.shape[0] - 1  # seconds with a speed at their end
@@ -156,6 +163,8 @@ def outage_windows(
                     labels[start : start + horizon, 3:6],
                 )
             )
+    if progress is not None and trajectories:
+        progress(len(trajectories), len(trajectories))
     empty = np.zeros((0, horizon))
     return WindowSet(
         horizon=horizon,
@@ -221,19 +230,26 @@ def rollout(
     protocol: OutageProtocol | None = None,
     batch: int = 128,
     with_sd: bool = False,
+    progress: Count | None = None,
 ):
     """The model's speed ``(N, h)`` at the end of every outage second, streamed from the
     start of each window's context (windows of one context length run as a batch); with
-    ``with_sd`` also the standard deviation it reports for each (NaN: none)."""
+    ``with_sd`` also the standard deviation it reports for each (NaN: none).
+    ``progress(windows done, N)`` as the seconds of each batch stream (model.progress: a
+    batch counts as far as its seconds are streamed)."""
     from model.streaming import stream
 
     protocol = protocol or OutageProtocol()
     out = np.full((len(w), w.horizon), np.nan)
     sds = np.full((len(w), w.horizon), np.nan)
     model.eval()
+    done = 0
+    if progress is not None:
+        progress(0, len(w))
     for c in np.unique(w.context):
         idx = np.flatnonzero(w.context == c)
         for part in np.array_split(idx, max(1, -(-len(idx) // batch))):
+            seconds = None if progress is None else _batch(progress, done, len(part), len(w))
             raw = None
             if w.raw is not None:
                 raw = torch.from_numpy(np.stack([w.raw[i] for i in part]))
@@ -246,6 +262,14 @@ def rollout(
                 block_s=protocol.block_s,
                 clamp=protocol.clamp,
                 with_sd=True,
+                progress=seconds,
             )
             out[part], sds[part] = v[0].numpy(), v[1].numpy()
+            done += len(part)
     return (out, sds) if with_sd else out
+
+
+def _batch(progress: Count, before: int, n: int, total: int) -> Count:
+    """``progress`` of windows as a batch of ``n`` of them, after ``before``, streams its
+    seconds."""
+    return lambda t, t_all: progress(before + n * t // max(t_all, 1), total)

@@ -27,6 +27,7 @@ model's output at second ``t`` depends on inputs up to ``t`` only.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from itertools import pairwise
 
@@ -83,9 +84,11 @@ def stream(
     first_block_s: int | None = None,
     clamp: bool = True,
     with_sd: bool = False,
+    progress: Callable[[int, int], None] | None = None,
 ):
     """Speeds ``(B, T - n_context)`` at the end of every outage second (with
-    ``with_sd``, and their standard deviations likewise: the model's ``report``).
+    ``with_sd``, and their standard deviations likewise: the model's ``report``);
+    ``progress(seconds done, T)`` after each block (model.progress).
 
     ``features`` (and ``raw``) cover ``T`` seconds: ``n_context`` of context, then the
     outage. ``speeds`` ``(B, n_context + 1)``: GNSS at the start of each context second
@@ -124,6 +127,8 @@ def stream(
                 )
                 out.append(speed.clamp(0.0, MAX_SPEED) if clamp else speed)
                 sds.append(sd)
+            if progress is not None:
+                progress(b1, t_all)
     speeds_out = torch.stack(out, dim=1) if out else torch.zeros(b, 0)
     if not with_sd:
         return speeds_out

@@ -28,6 +28,7 @@ from model.baselines.deepvip import DeepVIPConfig
 from model.baselines.vetorch import VeTorchConfig
 from model.losses import LossConfig, dvse_loss
 from model.networks import DVSEConfig, n_parameters
+from model.progress import Progress
 from model.uncertainty import spread_nll
 from model.zoo import build_model
 from pipeline import atomic
@@ -265,11 +266,14 @@ def train(
     on_epoch: Callable[[dict], None] | None = None,
     real_val_ds: Dataset | None = None,
     init: dict | None = None,
+    progress: Progress | None = None,
 ) -> TrainResult:
     """Train ``cfg`` on ``train_ds``; the epoch kept is the one of least validation
     loss, ``val_ds``'s, blended with ``real_val_ds``'s (real drives) by
     ``cfg.real_val_weight`` where that has windows. ``init``: a state dict to start from
-    (a finetuning stage) instead of fresh weights and input scaling."""
+    (a finetuning stage) instead of fresh weights and input scaling. ``progress``
+    (model.progress): stage ``"epoch"``, ``cfg.epochs`` of them, reported after each
+    epoch's ``on_epoch`` (an early stop ends it short)."""
     device = _device(cfg.device)
     torch.manual_seed(cfg.seed)
     model = build_model(cfg).to(device)
@@ -309,6 +313,8 @@ def train(
     val_loader = DataLoader(val_ds, batch_size=cfg.batch_size)
     real_loader = DataLoader(real_val_ds, cfg.batch_size) if real_val_ds else None
     stopped = state.get("stopped_early", False)  # resumed after it stopped: stays stopped
+    if progress is not None and not stopped:
+        progress("epoch", state["epoch"], cfg.epochs)
     while state["epoch"] < cfg.epochs and not stopped:
         model.train()
         running, seen = 0.0, 0
@@ -380,6 +386,8 @@ def train(
         )
         if on_epoch:
             on_epoch(metrics)
+        if progress is not None:
+            progress("epoch", state["epoch"], cfg.epochs)
     best = build_model(cfg)
     best.load_state_dict(
         torch.load(checkpoint_dir / "best.pt", map_location="cpu", weights_only=False)["model"]

@@ -205,3 +205,32 @@ def lake_content(lake) -> dict[str, tuple[int, str]]:
         ).fetchall()[0]
         out[table] = (n, f"{hi:x}:{lo:x}")
     return out
+
+
+class ProgressLog:
+    """A ``progress(stage, done, total)`` callback (model.progress) that keeps what it is
+    told; :meth:`stages` checks it: in each stage (in the order they came) ``done`` never
+    goes back, stays within ``total`` and ends at it."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, int, int]] = []
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        self.calls.append((stage, done, total))
+
+    def stages(self) -> list[str]:
+        order: list[str] = []
+        for stage, _, _ in self.calls:
+            if stage not in order:
+                order.append(stage)
+        for stage in order:
+            mine = [(d, t) for s, d, t in self.calls if s == stage]
+            assert len({t for _, t in mine}) == 1, (stage, mine)  # one total
+            done = [d for d, _ in mine]
+            assert done == sorted(done) and done[0] >= 0, (stage, done)
+            assert done[-1] == mine[0][1], (stage, done, "does not reach its total")
+        # one stage after another: none comes back once the next has begun
+        firsts = [next(i for i, c in enumerate(self.calls) if c[0] == s) for s in order]
+        lasts = [max(i for i, c in enumerate(self.calls) if c[0] == s) for s in order]
+        assert all(a < b for a, b in zip(lasts, firsts[1:], strict=False)), order
+        return order

@@ -33,8 +33,25 @@ def list_cmd(state: State, status: str | None, as_json: bool) -> None:
     if as_json:
         click.echo(json.dumps(json_values(rows), indent=2))
         return
-    shown = [{**r, "upload_hash": r["upload_hash"][:12]} for r in rows]
-    print_records(f"{len(rows)} uploads", shown)
+
+    def flags(r: dict) -> str:
+        named = ("evaluation_only", "training_only", "simulated")
+        return ",".join(n.replace("_", "-") for n in named if r[n]) or ""
+
+    shown = [
+        {
+            "upload": r["upload_hash"][:12],
+            "day": r["day"],
+            "status": r["status"],
+            "format": r["source_format"],
+            "trajectories": r["n_trajectories"],
+            "seconds": r["n_seconds"],
+            "reason": r["reason_code"],
+            "flags": flags(r),
+        }
+        for r in rows
+    ]
+    print_records(f"{len(rows)} uploads (--json: every column, whole hashes)", shown)
 
 
 @uploads.command("show", context_settings=CONTEXT)

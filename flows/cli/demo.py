@@ -48,6 +48,8 @@ def demo(state: State, drivers: int, hours: float, seed: int, epochs: int, quiet
     the champion), print the leaderboard. The scheduled version of this chain is the
     nightly flow (`dvse flow nightly`, `dvse serve`).
     """
+    from flows.cli.models import epoch_line
+    from flows.cli.progress import Reporter
     from flows.registry import champion, promote, register
     from flows.services import tracked_evaluate, tracked_export, tracked_train
     from model.dataset import build
@@ -80,24 +82,27 @@ def demo(state: State, drivers: int, hours: float, seed: int, epochs: int, quiet
         f"dataset: {built.built} trajectories built, {built.skipped} already there ({ws.shards})"
     )
     cfg = TrainConfig(epochs=epochs, batch_size=128, seed=seed)
-    run_dir = tracked_train(
-        settings,
-        cfg,
-        digest,
-        on_epoch=None
-        if quiet
-        else (lambda m: click.echo(f"train: epoch {m['epoch']} val_loss {m['val_loss']:.3f}")),
-    ).run_dir
+    with Reporter("train", quiet) as progress:
+        run_dir = tracked_train(
+            settings,
+            cfg,
+            digest,
+            on_epoch=lambda m: progress.note(epoch_line(m)),
+            progress=progress,
+        ).run_dir
     click.echo(f"run {run_dir.name} ({epochs} epochs: a demo, not a trained model)")
-    dvse_results = tracked_evaluate(settings, run_dir, "test")
+    with Reporter("evaluate", quiet) as progress:
+        dvse_results = tracked_evaluate(settings, run_dir, "test", progress=progress)
     print_results(run_dir.name, dvse_results)
-    onnx = tracked_export(settings, run_dir).onnx
+    with Reporter("export", quiet) as progress:
+        onnx = tracked_export(settings, run_dir, progress=progress).onnx
     click.echo(
         f"onnx: {onnx.path} ({onnx.parameters} parameters, max |onnx - torch| "
         f"{onnx.max_abs_diff_random:.1e})"
     )
     physics = tracked_train(settings, TrainConfig(arch="physics", seed=seed), digest).run_dir
-    tracked_evaluate(settings, physics, "test")
+    with Reporter("evaluate", quiet) as progress:
+        tracked_evaluate(settings, physics, "test", progress=progress)
     click.echo(f"run {physics.name}: the physics baseline (PCA alignment, no learning)")
     version = register(settings, run_dir)
     if champion(settings) is None:

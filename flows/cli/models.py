@@ -7,7 +7,15 @@ from pathlib import Path
 
 import click
 
-from flows.cli.options import CONTEXT, State, json_option, json_or_text, pairs, run_option
+from flows.cli.options import (
+    CONTEXT,
+    State,
+    json_option,
+    json_or_text,
+    pairs,
+    quiet_option,
+    run_option,
+)
 from flows.cli.render import json_values, print_results
 from pipeline.constants import MODEL_NAMES, SUITES
 from pipeline.errors import BadValue, DvseError
@@ -75,7 +83,7 @@ def train_config(config_file: Path | None, overrides: tuple[str, ...], **flags):
     default=None,
     help="Train on this stored split (a digest or a unique prefix of one).",
 )
-@click.option("-q", "--quiet", is_flag=True, help="No per-epoch lines.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress (the per-epoch lines).")
 @click.pass_obj
 def train(
     state: State, model_name, config_file, overrides, epochs, seed, split_seed, digest, quiet
@@ -84,8 +92,10 @@ def train(
 
     The data is the split you made last with `dvse splits` (or --digest, or a new
     trajectory split with --split-seed); which one is printed first. Evaluation-only
-    trajectories (`dvse ingest --evaluation-only`) are in no split.
+    trajectories (`dvse ingest --evaluation-only`) are in no split. Each epoch's line
+    (n/N, ETA, losses, validation errors, the epoch's learning rate) goes to stderr.
     """
+    from flows.cli.progress import Reporter
     from flows.services import tracked_train
     from pipeline.splits import resolve
 
@@ -95,26 +105,31 @@ def train(
     settings = state.existing()
     digest, how = resolve(settings.open_lake().init(), digest, split_seed)
     click.echo(f"data: {how}")
-
-    def show(m: dict) -> None:
-        if not quiet:
-            real = f"val_real_loss {m['val_real_loss']:.4f}  " if "val_real_loss" in m else ""
-            click.echo(
-                f"epoch {m['epoch']:3d}{'  finetune' if m.get('stage') == 2 else ''}  "
-                f"train_loss {m['train_loss']:.4f}  val_loss {m['val_loss']:.4f}  {real}"
-                + "".join(
-                    f"{k} {v:.3f} m/s  "
-                    for k, v in m.items()
-                    if k.startswith(("val_vel", "val_real_vel"))
-                )
-                + f"lr {m['lr']:.2e}"
-            )
-
-    run = tracked_train(settings, cfg, digest, on_epoch=show)
+    with Reporter("train", quiet) as progress:
+        run = tracked_train(
+            settings,
+            cfg,
+            digest,
+            on_epoch=lambda m: progress.note(epoch_line(m)),
+            progress=progress,
+        )
     click.echo(
         f"run {run.name}: {run.run_dir} ({run.n_train} training windows, {run.n_train_real} "
         f"of them real; {run.n_val + run.n_val_real} validation windows, {run.n_val_real} "
         "of them real and scored apart; logged to MLflow)"
+    )
+
+
+def epoch_line(m: dict) -> str:
+    """An epoch's metrics as its progress line shows them (the epoch and its count come
+    before): losses, validation errors and the learning rate the epoch trained with."""
+    real = f"val_real_loss {m['val_real_loss']:.4f}  " if "val_real_loss" in m else ""
+    errors = "".join(
+        f"{k} {v:.3f} m/s  " for k, v in m.items() if k.startswith(("val_vel", "val_real_vel"))
+    )
+    return (
+        f"train_loss {m['train_loss']:.4f}  val_loss {m['val_loss']:.4f}  {real}{errors}"
+        f"lr {m['lr']:.1e}"
     )
 
 
@@ -179,6 +194,7 @@ def _selection(value: str) -> str:
     help="Shift the grid of outage windows by this many seconds.",
 )
 @json_option
+@quiet_option
 @click.pass_obj
 def evaluate(
     state: State,
@@ -190,15 +206,18 @@ def evaluate(
     max_context: int,
     grid_offset: int,
     as_json: bool,
+    quiet: bool,
 ) -> None:
     """Outage protocol (docs/metrics.md): GNSS withheld for 30 s and 60 s after a context
     of IMU + GNSS; the model streamed second by second, beside constant_speed (the GNSS
     speed of the outage start, held) and the true-pose integration, on the same windows.
 
-    Results go to the lake's results table: `dvse query leaderboard`.
+    Results go to the lake's results table: `dvse query leaderboard`. Progress (each
+    stage per horizon: windows, the model streamed, the scores; n/N, ETA) goes to stderr.
     """
     from pydantic import ValidationError
 
+    from flows.cli.progress import Reporter
     from flows.registry import run_folder
     from flows.services import tracked_evaluate
     from model.outage import OutageProtocol
@@ -212,7 +231,10 @@ def evaluate(
     settings = state.existing()
     run_dir = run_folder(settings, run)
     placement_seed = seed if placement == "random" else None
-    results = tracked_evaluate(settings, run_dir, selection, placement_seed, protocol=protocol)
+    with Reporter("evaluate", quiet) as progress:
+        results = tracked_evaluate(
+            settings, run_dir, selection, placement_seed, protocol=protocol, progress=progress
+        )
     if as_json:
         out = {"run": run_dir.name, "data": results["selection"], **results}
         click.echo(json.dumps(json_values(out), allow_nan=False))  # no NaN: null
@@ -222,11 +244,14 @@ def evaluate(
 
 @click.command(context_settings=CONTEXT)
 @run_option("'latest' or a run id (or a unique prefix).")
+@quiet_option
 @click.pass_obj
-def promote(state: State, run: str) -> None:
+def promote(state: State, run: str, quiet: bool) -> None:
     """Register a run's model (ONNX, exported first if needed) and make it the champion,
     whatever the current champion scores: the manual override of the nightly flow's
-    champion/challenger rule."""
+    champion/challenger rule. Progress (the export's stages, if it exports) goes to
+    stderr."""
+    from flows.cli.progress import Reporter
     from flows.registry import promote as set_champion
     from flows.registry import register, run_folder
     from flows.services import tracked_export
@@ -234,29 +259,36 @@ def promote(state: State, run: str) -> None:
 
     settings = state.existing()
     run_dir = run_folder(settings, run)
-    if not RunPaths(run_dir).onnx.exists():
-        tracked_export(settings, run_dir)
-    version = register(settings, run_dir)
+    with Reporter("promote", quiet) as progress:
+        if not RunPaths(run_dir).onnx.exists():
+            tracked_export(settings, run_dir, progress=progress)
+        progress("MLflow registry", 0, 1)
+        version = register(settings, run_dir)
+        progress("MLflow registry", 1, 1)
     set_champion(settings, version, "promoted by hand (dvse promote)")
     click.echo(f"run {run_dir.name}: registered as dvse version {version}, now the champion")
 
 
 @click.command("export", context_settings=CONTEXT)
 @run_option()
+@quiet_option
 @click.pass_obj
-def export_cmd(state: State, run: str) -> None:
+def export_cmd(state: State, run: str, quiet: bool) -> None:
     """Export a run to ONNX (per-second inputs in, dv and v out; see model/export.py),
     checked against PyTorch with ONNX Runtime; DVSE also as its streaming step
     (model_step.onnx: one second and the state in; dv, the speed to show, its standard
     deviation and the state out; see
     model/export_step.py), checked closed loop over a whole test trajectory, GNSS in its
-    first half (at most 120 s)."""
+    first half (at most 120 s). Progress (each stage, the checks per window and per
+    second; n/N, ETA) goes to stderr."""
+    from flows.cli.progress import Reporter
     from flows.registry import run_folder
     from flows.services import tracked_export
 
     settings = state.existing()
     run_dir = run_folder(settings, run)
-    r = tracked_export(settings, run_dir)
+    with Reporter("export", quiet) as progress:
+        r = tracked_export(settings, run_dir, progress=progress)
     o = r.onnx
     real = "n/a" if o.max_abs_diff_real is None else f"{o.max_abs_diff_real:.1e}"
     click.echo(
@@ -321,8 +353,10 @@ def benchmark(
     --evaluation-only`); nested MLflow runs under one parent in the 'benchmark'
     experiment; results in the lake's results table. Tables (mean ± std over seeds;
     Markdown, Parquet), findings (only where 95 % intervals say so) and bar charts go to
-    <workdir>/benchmarks/ID/.
+    <workdir>/benchmarks/ID/. Progress (n/N trainings, ETA, the one starting) goes to
+    stderr.
     """
+    from flows.cli.progress import Reporter
     from flows.services import tracked_benchmark
     from model.benchmark import BenchmarkConfig, selected
 
@@ -344,8 +378,13 @@ def benchmark(
         selected(cfg)
     except ValueError as exc:
         raise click.BadParameter(str(exc), param_hint="--entry") from None
-    out = tracked_benchmark(
-        state.existing(), cfg, on_entry=lambda what: click.echo(f"benchmark: {what}", err=True)
-    )
+    with Reporter("benchmark") as progress:
+        out = tracked_benchmark(
+            state.existing(),
+            cfg,
+            on_entry=lambda done, total, what: progress(
+                "trainings", done, total, note=f"next: {what}" if what else None
+            ),
+        )
     click.echo(out.text)
     click.echo(f"benchmark {out.id}: {out.dir}")

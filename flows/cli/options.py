@@ -75,25 +75,8 @@ def json_or_text(value: str) -> Any:
 
 
 def progress(label: str, quiet: bool, *columns, remaining: bool = False, auto_refresh=True):
-    """The house progress bar on stderr: label, bar, done/total, ``columns``, elapsed."""
-    from rich.console import Console
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
+    """The house progress bar on stderr: label, bar, done/total, ``columns``, elapsed
+    (flows/cli/progress.py, where the commands' progress lives)."""
+    from flows.cli.progress import bar
 
-    return Progress(
-        TextColumn(f"[bold]{label}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        *(TextColumn(c) if isinstance(c, str) else c for c in columns),
-        TimeElapsedColumn(),
-        *([TimeRemainingColumn()] if remaining else []),
-        console=Console(stderr=True),
-        auto_refresh=auto_refresh,
-        disable=quiet,
-    )
+    return bar(label, quiet, *columns, remaining=remaining, auto_refresh=auto_refresh)

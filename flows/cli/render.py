@@ -185,7 +185,14 @@ def print_table(cols: list[str], rows: list, limit: int = 50, title: str | None 
     from rich.console import Console
     from rich.table import Column, Table
 
-    table = Table(*(Column(c, overflow="fold") for c in cols), title=title)
+    # a title left-aligned on one line, however narrow the table (rich would wrap it
+    # to the table's width)
+    table = Table(
+        *(Column(c, overflow="fold") for c in cols),
+        title=title,
+        title_justify="left",
+        min_width=min(len(title or ""), 100),
+    )
     for r in rows[:limit]:
         table.add_row(*("" if v is None else str(v) for v in r))
     console = Console(width=max(100, Console().width))

@@ -95,8 +95,9 @@ def test_train_and_evaluate_log_to_mlflow_and_the_lake(tmp_path, capsys, monkeyp
         "batch_size=64",
     ]
     assert main(["train", "--epochs", "2", *small]) == 0
-    out = capsys.readouterr().out
-    assert "epoch   2" in out and "logged to MLflow" in out
+    printed = capsys.readouterr()
+    assert "train: epoch 2/2" in printed.err  # the progress, on stderr
+    assert "logged to MLflow" in printed.out
     assert main(["evaluate", "--run", "latest", "--json"]) == 0
     res = json.loads(capsys.readouterr().out)
     mine, floor = res["scores"]["dvse"]["gnss"], res["scores"]["constant_speed"]["gnss"]
@@ -116,9 +117,9 @@ def test_train_and_evaluate_log_to_mlflow_and_the_lake(tmp_path, capsys, monkeyp
     assert (
         run.data.params["model.use_mtn"] == "True" and len(run.data.params["dataset_digest"]) == 64
     )
-    assert "val_loss" in run.data.metrics and "gnss_vel_mae_60s" in run.data.metrics
+    assert "val/loss" in run.data.metrics and "test/gnss_vel_mae_60s" in run.data.metrics
     assert run.data.tags["git_commit"]
-    history = mlflow.MlflowClient().get_metric_history(run.info.run_id, "val_loss")
+    history = mlflow.MlflowClient().get_metric_history(run.info.run_id, "val/loss")
     assert [m.step for m in history] == [1, 2]
     assert main(["evaluate", "--placement", "random", "--seed", "3", "--json"]) == 0
     moved = json.loads(capsys.readouterr().out)
@@ -130,7 +131,8 @@ def test_train_and_evaluate_log_to_mlflow_and_the_lake(tmp_path, capsys, monkeyp
     out = capsys.readouterr().out
     assert "max |onnx - torch|" in out and "model_step.onnx: step of one second" in out
     logged = mlflow.get_run(run.info.run_id).data.metrics
-    assert "onnx_max_abs_diff_random" in logged and logged["onnx_step_max_abs_diff_speed"] <= 1e-4
+    assert "test_placement-random-3/gnss_vel_mae_60s" in logged  # a group per selection
+    assert "onnx/max_abs_diff_random" in logged and logged["onnx_step/max_abs_diff_speed"] <= 1e-4
     assert main(["train", "--set", "lr=-1"]) == 2
     assert "invalid training config: lr" in capsys.readouterr().err
 

@@ -24,6 +24,32 @@ def tracking_uri(request, tmp_path):
     return request.getfixturevalue("postgres_uri")
 
 
+def test_metric_names_are_grouped():
+    from mlflow.utils.validation import _validate_metric_name
+
+    from flows.tracking import epoch_metrics, mlflow_metric_name
+
+    epoch = {"epoch": 3, "train_loss": 1.0, "lr": 1e-3, "stage": 2, "val_loss": 2.0}
+    epoch |= {"val_vel_mae_10s": 0.5, "val_real_loss": 3.0, "val_real_vel_mae_10s": 0.7}
+    assert epoch_metrics(epoch) == {
+        "train/loss": 1.0,
+        "train/lr": 1e-3,
+        "train/stage": 2.0,
+        "val/loss": 2.0,
+        "val/vel_mae_10s": 0.5,
+        "val_real/loss": 3.0,
+        "val_real/vel_mae_10s": 0.7,
+    }
+    # another split's test set (``@<digest>``), a calibrated baseline: names MLflow takes
+    foreign = mlflow_metric_name("test@0123456789ab", "gnss_vel_mae_60s")
+    assert foreign == "test_at_0123456789ab/gnss_vel_mae_60s"
+    entry = mlflow_metric_name("kitti", "accuracy.deeptrack[calibrated].vel_mae_60s")
+    assert entry == "kitti/accuracy.deeptrack_calibrated.vel_mae_60s"
+    for name in (foreign, entry, mlflow_metric_name("a/b", "x")):
+        _validate_metric_name(name)
+        assert name.count("/") == 1
+
+
 def test_a_training_run_logs_and_registers(tracking_uri, fleet, tmp_path, monkeypatch):
     from flows import registry
     from flows.services import tracked_evaluate, tracked_export, tracked_train
@@ -63,9 +89,25 @@ def test_a_training_run_logs_and_registers(tracking_uri, fleet, tmp_path, monkey
         k.startswith(("aiimu.", "deeptrack.", "vetorch.", "deepvip.")) for k in logged.data.params
     )
     assert len(logged.data.tags["git_commit"]) >= 7
-    history = mlflow.MlflowClient().get_metric_history(logged.info.run_id, "val_vel_mae_10s")
+    history = mlflow.MlflowClient().get_metric_history(logged.info.run_id, "val/vel_mae_10s")
     assert [m.step for m in history] == [1, 2]
-    assert "gnss_vel_mae_60s" in logged.data.metrics
+    # every metric in a group, the section MLflow's UI charts it in: the data it is of,
+    # then the metric (before: val_loss, gnss_vel_mae_60s, onnx_... all in one section)
+    keys = set(logged.data.metrics)
+    assert not [k for k in keys if k.count("/") != 1]
+    assert {k.split("/")[0] for k in keys} == {"train", "val", "test", "onnx", "onnx_step"}
+    assert {
+        "train/loss",
+        "train/lr",
+        "val/loss",
+        "val/select",
+        "test/gnss_vel_mae_60s",
+        "test/constant_speed_gnss_vel_mae_60s",
+        "test/truth_dist_mae_30s",
+        "test/protocol_windows_60s",
+        "onnx/max_abs_diff_random",
+        "onnx_step/max_abs_diff_speed",
+    } <= keys
     inputs = logged.inputs.dataset_inputs
     by_context = {{t.key: t.value for t in d.tags}["mlflow.data.context"]: d for d in inputs}
     tags = {t.key: t.value for t in by_context["training"].tags}
@@ -92,7 +134,7 @@ def test_benchmark_nests_its_entries_under_one_parent_run(fleet, tmp_path, monke
 
     from flows.services import tracked_benchmark
     from flows.tracking import connect_mlflow
-    from model.benchmark import BenchmarkConfig
+    from model.benchmark import BLOCKS, BenchmarkConfig
     from pipeline.ingest import discover, ingest_uploads
     from pipeline.lake import Lake
     from pipeline.settings import load_settings
@@ -106,11 +148,11 @@ def test_benchmark_nests_its_entries_under_one_parent_run(fleet, tmp_path, monke
     cfg = BenchmarkConfig(
         suites=("accuracy", "networks"), entries=chosen, epochs=1, max_train_windows=64, seeds=1
     )
-    said: list[str] = []
-    out = tracked_benchmark(settings, cfg, on_entry=said.append)
-    # n/N per training (11: one per entry, one seed), an ETA from the second on
-    assert said[0].startswith("[1/11] accuracy/physics seed 0") and "ETA" not in said[0]
-    assert said[-1].startswith("[11/11] ") and "min)" in said[-1]
+    said: list[tuple] = []
+    out = tracked_benchmark(settings, cfg, on_entry=lambda *a: said.append(a))
+    # done/total per training (11: one per entry, one seed) as each starts, then the end
+    assert said[0] == (0, 11, "accuracy/physics seed 0 (trajectory split)")
+    assert [d for d, _, _ in said] == list(range(12)) and said[-1] == (11, 11, "")
     names = [o.entry.name for o in out.outcomes]
     assert names[:7] == [*every, "deeptrack[calibrated]"]
     assert names[7:] == ["gru", "lstm", "tcn", "attention"]
@@ -134,7 +176,9 @@ def test_benchmark_nests_its_entries_under_one_parent_run(fleet, tmp_path, monke
         output_format="list",
     )
     assert len(children) == 11
-    assert "accuracy.deeptrack_calibrated.test_split.vel_mae_60s" in parent.data.metrics
+    # per block, then the entry's metric; the bracket MLflow refuses replaced
+    assert "test_split/accuracy.deeptrack_calibrated.vel_mae_60s" in parent.data.metrics
+    assert all(k.split("/")[0] in {b.name for b in BLOCKS} for k in parent.data.metrics)
     deployment = (
         Lake(ws.lake)
         .connect()

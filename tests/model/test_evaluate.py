@@ -249,3 +249,28 @@ def test_the_reported_deviation_is_scored_by_the_share_of_seconds_inside_it(
     plain = evaluate(Oracle(), shards, ["a", "b"], name="o").results
     assert "within_1sd_30s" not in model_scores(plain)
     assert "within_1sd_30s" not in plain["scores"][CONSTANT]["gnss"]
+
+
+def test_each_stage_of_an_evaluation_reports_its_progress(shards, tmp_path):
+    """Per horizon: the windows read (per trajectory), the model streamed (every window
+    count, as the seconds of each batch stream), the three estimators scored (per
+    reference); then the error CDFs. Before, nothing was reported until the end."""
+    from tests.conftest import ProgressLog
+
+    log = ProgressLog()
+    evaluate(Oracle(), shards, ["a", "b", "short"], name="oracle", plots_dir=tmp_path, progress=log)
+    scores = "scores of oracle, constant_speed, true_pose_integration: reference"
+    assert log.stages() == [
+        *(
+            f"{h} s {s}"
+            for h in (30, 60)
+            for s in ("windows: trajectory", "outages, oracle streamed: window", scores)
+        ),
+        "error CDFs: reference",
+    ]
+    for h in (30, 60):
+        n = len(outage_windows(shards, ["a", "b", "short"], h))
+        streamed = [(d, t) for s, d, t in log.calls if s.startswith(f"{h} s outages")]
+        assert {t for _, t in streamed} == {n} and {d for d, _ in streamed} == set(range(n + 1))
+        read = [(d, t) for s, d, t in log.calls if s == f"{h} s windows: trajectory"]
+        assert read == [(0, 3), (1, 3), (2, 3), (3, 3)]

@@ -87,3 +87,35 @@ def test_a_state_that_grows_has_no_step(tmp_path):
     model = DVSE(DVSEConfig(noise=NoiseNetConfig(kind="attention")))
     with pytest.raises(DvseError, match="grows"):
         export_step(model, tmp_path / "step.onnx", _phone(20), 12.0)
+
+
+def test_the_export_and_its_checks_report_their_progress(tmp_path):
+    """Each stage: the export, the check against PyTorch per window (4 random, then the
+    real one), the latency; the step's export and its closed loop per second on ONNX
+    Runtime and on PyTorch. Before, nothing was reported until the end."""
+    from model.networks import MTNConfig
+    from tests.conftest import ProgressLog
+
+    small = DVSEConfig(noise=NoiseNetConfig(embed=8, gru_hidden=(8,)), mtn=MTNConfig(channels=8))
+    model = _perturbed(DVSE(small))
+    log = ProgressLog()
+    export(
+        model, tmp_path / "m.onnx", _phone(20)[None], np.array([[12.0]], np.float32), progress=log
+    )
+    export_step(model, tmp_path / "step.onnx", _phone(30), 12.0, progress=log)
+    assert log.stages() == [
+        "ONNX export",
+        "ONNX vs PyTorch: window",
+        "ONNX latency",
+        "step export",
+        "step closed loop on ONNX Runtime: second",
+        "step closed loop on PyTorch: second",
+    ]
+    assert [(d, t) for s, d, t in log.calls if s == "ONNX vs PyTorch: window"] == [
+        (0, 5),
+        (4, 5),
+        (5, 5),
+    ]
+    onnx_seconds = [d for s, d, _ in log.calls if s.endswith("ONNX Runtime: second")]
+    assert onnx_seconds == list(range(31))
+    assert [d for s, d, _ in log.calls if s.endswith("PyTorch: second")] == list(range(1, 31))

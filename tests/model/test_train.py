@@ -151,3 +151,22 @@ def test_init_starts_from_given_weights_and_keeps_their_input_scaling(tmp_path):
     assert again.history[0]["val_loss"] < 0.5 * fresh.history[0]["val_loss"]
     scale = [k for k in init if ".scale." in k]
     assert scale and all(torch.equal(again.model.state_dict()[k], init[k]) for k in scale)
+
+
+def test_training_reports_each_epoch_after_its_metrics(tmp_path):
+    """``progress("epoch", n, N)`` from 0 to N, each after the epoch's ``on_epoch``: the
+    CLI's line has both (before, nothing said how many epochs were left)."""
+    from tests.conftest import ProgressLog
+
+    log, seen = ProgressLog(), []
+    train(
+        _cfg(epochs=3),
+        Windows(64, 0),
+        Windows(32, 1),
+        tmp_path / "ck",
+        on_epoch=lambda m: seen.append((m["epoch"], len(log.calls))),
+        progress=log,
+    )
+    assert log.stages() == ["epoch"]
+    assert log.calls == [("epoch", n, 3) for n in range(4)]
+    assert seen == [(1, 1), (2, 2), (3, 3)]  # epoch n's metrics, then its count
