@@ -14,7 +14,10 @@ def _command(marker: str) -> str:
 
 
 def test_readme_commands_set_up_from_scratch_with_cpu_torch_first():
-    for marker, tail in (("main-command", "dvse demo"), ("test-command", "pytest -n auto")):
+    for marker, tail in (
+        ("main-command", "dvse demo"),
+        ("test-command", "pytest -n auto --durations=25"),  # the 25 slowest, in CI's log
+    ):
         cmd = _command(marker)
         assert cmd.startswith("python3 -m venv .venv && ")
         assert cmd.endswith(tail)

@@ -14,6 +14,11 @@ from flows.cli.render import json_values, print_records
 STATUSES = ("ingested", "duplicate", "quarantined")
 
 
+def _flags(row: dict) -> str:
+    named = ("evaluation_only", "training_only", "simulated")
+    return ",".join(n.replace("_", "-") for n in named if row[n])
+
+
 @click.group("uploads", context_settings=CONTEXT)
 def uploads() -> None:
     """The uploads the lake's manifest holds, by hash (a prefix of 6+ hex digits will do):
@@ -34,10 +39,6 @@ def list_cmd(state: State, status: str | None, as_json: bool) -> None:
         click.echo(json.dumps(json_values(rows), indent=2))
         return
 
-    def flags(r: dict) -> str:
-        named = ("evaluation_only", "training_only", "simulated")
-        return ",".join(n.replace("_", "-") for n in named if r[n]) or ""
-
     shown = [
         {
             "upload": r["upload_hash"][:12],
@@ -47,7 +48,7 @@ def list_cmd(state: State, status: str | None, as_json: bool) -> None:
             "trajectories": r["n_trajectories"],
             "seconds": r["n_seconds"],
             "reason": r["reason_code"],
-            "flags": flags(r),
+            "flags": _flags(r),
         }
         for r in rows
     ]
@@ -79,7 +80,20 @@ def show(state: State, upload: str, as_json: bool) -> None:
     if out["quarantine"]:
         click.echo(f"  {'quarantined':<16}{out['quarantine']['original']} (copy kept)")
     split = (out["latest_split"] or "none")[:16]
-    print_records(f"trajectories (windows in the latest split {split})", out["trajectories"])
+    shown = [
+        {
+            "trajectory": t["trajectory_id"][:12],
+            "segment": t["segment_index"],
+            "seconds": t["n_seconds"],
+            "labelled": t["n_labeled"],
+            "flags": _flags(t),
+            "train": t["train_windows"],
+            "val": t["val_windows"],
+            "test": t["test_windows"],
+        }
+        for t in out["trajectories"]
+    ]
+    print_records(f"trajectories, and their windows in the latest split {split}", shown)
     print_records("rows per table", [{"table": t, "rows": n} for t, n in out["rows"].items()])
 
 

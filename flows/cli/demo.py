@@ -48,7 +48,7 @@ def demo(state: State, drivers: int, hours: float, seed: int, epochs: int, quiet
     the champion), print the leaderboard. The scheduled version of this chain is the
     nightly flow (`dvse flow nightly`, `dvse serve`).
     """
-    from flows.cli.models import epoch_line
+    from flows.cli.models import train_reporting
     from flows.cli.progress import Reporter
     from flows.registry import champion, promote, register
     from flows.services import tracked_evaluate, tracked_export, tracked_train
@@ -82,14 +82,7 @@ def demo(state: State, drivers: int, hours: float, seed: int, epochs: int, quiet
         f"dataset: {built.built} trajectories built, {built.skipped} already there ({ws.shards})"
     )
     cfg = TrainConfig(epochs=epochs, batch_size=128, seed=seed)
-    with Reporter("train", quiet) as progress:
-        run_dir = tracked_train(
-            settings,
-            cfg,
-            digest,
-            on_epoch=lambda m: progress.note(epoch_line(m)),
-            progress=progress,
-        ).run_dir
+    run_dir = train_reporting(settings, cfg, digest, quiet).run_dir
     click.echo(f"run {run_dir.name} ({epochs} epochs: a demo, not a trained model)")
     with Reporter("evaluate", quiet) as progress:
         dvse_results = tracked_evaluate(settings, run_dir, "test", progress=progress)

@@ -95,8 +95,6 @@ def train(
     trajectories (`dvse ingest --evaluation-only`) are in no split. Each epoch's line
     (n/N, ETA, losses, validation errors, the epoch's learning rate) goes to stderr.
     """
-    from flows.cli.progress import Reporter
-    from flows.services import tracked_train
     from pipeline.splits import resolve
 
     if digest is not None and split_seed is not None:
@@ -105,19 +103,27 @@ def train(
     settings = state.existing()
     digest, how = resolve(settings.open_lake().init(), digest, split_seed)
     click.echo(f"data: {how}")
+    run = train_reporting(settings, cfg, digest, quiet)
+    click.echo(
+        f"run {run.name}: {run.run_dir} ({run.n_train} training windows, {run.n_train_real} "
+        f"of them real; {run.n_val + run.n_val_real} validation windows, {run.n_val_real} "
+        "of them real and scored apart; logged to MLflow)"
+    )
+
+
+def train_reporting(settings, cfg, digest: str | None, quiet: bool):
+    """``tracked_train`` with its epochs on the progress reporter (a line each)."""
+    from flows.cli.progress import Reporter
+    from flows.services import tracked_train
+
     with Reporter("train", quiet) as progress:
-        run = tracked_train(
+        return tracked_train(
             settings,
             cfg,
             digest,
             on_epoch=lambda m: progress.note(epoch_line(m)),
             progress=progress,
         )
-    click.echo(
-        f"run {run.name}: {run.run_dir} ({run.n_train} training windows, {run.n_train_real} "
-        f"of them real; {run.n_val + run.n_val_real} validation windows, {run.n_val_real} "
-        "of them real and scored apart; logged to MLflow)"
-    )
 
 
 def epoch_line(m: dict) -> str:

@@ -111,6 +111,12 @@ def test_uploads_are_listed_and_shown_with_their_windows_in_the_latest_split(wor
     )
     assert sum(t["train_windows"] for t in out["trajectories"]) == windows > 0
     assert out["rows"]["imu"] > 0 and out["rows"]["trajectories"] == len(out["trajectories"])
+    assert main(["uploads", "list"]) == 0  # the table: short hashes, the flags
+    table = capsys.readouterr().out
+    assert h[:12] in table and h[:13] not in table and "simulated" in table
+    assert main(["uploads", "show", h[:10]]) == 0
+    text = capsys.readouterr().out
+    assert h in text and f"{windows}" in text and "rows per table" in text
     assert main(["uploads", "show", "abc"]) == 2  # too short a prefix
     assert main(["uploads", "show", "ffffffffff"]) == 2
     assert "no upload" in capsys.readouterr().err
