@@ -242,19 +242,19 @@ def build_dataset_flow(
 ) -> str:
     """The split of everything the lake holds now (new trajectories change its digest)
     and the shards of the trajectories that have none; returns the digest."""
-    from model.dataset import build
-    from pipeline.constants import WINDOW_S
-    from pipeline.splits import assign, write
+    from flows.services import build_dataset
 
     settings = _settings(workdir)
-    ws = settings.workspace.require()
-    lake = settings.open_lake().init()
-    digest = write(lake, assign(lake, kind, split_seed, WINDOW_S))
-    summary = build(lake, ws.shards)
+    settings.workspace.require()
+    built = build_dataset(settings, kind, split_seed)
     get_run_logger().info(
-        "split %s %s; shards: %d built, %d there", kind, digest[:16], summary.built, summary.skipped
+        "split %s %s; shards: %d built, %d there",
+        kind,
+        built.digest[:16],
+        built.shards.built,
+        built.shards.skipped,
     )
-    return digest
+    return built.digest
 
 
 # ------------------------------------------------------------------ train / evaluate

@@ -39,6 +39,7 @@ from model.experiment import RunPaths, TrainedRun, window_errors
 
 if TYPE_CHECKING:
     from model.benchmark import BenchmarkConfig, Deployment, Outcome
+    from model.dataset import BuildSummary
     from model.export import ExportReport
     from model.export_step import StepReport
     from model.outage import OutageProtocol
@@ -47,6 +48,7 @@ if TYPE_CHECKING:
     from pipeline.formats import StaleReader
     from pipeline.lake import Lake
     from pipeline.settings import Settings
+    from pipeline.splits import Split
 
 log = logging.getLogger(__name__)
 
@@ -96,6 +98,56 @@ def warn_stale_readers(lake: Lake) -> list[StaleReader]:
 
 
 _WARNED: set[tuple[str, str]] = set()
+
+
+def make_split(
+    settings: Settings,
+    kind: str = "trajectory",
+    seed: int = 0,
+    window_s: int | None = None,
+    latest: bool = False,
+) -> tuple[Split, str]:
+    """Assign the lake's windows to train/val/test and store the split (pipeline.splits);
+    with ``latest``, it becomes the one training uses by default. Returns the split and
+    its digest; a lake without a window is an error that says why."""
+    from pipeline.constants import WINDOW_S
+    from pipeline.errors import DvseError
+    from pipeline.splits import assign, write
+
+    window_s = WINDOW_S if window_s is None else window_s
+    lake = settings.open_lake().init()
+    split = assign(lake, kind, seed, window_s)
+    if split.table.num_rows == 0:
+        raise DvseError(
+            "no windows: the lake has no labeled trajectory long enough "
+            f"(a {window_s} s window needs {window_s + 1} labeled seconds)"
+        )
+    return split, write(lake, split, latest=latest)
+
+
+@dataclass(frozen=True)
+class BuiltDataset:
+    split: Split
+    digest: str
+    shards: BuildSummary
+
+
+def build_dataset(
+    settings: Settings,
+    kind: str = "trajectory",
+    seed: int = 0,
+    latest: bool = False,
+    on_trajectory: Callable | None = None,
+) -> BuiltDataset:
+    """Split, then build the dataset: :func:`make_split`, then the per-second shards of
+    every trajectory that has none yet (model.dataset.build, incremental;
+    ``on_trajectory`` is called as each is done). The flows, the CLI and the demo take
+    this one path."""
+    from model.dataset import build
+
+    split, digest = make_split(settings, kind, seed, latest=latest)
+    summary = build(settings.open_lake(), settings.workspace.shards, on_trajectory=on_trajectory)
+    return BuiltDataset(split, digest, summary)
 
 
 # where each model's own network config sits in a TrainConfig (model.train)
@@ -353,7 +405,6 @@ def tracked_benchmark(
     from model.experiment import kept_epoch, new_run_id, selected_trajectories
     from model.export import peak_memory_mb
     from pipeline.errors import DvseError
-    from pipeline.splits import assign, write
 
     mlflow = connect_mlflow(settings)
     ws = settings.workspace.require()
@@ -371,7 +422,7 @@ def tracked_benchmark(
 
     def digest_for(kind: str) -> str:
         if kind not in digests:
-            digests[kind] = write(lake, assign(lake, kind, cfg.split_seed))
+            digests[kind] = make_split(settings, kind, cfg.split_seed)[1]
         return digests[kind]
 
     def evaluate_block(run_dir: Path, block) -> benchmark.Scored | str:

@@ -244,17 +244,9 @@ def splits(state: State, seed: int, kind: str, window_s: int, as_json: bool) -> 
     (`dvse ingest --evaluation-only`) are in no split. Queries: `dvse query
     stats_split_hours --param digest=DIGEST`.
     """
-    from pipeline.splits import assign, write
+    from flows.services import make_split
 
-    settings = state.existing()
-    lake = settings.open_lake().init()
-    split = assign(lake, kind, seed, window_s)
-    if split.table.num_rows == 0:
-        raise DvseError(
-            "no windows: the lake has no labeled trajectory long enough "
-            f"(a {window_s} s window needs {window_s + 1} labeled seconds)"
-        )
-    digest = write(lake, split, latest=True)
+    split, digest = make_split(state.existing(), kind, seed, window_s, latest=True)
     counts = split.counts()
     if as_json:
         click.echo(

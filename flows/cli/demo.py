@@ -51,11 +51,9 @@ def demo(state: State, drivers: int, hours: float, seed: int, epochs: int, quiet
     from flows.cli.models import train_reporting
     from flows.cli.progress import Reporter
     from flows.registry import champion, promote, register
-    from flows.services import tracked_evaluate, tracked_export, tracked_train
-    from model.dataset import build
+    from flows.services import build_dataset, tracked_evaluate, tracked_export, tracked_train
     from model.train import TrainConfig
     from pipeline.lake import sql_text
-    from pipeline.splits import assign, write
 
     settings = state.settings()
     ws = settings.workspace.ensure()
@@ -70,16 +68,15 @@ def demo(state: State, drivers: int, hours: float, seed: int, epochs: int, quiet
     con = lake.connect()
     hours_in_lake = con.sql(sql_text("trajectory_hours")).fetchall()[0][0]
     click.echo(f"lake: {hours_in_lake:.2f} h of trajectories in {lake.uri}")
-    split = assign(lake, "trajectory", seed)
-    digest = write(lake, split, latest=True)
-    counts = split.counts()
+    built = build_dataset(settings, "trajectory", seed, latest=True)
+    digest, counts = built.digest, built.split.counts()
     click.echo(
         f"split: trajectory, seed {seed}, digest {digest[:16]}: "
         + ", ".join(f"{k} {counts.get(k, 0)} windows" for k in ("train", "val", "test"))
     )
-    built = build(lake, ws.shards)
     click.echo(
-        f"dataset: {built.built} trajectories built, {built.skipped} already there ({ws.shards})"
+        f"dataset: {built.shards.built} trajectories built, {built.shards.skipped} already "
+        f"there ({ws.shards})"
     )
     cfg = TrainConfig(epochs=epochs, batch_size=128, seed=seed)
     run_dir = train_reporting(settings, cfg, digest, quiet).run_dir
