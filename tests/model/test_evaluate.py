@@ -195,8 +195,8 @@ def test_no_model_peeks_at_the_gnss_of_a_scored_window_or_later(tmp_path, name):
 
 
 def test_shifting_the_window_grid_changes_metrics_within_noise(tmp_path):
-    """Windows 3 s later: different seconds, the same protocol; the estimates differ by
-    less than the bootstrap intervals say the noise is."""
+    """Windows 3 s later: different seconds, the same protocol; the estimates differ (the
+    shift moved the windows), by less than the bootstrap intervals say the noise is."""
     for i in range(6):
         _phone_shard(tmp_path, f"d{i}", n=400, seed=i)
     shards = Shards(tmp_path)
@@ -210,7 +210,7 @@ def test_shifting_the_window_grid_changes_metrics_within_noise(tmp_path):
     for h in (30, 60):
         key = f"vel_mae_{h}s"
         half = (a[f"{key}_hi95"] - a[f"{key}_lo95"]) / 2
-        assert abs(a[key] - b[key]) < half
+        assert 0 < abs(a[key] - b[key]) < half  # other windows, within the noise
 
 
 def test_intervals_resample_drives_not_the_pieces_of_one(shards):
