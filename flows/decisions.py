@@ -14,7 +14,7 @@ import datetime as dt
 import json
 import tempfile
 import uuid
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -99,19 +99,6 @@ def show_upload(settings: Settings, prefix: str) -> dict:
     }
 
 
-@dataclass
-class SplitChange:
-    """What re-flagging an upload changes in a split made now of the latest split's kind
-    and seed: the windows of the upload per split before and after, and how many windows
-    of other drives move (a drive that leaves or joins the seeded assignment shifts it)."""
-
-    kind: str
-    seed: int
-    before: dict[str, int] = field(default_factory=dict)
-    after: dict[str, int] = field(default_factory=dict)
-    others_moved: int = 0
-
-
 def _assignment(table, skip: set[str]) -> dict[tuple[str, int], str]:
     """(trajectory, start) -> split of a split's windows, those of ``skip`` left out."""
     cols = (table.column(c).to_pylist() for c in ("trajectory_id", "start_sec", "split"))
@@ -151,23 +138,24 @@ def set_flags(settings: Settings, prefix: str, evaluation_only: bool, training_o
         .to_pylist()
     )
     latest = lake.latest_split() or {"kind": "trajectory", "seed": 0}
-    change = SplitChange(latest["kind"], int(latest["seed"]))
-    before = splits.assign(lake, change.kind, change.seed)
+    kind, seed = latest["kind"], int(latest["seed"])
+    before = splits.assign(lake, kind, seed)
     changed = lake.set_flags(h, evaluation_only, training_only)
-    after = splits.assign(lake, change.kind, change.seed)
-    change.before, change.after = (_windows_by_split(s.table, tids) for s in (before, after))
+    after = splits.assign(lake, kind, seed)
+    # the windows of other drives that move: a drive leaving or joining the seeded
+    # assignment shifts it
     old, new = (_assignment(sp.table, tids) for sp in (before, after))
-    change.others_moved = sum(old.get(k) != v for k, v in new.items()) + len(old.keys() - new)
+    others_moved = sum(old.get(k) != v for k, v in new.items()) + len(old.keys() - new)
     return {
         "upload_hash": h,
         "trajectories_changed": changed,
         "flags": {"evaluation_only": evaluation_only, "training_only": training_only},
         "split": {
-            "kind": change.kind,
-            "seed": change.seed,
-            "upload_windows_before": change.before,
-            "upload_windows_after": change.after,
-            "other_windows_moved": change.others_moved,
+            "kind": kind,
+            "seed": seed,
+            "upload_windows_before": _windows_by_split(before.table, tids),
+            "upload_windows_after": _windows_by_split(after.table, tids),
+            "other_windows_moved": others_moved,
             "digest_before": before.digest,
             "digest_after": after.digest,
         },
