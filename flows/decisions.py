@@ -165,7 +165,7 @@ def set_flags(settings: Settings, prefix: str, evaluation_only: bool, training_o
 def _remove(settings: Settings, hashes: list[str], op: str) -> dict:
     """Remove uploads (every row, shard and quarantined copy of them); returns the
     trajectories and the counts."""
-    from model.dataset import shard_dir
+    from model.shards import shard_dir
     from pipeline import atomic, quarantine
 
     lake = settings.open_lake().init()

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from flows.tracking import connect_mlflow, logged_run
-from model.experiment import RunPaths
+from model.runs import RunPaths
 from pipeline.errors import DvseError
 
 MODEL_NAME = "dvse"
@@ -90,7 +90,7 @@ def champion_run(settings, runs_dir: Path) -> Path:
 
 def run_folder(settings, run: str) -> Path:
     """``latest``, ``champion`` or a run id (or unique prefix) to the run folder."""
-    from model.experiment import resolve_run
+    from model.runs import resolve_run
 
     runs = settings.workspace.require().runs
     return champion_run(settings, runs) if run == "champion" else resolve_run(runs, run)

@@ -35,15 +35,15 @@ from flows.tracking import (
     mlflow_metric_name,
     results_markdown,
 )
-from model.experiment import RunPaths, TrainedRun, window_errors
+from model.runs import RunPaths, TrainedRun, window_errors
 
 if TYPE_CHECKING:
     from model.benchmark import BenchmarkConfig, Deployment, Outcome
-    from model.dataset import BuildSummary
     from model.export import ExportReport
     from model.export_step import StepReport
     from model.outage import OutageProtocol
     from model.progress import Progress
+    from model.shards import BuildSummary
     from model.train import TrainConfig
     from pipeline.formats import StaleReader
     from pipeline.lake import Lake
@@ -140,10 +140,10 @@ def build_dataset(
     on_trajectory: Callable | None = None,
 ) -> BuiltDataset:
     """Split, then build the dataset: :func:`make_split`, then the per-second shards of
-    every trajectory that has none yet (model.dataset.build, incremental;
+    every trajectory that has none yet (model.shards.build, incremental;
     ``on_trajectory`` is called as each is done). The flows, the CLI and the demo take
     this one path."""
-    from model.dataset import build
+    from model.shards import build
 
     split, digest = make_split(settings, kind, seed, latest=latest)
     summary = build(settings.open_lake(), settings.workspace.shards, on_trajectory=on_trajectory)
@@ -175,7 +175,7 @@ def tracked_train(
 ) -> TrainedRun:
     """Train and log; with ``parent_run_id`` (a benchmark) the run nests under it.
     ``progress`` (model.progress: the CLI's bar, none by default): the epochs."""
-    from model.experiment import new_run_id, train_run
+    from model.runs import new_run_id, train_run
     from model.zoo import model_name
 
     mlflow = connect_mlflow(settings)
@@ -249,7 +249,7 @@ def tracked_evaluate(
     protocol: OutageProtocol | None = None,
     progress: Progress | None = None,
 ) -> dict:
-    """model.experiment.evaluate_run (``progress``: its stages, then the logging; none
+    """model.runs.evaluate_run (``progress``: its stages, then the logging; none
     by default), logged to the run's MLflow run: every estimator's
     metrics grouped by the selection (``test/gnss_vel_mae_60s`` for the model,
     ``test/constant_speed_gnss_...``, ``test/true_pose_gnss_...``,
@@ -258,7 +258,7 @@ def tracked_evaluate(
     import math
 
     from model.evaluate import result_columns
-    from model.experiment import evaluate_run, selection_slug
+    from model.runs import evaluate_run, selection_slug
 
     ws = settings.workspace.require()
     lake = settings.open_lake().init()
@@ -310,10 +310,10 @@ def tracked_export(
     and the logging."""
     import numpy as np
 
-    from model.dataset import Shards
-    from model.experiment import load_model, selected_trajectories
     from model.export import export, peak_memory_mb
     from model.export_step import export_step, streams_per_second, trajectory_inputs
+    from model.runs import load_model, selected_trajectories
+    from model.shards import Shards
 
     ws = settings.workspace.require()
     model, meta = load_model(run_dir)
@@ -402,8 +402,8 @@ def tracked_benchmark(
     it, ``what`` this one: ``accuracy/dvse seed 0 (trajectory split)``), and ``(total,
     total, "")`` once all are done."""
     from model import benchmark, report
-    from model.experiment import kept_epoch, new_run_id, selected_trajectories
     from model.export import peak_memory_mb
+    from model.runs import kept_epoch, new_run_id, selected_trajectories
     from pipeline.errors import DvseError
 
     mlflow = connect_mlflow(settings)

@@ -16,7 +16,7 @@ import os
 import subprocess
 from pathlib import Path
 
-from model.experiment import RunPaths
+from model.runs import RunPaths
 
 TRAINING = "training"
 BENCHMARK = "benchmark"

@@ -7,7 +7,7 @@ from __future__ import annotations
 import torch
 
 from model.features import per_second_torch
-from model.rotation import random_rotation
+from model.torch_rotations import random_rotation
 
 
 def rotate_raw(raw: torch.Tensor, R: torch.Tensor) -> torch.Tensor:

@@ -1,6 +1,6 @@
 """The paper's comparison tables from one run: baselines, network variants, ablations and
 the generalization study (paper, section 7), each entry trained and evaluated by the same
-harness (model.experiment) on the same split.
+harness (model.runs) on the same split.
 
 Tables (``SUITES``):
 
@@ -135,7 +135,7 @@ ENTRIES: tuple[Entry, ...] = (
 
 @dataclass(frozen=True)
 class DataBlock:
-    """Data a run is evaluated on: a selection (model.experiment.selected_trajectories)
+    """Data a run is evaluated on: a selection (model.runs.selected_trajectories)
     and, for vehicle-frame sources, a seeded random phone placement."""
 
     name: str
@@ -262,9 +262,9 @@ def runs_of(workdir: Path, which: str) -> list[Path]:
 
 def seed_run_from(run_dir, lake) -> SeedRun:
     """A finished run's evaluations on every data block, read back from its folder
-    (model.experiment.RunPaths) and its per-window errors from the lake, for tables from
+    (model.runs.RunPaths) and its per-window errors from the lake, for tables from
     runs of earlier benchmarks or trainings."""
-    from model.experiment import RunPaths, kept_epoch, selection_label, window_errors
+    from model.runs import RunPaths, kept_epoch, selection_label, window_errors
 
     paths = RunPaths(run_dir)
     meta = json.loads(paths.config.read_text())

@@ -1,187 +1,157 @@
-"""Training data on disk: per-trajectory shards of per-second inputs, and windows over them.
+"""A PyTorch ``Dataset`` over one split of a dataset version: windows streamed from shards.
 
-``build`` turns every committed trajectory of the lake that has no shard yet (or one of an
-older ``SHARD_VERSION``) into
+    ds = WindowDataset.from_lake(lake, shards_root, digest, "train")
+    loader = torch.utils.data.DataLoader(ds, batch_size=512, shuffle=True, num_workers=2)
 
-    <datasets>/seconds/<trajectory_id>/raw.npy       float32 (n_seconds, rate, 6) resampled IMU
-                                      /features.npy  float32 (n_seconds, 39) model.features
-                                      /labels.npy    float32 (n_seconds, 6) speed, labeled, truth,
-                                                     truth pose (qx, qy, qz)
-                                      /mag.npy       float32 (n_seconds, 3) magnetometer (µT,
-                                                     phone frame) at each second's middle;
-                                                     NaN where the upload has none
-                                      /meta.json     rate, n_seconds, feature names
+Each item is a dict of float32 tensors: ``raw`` (W, rate, 6), ``features`` (W, 39),
+``dv`` (W,), ``speed`` (W,), ``v_r`` (1,), ``truth`` (W,). Shards are memory-mapped per
+worker, so memory stays flat whatever the dataset size. With an ``alignment`` (the
+baselines: ``pca`` from the trajectory's first 100 s, or ``world`` per second; see
+model.baselines.alignment) every window is first rotated into that frame and its
+features recomputed. ``calibrated`` (DVSE) is found per window from the seconds before it,
+as the outage protocol's context (at most ``max_context_s``; a window with less than
+``min_context_s`` before it uses the trajectory's first ``min_context_s``: a training
+window's GNSS is its label anyway).
 
-one upload at a time (memory stays bounded by the largest upload; its rows are read from
-the lake's Delta tables by day partition and upload) and each shard by an
-atomic folder rename, so an interrupted build resumes where it stopped. Windows are read
-from memory-mapped shards: a window of ``W`` seconds starting at ``s`` uses seconds
-``s .. s + W`` (``W + 1`` labels give ``W`` speed changes).
+Vehicle-frame trajectories (KITTI's OXTS is bolted to the car) are read as a phone would
+have recorded them: ``placement_seed`` gives each a seeded random pose and phone-grade
+sensor errors (model.placement, as the evaluation's KITTI block), with the features
+recomputed, so a model never trains on a sensor that sits in the vehicle frame.
 """
 
 from __future__ import annotations
 
-import json
-from collections.abc import Callable
-from dataclasses import dataclass
+import copy
 from pathlib import Path
 
 import numpy as np
-import pyarrow.compute as pc
+import torch
+from torch.utils.data import Dataset
 
-from model.features import FEATURES, per_second, resample
-from pipeline import atomic
-from pipeline.constants import RATE
+from model.augment import rotate_raw
+from model.baselines.alignment import CALIBRATED, calibrate_raw, calibration, rotations
+from model.features import per_second, per_second_torch
+from model.networks import PREINT
+from model.outage import OutageProtocol
+from model.placement import random_placement
+from model.shards import Shards
 from pipeline.lake import Lake, sql_text
 
-SHARD_VERSION = 2  # 2: mag.npy
-LABELS = ["speed_mps", "labeled", "truth_speed_mps", "truth_qx", "truth_qy", "truth_qz"]
 
+class PlacedShards(Shards):
+    """Shards whose ``placed`` trajectories ride in a seeded random phone pose with
+    phone-grade noise (model.placement.random_placement); the others as stored."""
 
-@dataclass
-class BuildSummary:
-    built: int = 0
-    skipped: int = 0
-    seconds: int = 0
-    bytes: int = 0
-
-
-def shard_dir(root: Path, trajectory_id: str) -> Path:
-    return root / "seconds" / trajectory_id
-
-
-def write_shard(
-    root: Path,
-    tid: str,
-    raw: np.ndarray,
-    labels: np.ndarray,
-    rate: int,
-    mag: np.ndarray | None = None,
-    features: np.ndarray | None = None,
-) -> int:
-    """One trajectory's shard, atomically; ``features`` default to model.features of the
-    stored ``raw`` (tests pass their own), ``mag`` to NaN (no magnetometer)."""
-    target = shard_dir(root, tid)
-    raw = raw.astype(np.float32)  # features from the stored samples: reproducible
-    n = raw.shape[0]
-    with atomic.directory(target, replace=True) as tmp:  # an outdated shard is rebuilt
-        np.save(tmp / "raw.npy", raw)
-        np.save(tmp / "features.npy", per_second(raw) if features is None else features)
-        np.save(tmp / "labels.npy", labels.astype(np.float32))
-        np.save(tmp / "mag.npy", np.full((n, 3), np.nan, np.float32) if mag is None else mag)
-        (tmp / "meta.json").write_text(
-            json.dumps(
-                {
-                    "shard_version": SHARD_VERSION,
-                    "rate": rate,
-                    "n_seconds": int(raw.shape[0]),
-                    "features": FEATURES,
-                    "labels": LABELS,
-                }
-            )
-        )
-    return sum(p.stat().st_size for p in target.iterdir())
-
-
-def build(
-    lake: Lake,
-    root: Path,
-    rate: int = RATE,
-    on_trajectory: Callable[[str, bool], None] | None = None,
-) -> BuildSummary:
-    """Shards for the lake's committed trajectories that have none yet, or an outdated
-    one (incremental)."""
-    con = lake.connect()
-    rows = con.sql(sql_text("trajectories_by_upload")).fetchall()
-    summary = BuildSummary()
-    by_upload: dict[tuple[str, str], list[tuple[str, int]]] = {}
-    for tid, h, day, n in rows:
-        if _current(shard_dir(root, tid)):
-            summary.skipped += 1
-            if on_trajectory:
-                on_trajectory(tid, False)
-            continue
-        by_upload.setdefault((h, day), []).append((tid, n))
-    tables = {t: lake.dataset(t) for t in ("imu", "gnss")} if by_upload else {}
-    for (h, day), trajs in by_upload.items():
-        imu, gnss = (tables[t].to_table(filter=_of_upload(h, day)) for t in ("imu", "gnss"))
-        for tid, n in trajs:
-            raw = np.concatenate([_sensor(imu, tid, s, n, rate) for s in ("acc", "gyro")], axis=-1)
-            mag = _sensor(imu, tid, "mag", n, 1)[:, 0]
-            summary.bytes += write_shard(root, tid, raw, _labels(gnss, tid, n), rate, mag)
-            summary.built += 1
-            summary.seconds += n
-            if on_trajectory:
-                on_trajectory(tid, True)
-    return summary
-
-
-def _of_upload(h: str, day: str):
-    """The rows of one upload: its day's partition, then its files and row groups (the
-    ``upload_hash`` statistics prune the rest)."""
-    return (pc.field("day") == day) & (pc.field("upload_hash") == h)
-
-
-def _current(d: Path) -> bool:
-    meta = d / "meta.json"
-    return meta.exists() and json.loads(meta.read_text()).get("shard_version") == SHARD_VERSION
-
-
-def _sensor(imu, tid: str, sensor: str, n: int, rate: int) -> np.ndarray:
-    """``(n, rate, 3)`` resampled samples of one sensor; NaN where the sensor is absent."""
-    mask = pc.and_(
-        pc.equal(imu.column("trajectory_id"), tid), pc.equal(imu.column("sensor"), sensor)
-    )
-    sub = imu.filter(mask)
-    if sub.num_rows == 0:
-        return np.full((n, rate, 3), np.nan)
-    t = sub.column("t_ns").to_numpy()
-    xyz = np.stack([sub.column(c).to_numpy() for c in ("x", "y", "z")], axis=-1)
-    order = np.argsort(t, kind="stable")
-    return resample(t[order], xyz[order].astype(np.float64), n, rate)
-
-
-def _labels(gnss, tid: str, n: int) -> np.ndarray:
-    sub = gnss.filter(pc.equal(gnss.column("trajectory_id"), tid))
-    out = np.full((n, len(LABELS)), np.nan, dtype=np.float32)
-    sec = sub.column("sec").to_numpy()
-    out[sec, 0] = sub.column("speed_mps").to_numpy(zero_copy_only=False)
-    out[sec, 1] = sub.column("labeled").to_numpy(zero_copy_only=False)
-    for i, name in enumerate(LABELS[2:], start=2):
-        if name in sub.column_names:  # lakes written before a column existed lack it
-            out[sec, i] = sub.column(name).to_numpy(zero_copy_only=False)
-    return out
-
-
-class Shards:
-    """Memory-mapped shards, opened lazily (safe to share with DataLoader workers)."""
-
-    def __init__(self, root: Path) -> None:
-        self.root = root
-        self._open: dict[str, dict[str, np.ndarray]] = {}
+    def __init__(self, root: Path, placed: set[str], seed: int) -> None:
+        super().__init__(root)
+        self.placed = placed
+        self._perturb = random_placement(seed)
 
     def get(self, tid: str) -> dict[str, np.ndarray]:
-        if tid not in self._open:
-            d = shard_dir(self.root, tid)
-            if not _current(d):
-                raise FileNotFoundError(f"{d}: no current shard (run `dvse dataset build`)")
-            self._open[tid] = {
-                k: np.load(d / f"{k}.npy", mmap_mode="r")
-                for k in ("raw", "features", "labels", "mag")
-            }
-        return self._open[tid]
+        opening = tid not in self._open
+        s = super().get(tid)
+        if opening and tid in self.placed:  # placed once, as it is opened
+            raw = self._perturb(tid, np.asarray(s["raw"], dtype=np.float64), s["raw"].shape[1])
+            raw = raw.astype(np.float32)
+            s = self._open[tid] = {**s, "raw": raw, "features": per_second(raw)}
+        return s
 
-    def window(self, tid: str, start: int, window_s: int) -> dict[str, np.ndarray]:
-        """Seconds ``start .. start + window_s`` of a trajectory, with Δv and V_r."""
-        s = self.get(tid)
-        sl = slice(start, start + window_s + 1)
-        labels = np.asarray(s["labels"][sl])
-        speed = labels[:, 0]
-        return {
-            "raw": np.asarray(s["raw"][start : start + window_s]),
-            "features": np.asarray(s["features"][start : start + window_s]),
-            "speed": speed[1:],  # GNSS speed at the end of each second
-            "dv": np.diff(speed),  # the per-second label
-            "v_r": speed[:1],  # reference velocity: the window's first frame
-            "truth": labels[1:, 2],
-        }
+
+class WindowDataset(Dataset):
+    def __init__(
+        self,
+        windows: list[tuple[str, int]],
+        shards_root: Path,
+        window_s: int,
+        alignment: str | None = None,
+        placed: set[str] | None = None,
+        placement_seed: int = 0,
+    ):
+        self.windows = windows
+        self.window_s = window_s
+        self.shards = PlacedShards(shards_root, placed or set(), placement_seed)
+        self.alignment = alignment
+        self._rotations: dict[str, torch.Tensor] = {}
+        self._calibrations: dict[tuple[str, int], tuple[torch.Tensor, float, float]] = {}
+
+    @classmethod
+    def from_lake(
+        cls,
+        lake: Lake,
+        shards_root: Path,
+        digest: str,
+        split: str,
+        alignment: str | None = None,
+        placement_seed: int = 0,
+    ) -> WindowDataset:
+        con = lake.connect()
+        rows = con.sql(
+            sql_text("split_windows"), params={"digest": digest, "split": split}
+        ).fetchall()
+        if not rows:
+            raise LookupError(f"no {split!r} windows under digest {digest[:16]}")
+        placed = {t for (t,) in con.sql(sql_text("vehicle_frame_trajectories")).fetchall()}
+        windows = [(t, s) for t, s, _ in rows]
+        placed &= {t for t, _ in windows}
+        return cls(windows, shards_root, rows[0][2], alignment, placed, placement_seed)
+
+    def on(self, windows: list[tuple[str, int]]) -> WindowDataset:
+        """The same dataset on ``windows`` instead; shards and caches are shared."""
+        out = copy.copy(self)
+        out.windows = windows
+        return out
+
+    def where(self, trajectories: set[str], inside: bool = True) -> WindowDataset:
+        """The same dataset on the windows of ``trajectories`` only (``inside=False``: on
+        the others' only)."""
+        return self.on([w for w in self.windows if (w[0] in trajectories) == inside])
+
+    def __len__(self) -> int:
+        return len(self.windows)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        tid, start = self.windows[i]
+        w = self.shards.window(tid, start, self.window_s)
+        item = {k: torch.from_numpy(v.astype("float32", copy=True)) for k, v in w.items()}
+        if self.alignment in CALIBRATED:
+            item["raw"] = calibrate_raw(
+                item["raw"].to(torch.float64), *self._calibration_of(tid, start)
+            )
+            item["features"] = per_second_torch(item["raw"]).to(torch.float32)
+            item["raw"] = item["raw"].to(torch.float32)
+        elif self.alignment is not None:
+            R = self._rotations_of(tid)[start : start + self.window_s]
+            raw = rotate_raw(item["raw"][:, None].to(torch.float64), R)[:, 0]
+            item["raw"] = raw.to(torch.float32)
+            item["features"] = per_second_torch(raw).to(torch.float32)
+        return item
+
+    def _calibration_of(self, tid: str, start: int) -> tuple[torch.Tensor, float, float]:
+        """The pre-outage calibration of the window at ``start`` (cached per worker)."""
+        key = (tid, start)
+        if key not in self._calibrations:
+            p = OutageProtocol()
+            s = self.shards.get(tid)
+            lo = max(0, start - p.max_context_s)
+            hi = max(start, min(p.min_context_s, len(s["labels"]) - 1))
+            R, a, b = calibration(
+                np.asarray(s["features"][lo:hi, PREINT], dtype=np.float64),
+                np.asarray(s["labels"][lo : hi + 1, 0], dtype=np.float64),
+                hi - lo,
+                CALIBRATED[self.alignment],
+            )
+            self._calibrations[key] = (torch.from_numpy(R), a, b)
+        return self._calibrations[key]
+
+    def _rotations_of(self, tid: str) -> torch.Tensor:
+        """Per-second rotations ``(n, 3, 3)`` of a trajectory (cached per worker)."""
+        if tid not in self._rotations:
+            s = self.shards.get(tid)
+            R = rotations(
+                self.alignment,
+                np.asarray(s["features"][:, PREINT]),
+                np.asarray(s["labels"][:, 0]),
+                np.asarray(s["mag"]),
+            )
+            self._rotations[tid] = torch.from_numpy(R)
+        return self._rotations[tid]

@@ -36,14 +36,13 @@ import numpy as np
 import torch
 
 from model.confidence import DriveBootstrap, interval
-from model.dataset import Shards
 from model.outage import OutageProtocol, WindowSet, outage_windows, rollout
 from model.progress import Progress, bound
+from model.shards import Shards
 from model.streaming import MAX_SPEED
+from pipeline.constants import CONSTANT, TRUE_POSE
 from pipeline.errors import DvseError
 
-CONSTANT = "constant_speed"
-TRUE_POSE = "true_pose_integration"
 REFERENCES = ("gnss", "truth")
 SPEED_BANDS = (0.0, 5.0, 15.0, 25.0)  # m/s: lower edges, as sql/stats_split_hours.sql
 WINDOW_COLUMNS = (  # as the lake's window_errors table has them (pipeline.lake.SCHEMAS)

@@ -29,8 +29,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
 from model.features import AXES, GRAVITY_REF, PREINT, STATS, gyro_midrange
-from model.rotation import euler_xyz_to_matrix
-from model.streaming import Block, stream_sequential
+from model.streaming import Block, integrate, stream_sequential
+from model.torch_rotations import euler_xyz_to_matrix
 from model.turns import TurnConfig, TurnObserver, fuse
 from model.uncertainty import HoldConfig, HoldPrior, Spread, report
 
@@ -283,11 +283,6 @@ class TemporalBlock(nn.Module):
     def stream(self, x: torch.Tensor, state: list | None):
         y, state = stream_sequential(self.net, x, state)
         return torch.relu(y + self.skip(x)), state
-
-
-def integrate(dv: torch.Tensor, v_r: torch.Tensor) -> torch.Tensor:
-    """``v_t = V_r + sum_{s <= t} dv_s``: per-second speeds ``(B, T)`` of every model."""
-    return v_r.reshape(-1, 1) + dv.cumsum(dim=1)
 
 
 def temporal_blocks(

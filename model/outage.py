@@ -24,8 +24,8 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from model.dataset import Shards
 from model.progress import Count
+from model.shards import Shards
 from pipeline.errors import DvseError
 
 
@@ -104,7 +104,7 @@ def outage_windows(
     with_raw: bool = False,
     progress: Count | None = None,
 ) -> WindowSet:
-    """Windows of ``horizon`` seconds. ``perturb(tid, raw, rate)`` (model.perturb) makes a
+    """Windows of ``horizon`` seconds. ``perturb(tid, raw, rate)`` (model.placement) makes a
     trajectory's raw samples a phone's first; ``alignment`` (model.baselines.alignment)
     then rotates each window's samples into the frame a baseline expects, from the
     window's context only; the per-second inputs are recomputed from the samples.

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.constants import CONSTANT, TRUE_POSE
+
 
 def _plt():
     import matplotlib
@@ -28,8 +30,6 @@ def speed_traces(
     """The median and the worst window of the model (by distance error at the window end):
     the context (GNSS known: ``label`` speed before 0) and the outage, the model's
     estimate, ``constant_speed`` and, where known, the true-pose integration."""
-    from model.evaluate import CONSTANT, TRUE_POSE
-
     if not ok.any():
         return None
     v_hat = est[name]
@@ -64,8 +64,6 @@ def speed_traces(
 def error_cdfs(errors: dict[int, dict[str, np.ndarray]], label: str, path: Path) -> Path | None:
     """CDF of |v_hat - v| over all seconds: one colour per horizon, solid for the model,
     dashed for ``constant_speed``."""
-    from model.evaluate import CONSTANT, TRUE_POSE
-
     if not errors:
         return None
     plt = _plt()

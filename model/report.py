@@ -18,8 +18,7 @@ import numpy as np
 
 from model.benchmark import BLOCKS, Outcome, Scored
 from model.confidence import DriveBootstrap, interval, seed_mean_replicates
-from model.evaluate import CONSTANT, TRUE_POSE
-from pipeline.constants import SUITES
+from pipeline.constants import CONSTANT, SUITES, TRUE_POSE
 
 TABLE_METRICS = ("vel_mae_30s", "vel_mae_60s", "dist_mae_60s", "skill_60s")
 DEPLOYMENT = ("parameters", "onnx_kb", "peak_mem_mb", "latency_ms")

@@ -60,6 +60,11 @@ def stream_sequential(seq: nn.Sequential, x: torch.Tensor, state: list | None):
     return x, new
 
 
+def integrate(dv: torch.Tensor, v_r: torch.Tensor) -> torch.Tensor:
+    """``v_t = V_r + sum_{s <= t} dv_s``: per-second speeds ``(B, T)`` of every model."""
+    return v_r.reshape(-1, 1) + dv.cumsum(dim=1)
+
+
 class Integrated:
     """Mixin for models whose speed change does not depend on the speed fed back:
     ``encode`` gives ``dv`` itself, and ``forward`` is one stream from a fresh state."""
@@ -68,8 +73,6 @@ class Integrated:
         return enc[:, j]
 
     def forward(self, features: torch.Tensor, v_r: torch.Tensor, raw=None) -> dict:
-        from model.networks import integrate
-
         _, dv = self.encode(None, Block(features, raw, None, v_r.reshape(-1)))
         return {"dv": dv, "v": integrate(dv, v_r)}
 

@@ -79,8 +79,6 @@ def model_name(cfg) -> str:
         tags.append("sim_only")
     if cfg.finetune is not None:
         tags.append("finetune")
-    from model.train import REAL_VAL_WEIGHT  # model.train builds models: not at import
-
-    if cfg.real_val_weight != REAL_VAL_WEIGHT:
+    if cfg.real_val_weight != type(cfg).model_fields["real_val_weight"].default:
         tags.append(f"real_val_weight={cfg.real_val_weight:g}")
     return "dvse" + "".join(f"[{t}]" for t in tags)

@@ -8,6 +8,12 @@ from __future__ import annotations
 RATE = 50  # Hz: the per-second inputs resample the IMU to this (model.features)
 WINDOW_S = 10  # seconds per training window
 
+# the estimators every evaluation scores beside the model, on the same windows (their
+# names in the lake's results table, the reports and the SQL): holding the last GNSS
+# speed, and the integration of the true vehicle-frame acceleration where it is known
+CONSTANT = "constant_speed"
+TRUE_POSE = "true_pose_integration"
+
 SIM_FORMATS = ("canonical", "gnsslogger", "sensorlogger", "mixed")  # dvse simulate --format
 SPLIT_KINDS = ("trajectory", "traditional", "device", "driver")  # dvse splits --kind
 MODEL_NAMES = ("dvse", "physics", "deeptrack", "vetorch", "aiimu", "deepvip")  # dvse train

@@ -393,6 +393,23 @@ def release() -> None:
     gc.collect()
 
 
+OLD_LAYOUT_FOLDER = "_v1"  # where `dvse lake migrate` moves the old layout
+OLD_LAYOUT_DONE = "_migrated.json"  # in it, once the migration is complete
+
+
+def layout_state(root: Path) -> str:
+    """The layout of the lake at ``root``: ``current`` (Delta tables), ``old`` (schema 1,
+    not migrated: pipeline.lake_migrate), ``interrupted`` or ``migrated`` (done, ``_v1``
+    still there)."""
+    old = root / OLD_LAYOUT_FOLDER
+    if old.is_dir():
+        return "migrated" if (old / OLD_LAYOUT_DONE).is_file() else "interrupted"
+    meta = root / "_meta.json"
+    if meta.is_file() or (root / "uploads" / "_schema.parquet").is_file():
+        return "old"
+    return "current"
+
+
 class Lake:
     """The lake at ``root``: a local folder or an ``s3://`` URI (:class:`Store`)."""
 
@@ -450,12 +467,10 @@ class Lake:
     def refuse_old_layout(self) -> None:
         """A lake of the old layout, or one whose migration was interrupted, is refused
         with what to do (pipeline.lake_migrate)."""
-        from pipeline import lake_migrate
-
         root = self.root
         if root is None or self.migrating:
             return
-        found = lake_migrate.state(root)
+        found = layout_state(root)
         if found == "old":
             raise OldLayout(
                 f"{root}: the lake is in the old layout (schema version 1: a Parquet file "

@@ -34,10 +34,18 @@ import pyarrow.parquet as pq
 
 from pipeline import atomic
 from pipeline.errors import DvseError
-from pipeline.lake import SCHEMAS, TABLES, Lake, arrow_table, content_app, upload_app
+from pipeline.lake import OLD_LAYOUT_DONE as DONE
+from pipeline.lake import OLD_LAYOUT_FOLDER as OLD
+from pipeline.lake import (
+    SCHEMAS,
+    TABLES,
+    Lake,
+    arrow_table,
+    content_app,
+    upload_app,
+)
+from pipeline.lake import layout_state as state
 
-OLD = "_v1"
-DONE = "_migrated.json"
 OLD_ENTRIES = ("_meta.json", "_key.json", "_content", "_locks", *TABLES)
 BATCH_FILES, BATCH_BYTES = 64, 256 << 20
 
@@ -73,18 +81,6 @@ class Migration:
             "ok": self.ok,
             "tables": [{**t.__dict__, "equal": t.equal} for t in self.tables],
         }
-
-
-def state(root: Path) -> str:
-    """``current`` (Delta tables), ``old`` (schema 1, not begun), ``interrupted`` or
-    ``migrated`` (done, ``_v1`` still there)."""
-    old = root / OLD
-    if old.is_dir():
-        return "migrated" if (old / DONE).is_file() else "interrupted"
-    meta = root / "_meta.json"
-    if meta.is_file() or (root / "uploads" / "_schema.parquet").is_file():
-        return "old"
-    return "current"
 
 
 def migrate(

@@ -1,4 +1,4 @@
--- The trajectories an evaluation scores (model.experiment.selected_trajectories): every
+-- The trajectories an evaluation scores (model.runs.selected_trajectories): every
 -- filter given holds. `test` / `val`: the test / validation split of the stored split
 -- $digest; `evaluation`: the evaluation-only trajectories (`dvse ingest --evaluation-only`);
 -- $origin: 'simulated' (made by pipeline.simulate) or 'real'; $format / $frame: the source

@@ -1,4 +1,4 @@
--- The windows of one part of a stored split (model.windows.WindowDataset.from_lake): each
+-- The windows of one part of a stored split (model.dataset.WindowDataset.from_lake): each
 -- window's trajectory, start second and length (the split's window_s), in order.
 -- Parameters: $digest (VARCHAR: the split's full digest), $split (VARCHAR: train, val, test).
 SELECT trajectory_id, start_sec, window_s

@@ -1,5 +1,5 @@
 -- Every committed trajectory's device class and upload (its drive): the groups of an
 -- evaluation's device-class breakdown and of its intervals over drives
--- (model.experiment.evaluate_run). Parameters: none.
+-- (model.runs.evaluate_run). Parameters: none.
 SELECT trajectory_id, device_class, upload_hash
 FROM trajectories;

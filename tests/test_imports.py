@@ -17,7 +17,7 @@ MODULES = [
     "flows.environment",
     "pipeline.settings",
     "pipeline.constants",
-    "model.experiment",
+    "model.runs",
 ]
 
 
@@ -76,3 +76,50 @@ def test_the_shared_names_have_one_owner():
     assert ARCHS == constants.MODEL_NAMES
     assert TrainConfig.model_fields["arch"].annotation.__args__ == constants.MODEL_NAMES
     assert SimulateSettings.model_fields["format"].annotation.__args__ == constants.SIM_FORMATS
+
+
+def _imports_of_the_packages() -> dict[str, set[str]]:
+    """Every module of pipeline/, model/ and flows/ and the platform modules it imports,
+    at module level or inside a function alike (``import a.b``, ``from a import b``)."""
+    import ast
+
+    modules = {}
+    for pkg in ("pipeline", "model", "flows"):
+        for path in (ROOT / pkg).rglob("*.py"):
+            parts = path.relative_to(ROOT).with_suffix("").parts
+            modules[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    graph: dict[str, set[str]] = {}
+    for name, path in modules.items():
+        found = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                found |= {a.name for a in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                found.add(node.module)
+                found |= {f"{node.module}.{a.name}" for a in node.names}
+        graph[name] = {m for m in found if m in modules and m != name}
+    return graph
+
+
+def test_the_layers_import_downward_and_no_module_imports_itself_back():
+    """flows -> model -> pipeline, never upward, and no circle of imports between two
+    modules (before: model.networks <-> model.streaming, model.evaluate <-> model.plots)."""
+    graph = _imports_of_the_packages()
+    rank = {"pipeline": 0, "model": 1, "flows": 2}
+    upward = [
+        (a, b)
+        for a, deps in graph.items()
+        for b in deps
+        if rank[b.split(".")[0]] > rank[a.split(".")[0]]
+    ]
+    assert upward == []
+    # a package's __init__ is not a circle with its own modules
+    circles = sorted(
+        (a, b)
+        for a, deps in graph.items()
+        for b in deps
+        if a < b
+        and a in graph.get(b, set())
+        and not (a.startswith(b + ".") or b.startswith(a + "."))
+    )
+    assert circles == []

@@ -279,7 +279,7 @@ def dataset_build(state: State, quiet: bool) -> None:
     """Build shards for every trajectory of the lake that has none yet (incremental), at
     the model's rate (50 Hz: the only one the models read)."""
     from flows.services import warn_stale_readers
-    from model.dataset import build
+    from model.shards import build
     from pipeline.lake import sql_text
 
     settings = state.existing()

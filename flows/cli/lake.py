@@ -132,7 +132,7 @@ def migrate(state: State, remove_old: bool, as_json: bool, quiet: bool) -> None:
     content hash). Safe to interrupt and to run again; nothing is deleted unless
     --remove-old. The workspace's per-window errors of older runs
     (runs/*/windows-*.parquet) go to the window_errors table."""
-    from model.experiment import import_legacy_window_errors
+    from model.runs import import_legacy_window_errors
     from pipeline.errors import DvseError
     from pipeline.lake_migrate import migrate as run_migration
 

@@ -141,7 +141,7 @@ def epoch_line(m: dict) -> str:
 
 def _selection(value: str) -> str:
     """``--data`` checked as it is parsed: a bad filter is a usage error (exit 2)."""
-    from model.experiment import selection_filters
+    from model.runs import selection_filters
 
     try:
         selection_filters(value)
@@ -261,7 +261,7 @@ def promote(state: State, run: str, quiet: bool) -> None:
     from flows.registry import promote as set_champion
     from flows.registry import register, run_folder
     from flows.services import tracked_export
-    from model.experiment import RunPaths
+    from model.runs import RunPaths
 
     settings = state.existing()
     run_dir = run_folder(settings, run)

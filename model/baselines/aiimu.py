@@ -30,8 +30,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
 from model.networks import CausalConv
-from model.rotation import skew, so3_exp
 from model.streaming import Block, Integrated, stream_sequential
+from model.torch_rotations import skew, so3_exp
 
 G_WORLD = (0.0, 0.0, -9.81)
 

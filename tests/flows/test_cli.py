@@ -197,7 +197,7 @@ def test_a_bad_data_selection_or_training_value_exits_2(tmp_path, capsys):
     """Values given to options that cannot be used exit 2, as README promises, before
     anything is read or made (before: `--data bogus` and an invalid --set exited 1; a
     run id that matches no run too)."""
-    from model.experiment import resolve_run
+    from model.runs import resolve_run
 
     ws = ["--workdir", str(tmp_path / "ws")]
     assert main([*ws, "evaluate", "--data", "bogus"]) == 2

@@ -235,7 +235,7 @@ def test_the_model_selection_table_shows_what_each_training_kept_once():
 def test_kept_epoch_is_the_least_selection_loss_of_the_last_stage(tmp_path):
     import json
 
-    from model.experiment import RunPaths, kept_epoch
+    from model.runs import RunPaths, kept_epoch
 
     paths = RunPaths(tmp_path)
     assert kept_epoch(tmp_path) == {}

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from model.dataset import Shards, build, shard_dir
 from model.features import per_second
+from model.shards import Shards, build, shard_dir
 from pipeline.ingest import discover, ingest_uploads
 from pipeline.lake import Lake
 from pipeline.simulate.config import FleetConfig, TripConfig
@@ -85,7 +85,7 @@ def test_windows_give_speed_changes_and_reference_velocity(world):
 def test_torch_dataset_streams_a_split(world):
     import torch
 
-    from model.windows import WindowDataset
+    from model.dataset import WindowDataset
     from pipeline.splits import assign, write
 
     root, lake = world
@@ -122,7 +122,7 @@ def test_outdated_shards_are_rebuilt_with_the_magnetometer(world):
 def _rotated_drive(root, tid: str, labels_edit=None, n: int = 200, rate: int = 10):
     """A shard of a phone in a random pose: forward acceleration that the GNSS speed
     integrates, turns, gravity; ``labels_edit(labels)`` changes the GNSS before writing."""
-    from model.dataset import write_shard
+    from model.shards import write_shard
     from pipeline.rotations import random_rotation
 
     rng = np.random.default_rng(4)
@@ -143,7 +143,7 @@ def test_calibrated_windows_use_only_the_seconds_before_them(tmp_path):
     """A training window of the calibrated DVSE is calibrated from the (at most 120)
     seconds before it, as an outage window from its context: the GNSS of the window and
     later does not change its inputs; the GNSS before it does."""
-    from model.windows import WindowDataset
+    from model.dataset import WindowDataset
 
     def later(labels):
         labels[151:, 0] = 0.0  # after the speed at the window start
@@ -168,7 +168,7 @@ def test_calibrated_windows_use_only_the_seconds_before_them(tmp_path):
 def test_vehicle_frame_trajectories_train_as_a_phone_would_record_them(tmp_path):
     """A vehicle-frame shard (KITTI) is read in a seeded random pose with phone-grade
     errors, features recomputed from the placed samples; phone-frame shards as stored."""
-    from model.windows import PlacedShards, WindowDataset
+    from model.dataset import PlacedShards, WindowDataset
 
     _rotated_drive(tmp_path, "car", n=60)
     _rotated_drive(tmp_path, "phone", n=60)
@@ -194,7 +194,7 @@ def test_vehicle_frame_trajectories_train_as_a_phone_would_record_them(tmp_path)
 
 
 def test_training_mix_keeps_every_real_window_and_caps_the_others(tmp_path):
-    from model.experiment import real_trajectories, training_mix
+    from model.runs import real_trajectories, training_mix
     from model.train import TrainConfig
     from tests.pipeline.splits.conftest import make_lake
 
@@ -223,7 +223,7 @@ def test_every_real_drive_lends_its_windows_to_the_mix_not_only_training_only_on
     """Real drives the split put in train (not ingested --training-only) are real windows
     of the mix as well: repeated real_repeat times, and alone in the finetuning stage.
     Before the lake knew a drive's origin, only training-only drives counted as real."""
-    from model.experiment import real_trajectories, training_mix
+    from model.runs import real_trajectories, training_mix
     from model.train import TrainConfig
     from tests.pipeline.splits.conftest import make_lake
 

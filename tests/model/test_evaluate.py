@@ -5,11 +5,12 @@ import numpy as np
 import pytest
 import torch
 
-from model.dataset import Shards, write_shard
-from model.evaluate import CONSTANT, TRUE_POSE, evaluate, metrics, model_scores
+from model.evaluate import evaluate, metrics, model_scores
 from model.outage import OutageProtocol, outage_windows, rollout
+from model.shards import Shards, write_shard
 from model.streaming import Integrated
 from model.zoo import build_model
+from pipeline.constants import CONSTANT, TRUE_POSE
 from tests.model.baselines.test_models import ALL, _cfg
 
 

@@ -10,7 +10,7 @@ from model.augment import augment, rotate_raw
 from model.features import per_second_torch
 from model.losses import LossConfig, dvse_loss
 from model.networks import DVSE, MTN, DVSEConfig, MTNConfig, n_parameters
-from model.rotation import euler_xyz_to_matrix, quat_to_matrix, random_rotation
+from model.torch_rotations import euler_xyz_to_matrix, quat_to_matrix, random_rotation
 from pipeline import rotations as rot
 
 

@@ -8,8 +8,8 @@ import json
 import pytest
 import torch
 
-from model.experiment import RunPaths, load_model
 from model.networks import DVSE, DVSEConfig
+from model.runs import RunPaths, load_model
 from model.train import TrainConfig
 from pipeline.errors import DvseError
 

@@ -2,7 +2,7 @@
 
 import pytest
 
-from model.experiment import selected_trajectories
+from model.runs import selected_trajectories
 from pipeline.errors import DvseError
 from pipeline.splits import assign, resolve, write
 from tests.pipeline.splits.conftest import make_lake

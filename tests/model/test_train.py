@@ -141,7 +141,7 @@ def test_real_validation_windows_are_scored_apart_and_weigh_in_the_selection(tmp
 
 
 def test_init_starts_from_given_weights_and_keeps_their_input_scaling(tmp_path):
-    """A finetuning stage (model.experiment.finetune): the first epoch's validation is
+    """A finetuning stage (model.runs.finetune): the first epoch's validation is
     near the given model's, not a fresh one's, and fit_inputs does not rescale."""
     data, val = Windows(256, 0), Windows(64, 1)
     first = train(_cfg(epochs=6, batch_size=16), data, val, tmp_path / "a")

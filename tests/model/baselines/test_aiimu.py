@@ -4,7 +4,7 @@ non-holonomic constraint keeps a lateral accelerometer error out of the speed.""
 import torch
 
 from model.baselines.aiimu import AIIMU
-from model.rotation import skew, so3_exp
+from model.torch_rotations import skew, so3_exp
 
 
 def _drive(lateral_bias=0.0, b=1, t=12, rate=50):

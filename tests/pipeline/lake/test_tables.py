@@ -80,7 +80,7 @@ def test_a_split_pins_the_versions_it_read(backend, small_inbox, tmp_path):
 
 
 def test_evaluations_record_their_splits_lake_versions(full_lake):
-    from model.experiment import split_facts
+    from model.runs import split_facts
 
     digest = full_lake.latest_split()["digest"]
     kind, versions = split_facts(full_lake, digest)

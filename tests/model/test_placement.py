@@ -1,6 +1,6 @@
 import numpy as np
 
-from model.perturb import random_placement
+from model.placement import random_placement
 
 
 def test_random_placement_is_seeded_per_trajectory_and_physical():
@@ -20,7 +20,7 @@ def test_random_placement_is_seeded_per_trajectory_and_physical():
 
 
 def test_placed_only_leaves_the_other_trajectories_as_recorded():
-    from model.perturb import placed_only, random_placement
+    from model.placement import placed_only, random_placement
 
     raw = np.random.default_rng(0).normal(size=(4, 10, 6))
     perturb = placed_only(random_placement(1), {"kitti"})

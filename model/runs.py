@@ -22,12 +22,12 @@ from pathlib import Path
 
 import torch
 
-from model.dataset import Shards, build
+from model.dataset import WindowDataset
 from model.evaluate import WINDOW_COLUMNS, evaluate
 from model.outage import OutageProtocol
 from model.progress import Progress
+from model.shards import Shards, build
 from model.train import TrainConfig, TrainResult, train
-from model.windows import WindowDataset
 from model.zoo import build_model, model_name
 from pipeline import atomic
 from pipeline.constants import RATE, WINDOW_S
@@ -447,12 +447,12 @@ def evaluate_run(
     """Evaluate on ``selection`` (:func:`selected_trajectories`) under the outage
     ``protocol``; with ``placement_seed`` every trajectory but a real phone recording (a
     phone ride already) first gets a seeded random phone pose and phone-grade noise
-    (model.perturb); with ``digest``, the test split is that
+    (model.placement); with ``digest``, the test split is that
     split's instead of the run's own (champion against challenger on the challenger's
     split). Writes the results (JSON, plots) to the run folder, and to the lake's
     ``results`` and ``window_errors`` tables, under :func:`selection_label`. ``progress``:
     model.evaluate.evaluate's."""
-    from model.perturb import placed_only, random_placement
+    from model.placement import placed_only, random_placement
 
     model, meta = load_model(run_dir)
     if placement_seed is not None and model.alignment == "world":
