@@ -93,7 +93,7 @@ class HoldConfig(BaseModel):
         gt=0,
         description="the reported deviation times this: its calibration, fitted on the "
         "simulator's validation split so that 68.3 % of the seconds fall inside one "
-        "(`python benchmarks/hold_prior.py WORKDIR RUNS --grid`)",
+        "(`python benchmarks/diagnostics/hold_prior.py WORKDIR RUNS --grid`)",
     )
 
 

@@ -5,8 +5,8 @@ Every file of the lake is written here, and committed through
 the files it replaces removed in the same log entry):
 
 * Appends: ``pq.write_table`` writes a batch of uploads' rows about twice as fast as
-  delta-rs's writer here (``benchmarks/bench_lake.py``), dictionary-encoded strings as
-  they come.
+  delta-rs's writer here (``benchmarks/performance/bench_lake.py``), dictionary-encoded
+  strings as they come.
 * Rewrites (compaction, deletes, replacements): delta-rs's own ``optimize``, ``delete``,
   ``update`` and predicate ``overwrite`` run on DataFusion and write their string columns
   as Arrow ``string_view``; ``pyarrow.dataset`` (what DuckDB reads the lake through)

@@ -30,16 +30,17 @@ def _isolated_settings(monkeypatch, tmp_path):
 
 
 def benchmark_script(name: str):
-    """A script of benchmarks/ (not a package) loaded as a module, for its functions;
-    benchmarks/ is put on the path, as running a script there does (scripts import each
-    other: ``from calibration_fit import DATA``)."""
+    """A script of benchmarks/diagnostics/ or benchmarks/performance/ (not a package)
+    loaded as a module by its file, for its functions. Scripts import only the platform's
+    packages, never each other: nothing is put on the path."""
     import importlib.util
-    import sys
 
-    scripts = str(ROOT / "benchmarks")
-    if scripts not in sys.path:
-        sys.path.append(scripts)
-    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
+    (path,) = [
+        p
+        for p in (ROOT / "benchmarks" / d / f"{name}.py" for d in ("diagnostics", "performance"))
+        if p.is_file()
+    ]
+    spec = importlib.util.spec_from_file_location(name, path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)  # type: ignore[union-attr]
     return mod

@@ -27,20 +27,20 @@ from pipeline.simulate.vehicle import DT, Kinematics, cumtrapz, motion_at
 
 GEAR_RATIOS = (13.5, 8.3, 5.8, 4.5, 3.6, 3.0)  # overall (gearbox x final drive)
 # Road vibration at 15 m/s (m/s^2) and its growth with speed, fitted to the real phone
-# recordings' per-second std of |acc| per speed band (benchmarks/sim_vs_real.py).
+# recordings' per-second std of |acc| per speed band (benchmarks/diagnostics/sim_vs_real.py).
 ROUGHNESS = (0.22, 0.62)
 ROUGHNESS_SPEED_EXPONENT = 0.4
 # The road's spectrum at the phone: body bounce (1-2.5 Hz), the seat and mount resonance
 # (3-8 Hz) and wheel hop (8-18 Hz), amplitudes of unit-variance band noises whose power
 # shares at speed (0.35, 0.18, 0.47) are the real phone recordings' median shares of |acc|
-# power in 0.5-3, 3-8 and 8-25 Hz over their moving 4 s segments (benchmarks/sim_vs_real.py;
-# the wheel hop alone with half a bounce, before 2026-12-17, put 0.75 above 8 Hz against
-# the phones' 0.19-0.56). The total is as before (sqrt(1.25)) at every speed: the
-# per-second level, fitted first, stays. Below ROAD_SPECTRUM_SPEED the higher bands fade
-# as (v / ROAD_SPECTRUM_SPEED)^exponent against the bounce: a road's roughness is a
-# spatial spectrum (ISO 8608), whose temporal frequencies are the speed times its
-# wavenumbers, so a slow car feels less of the high ones (the phones below 5 m/s:
-# 0.47-0.61 of the power under 3 Hz).
+# power in 0.5-3, 3-8 and 8-25 Hz over their moving 4 s segments
+# (benchmarks/diagnostics/sim_vs_real.py; the wheel hop alone with half a bounce, before
+# 2026-12-17, put 0.75 above 8 Hz against the phones' 0.19-0.56). The total is as before
+# (sqrt(1.25)) at every speed: the per-second level, fitted first, stays. Below
+# ROAD_SPECTRUM_SPEED the higher bands fade as (v / ROAD_SPECTRUM_SPEED)^exponent against
+# the bounce: a road's roughness is a spatial spectrum (ISO 8608), whose temporal
+# frequencies are the speed times its wavenumbers, so a slow car feels less of the high
+# ones (the phones below 5 m/s: 0.47-0.61 of the power under 3 Hz).
 ROAD_SPECTRUM_SPEED = 8.0  # m/s
 ROAD_SPECTRUM = {  # band: (low Hz, high Hz, amplitude at speed, exponent below it)
     "bounce": (1.0, 2.5, 0.661, 0.0),

@@ -29,7 +29,8 @@ from pipeline.simulate.devices import G
 
 DT = 0.01  # physics grid step, s
 # Suspension pitch per m/s^2 of longitudinal acceleration, degrees: centred on the KITTI
-# car's (a VW Passat measured by its OXTS RT3003; benchmarks/sim_vs_real.py), docs/simulator.md.
+# car's (a VW Passat measured by its OXTS RT3003; benchmarks/diagnostics/sim_vs_real.py),
+# docs/simulator.md.
 BODY_PITCH_DEG_PER_MPS2 = (0.20, 0.45)
 MAX_ACCEL = 4.0  # |longitudinal acceleration| bound, m/s^2
 

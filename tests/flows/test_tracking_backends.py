@@ -189,7 +189,7 @@ def test_benchmark_nests_its_entries_under_one_parent_run(fleet, tmp_path, monke
     assert all(v > 0 for _, metric, v in deployment if metric != "peak_memory_mb")
     assert "| lstm |" in (out.dir / "tables.md").read_text()
     assert "tables.md" in {a.path for a in mlflow.MlflowClient().list_artifacts(parent.info.run_id)}
-    # the tables can be rebuilt from the finished runs (benchmarks/tables_from_runs.py)
+    # the tables can be rebuilt from the finished runs (benchmarks/diagnostics/tables_from_runs.py)
     from model.benchmark import seed_run_from
 
     (dvse,) = [o for o in out.outcomes if o.entry.name == "dvse"]

@@ -146,7 +146,7 @@ def test_paired_comparison_of_identical_runs_finds_no_difference():
 
 
 def test_a_comparison_restricted_to_some_windows_scores_only_those():
-    """benchmarks/pose_change.py compares on the windows where the pose moved: the
+    """benchmarks/diagnostics/pose_change.py compares on the windows where the pose moved: the
     restriction reaches the means, the counts and the drives."""
     a = [_scored("dvse", 3.0, seed) for seed in range(2)]
     b = [_scored("no_mtn", 4.0, seed) for seed in range(2)]

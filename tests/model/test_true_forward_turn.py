@@ -1,5 +1,5 @@
 """model.outage.true_forward_turn: how far the true forward axis turns inside an outage
-(benchmarks/pose_change.py and dvse_diagnostics.py split the windows by it)."""
+(benchmarks/diagnostics/pose_change.py and dvse_diagnostics.py split the windows by it)."""
 
 from __future__ import annotations
 

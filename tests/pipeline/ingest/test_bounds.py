@@ -1,7 +1,8 @@
 """Memory and time bounded by what an upload needs, not by its size (issue 13, item 4).
 
-The large cases are measured by ``benchmarks/bench_bounds.py``; here each bound is shown on
-small inputs with the cap lowered, and by counting the bytes the parsers actually read.
+The large cases are measured by ``benchmarks/performance/bench_bounds.py``; here each
+bound is shown on small inputs with the cap lowered, and by counting the bytes the parsers
+actually read.
 """
 
 from __future__ import annotations

@@ -3,64 +3,24 @@ lake holds the drive once (pipeline.tracks), and says what it did at each step."
 
 from __future__ import annotations
 
-import shutil
-
 import pytest
 
-from tests.pipeline.ingest.conftest import simulate
-
-CSVS = ("accelerometer.csv", "gyroscope.csv", "magnetometer.csv", "gnss.csv")
+from pipeline.simulate.same_drive import cut_upload, lake_state, simulate_drive, upload_of
 
 
 @pytest.fixture(scope="module")
 def drive(tmp_path_factory):
     """One simulated drive exported by three apps (same fleet seed: the same drive)."""
-    base = tmp_path_factory.mktemp("drive")
-    return {
-        fmt: simulate(base / fmt, fmt, drivers=1, hours=0.1, seed=7)
-        for fmt in ("canonical", "gnsslogger", "sensorlogger")
-    }
-
-
-def _upload(inbox):
-    return next(p for p in sorted(inbox.iterdir()) if not p.name.endswith((".parquet", ".json")))
-
-
-def _state(ws) -> dict:
-    """What the lake holds: uploads by status, trajectories, seconds, repeated track keys."""
-    uploads = dict(ws.sql("SELECT status, count(*) FROM uploads GROUP BY 1"))
-    ((n_traj, seconds),) = ws.sql("SELECT count(*), coalesce(sum(n_seconds), 0) FROM trajectories")
-    repeated = ws.sql(
-        "SELECT count(*) FROM (SELECT key FROM tracks GROUP BY key HAVING count(*) > 1)"
-    )
-    return {
-        "uploads": uploads,
-        "trajectories": n_traj,
-        "seconds": seconds,
-        "repeated": repeated[0][0],
-    }
-
-
-def _cut(src, dst, share: float, only: tuple[str, ...] = CSVS):
-    """A copy of a canonical upload whose files ``only`` end at ``share`` of the drive."""
-    shutil.copytree(src, dst)
-    acc = (src / "accelerometer.csv").read_text().splitlines()
-    t0, t1 = int(acc[1].split(",")[0]), int(acc[-1].split(",")[0])
-    cut = t0 + int(share * (t1 - t0))
-    for name in only:
-        lines = (src / name).read_text().splitlines(keepends=True)
-        kept = [row for row in lines[1:] if int(row.split(",", 1)[0]) <= cut]
-        (dst / name).write_text(lines[0] + "".join(kept))
-    return dst
+    return simulate_drive(tmp_path_factory.mktemp("drive"))
 
 
 def test_one_drive_through_three_apps_is_one_upload(drive, ws):
     steps = []
     first = None
     for fmt in ("canonical", "gnsslogger", "sensorlogger"):
-        (res,) = ws.ingest(_upload(drive[fmt]))
+        (res,) = ws.ingest(upload_of(drive[fmt]))
         first = first or res.upload_hash
-        steps.append((fmt, res.status, _state(ws)))
+        steps.append((fmt, res.status, lake_state(ws.lake)))
         if fmt != "canonical":
             assert res.status == "duplicate" and first[:12] in res.reason, (fmt, res.reason)
     after_first = steps[0][2]
@@ -76,40 +36,40 @@ def test_a_drive_cut_short_then_sent_whole_lands_once(drive, tmp_path, ws):
     """Every file cut at 60 % (the app stopped early: nothing to tell it is cut) lands;
     the whole drive, sent later, adds only the seconds the lake lacks; a third copy is a
     duplicate. No GNSS second is held twice."""
-    src = _upload(drive["canonical"])
-    short = _cut(src, tmp_path / "short", 0.6)
+    src = upload_of(drive["canonical"])
+    short = cut_upload(src, tmp_path / "short", 0.6)
     (a,) = ws.ingest(short)
     assert a.status == "ingested"
-    after_short = _state(ws)
+    after_short = lake_state(ws.lake)
     (b,) = ws.ingest(src)
     assert b.status == "ingested", b.reason
     assert b.dropped["accelerometer: samples of a drive another upload holds"] > 0
-    after_whole = _state(ws)
+    after_whole = lake_state(ws.lake)
     assert after_whole["seconds"] > after_short["seconds"] and after_whole["repeated"] == 0
     whole_alone = _state_of_one(src, tmp_path / "alone")
     # never more than the drive: each part is a trip of its own, whose ends lose their
     # privacy zones (at the cut too: the platform cannot tell a cut from an arrival)
     assert after_short["seconds"] < after_whole["seconds"] <= whole_alone["seconds"]
-    (c,) = ws.ingest(_cut(src, tmp_path / "again", 0.95))
+    (c,) = ws.ingest(cut_upload(src, tmp_path / "again", 0.95))
     assert c.status == "duplicate" and "same drive" in c.reason
-    assert _state(ws)["seconds"] == after_whole["seconds"]
+    assert lake_state(ws.lake)["seconds"] == after_whole["seconds"]
 
 
 def test_a_stream_cut_short_is_truncated_and_the_whole_copy_lands(drive, tmp_path, ws):
-    src = _upload(drive["canonical"])
-    (a,) = ws.ingest(_cut(src, tmp_path / "acc-cut", 0.7, only=("accelerometer.csv",)))
+    src = upload_of(drive["canonical"])
+    (a,) = ws.ingest(cut_upload(src, tmp_path / "acc-cut", 0.7, only=("accelerometer.csv",)))
     assert (a.status, a.reason_code) == ("quarantined", "truncated")
     assert "accelerometer ends" in a.reason and "before the gyroscope" in a.reason
-    assert _state(ws)["trajectories"] == 0
+    assert lake_state(ws.lake)["trajectories"] == 0
     (b,) = ws.ingest(src)
     assert b.status == "ingested" and not b.dropped
-    assert _state(ws)["seconds"] == _state_of_one(src, tmp_path / "alone")["seconds"]
+    assert lake_state(ws.lake)["seconds"] == _state_of_one(src, tmp_path / "alone")["seconds"]
 
 
 def test_the_whole_drive_first_then_a_cut_copy_is_a_duplicate(drive, tmp_path, ws):
-    src = _upload(drive["canonical"])
+    src = upload_of(drive["canonical"])
     (a,) = ws.ingest(src)
-    (b,) = ws.ingest(_cut(src, tmp_path / "short", 0.5))
+    (b,) = ws.ingest(cut_upload(src, tmp_path / "short", 0.5))
     assert (a.status, b.status) == ("ingested", "duplicate")
     assert a.upload_hash[:12] in b.reason
 
@@ -119,4 +79,4 @@ def _state_of_one(upload, root) -> dict:
 
     w = Workspace(root)
     w.ingest(upload)
-    return _state(w)
+    return lake_state(w.lake)

@@ -1,6 +1,7 @@
 """Where the phone's pose moves inside the outage: what the MTN is for.
 
-    python benchmarks/pose_change.py WORKDIR --entry dvse=dvse --entry no_mtn='dvse[no_mtn]'
+    python benchmarks/diagnostics/pose_change.py WORKDIR \\
+        --entry dvse=dvse --entry no_mtn='dvse[no_mtn]'
 
 DVSE's pre-outage calibration fixes the phone-to-vehicle frame from the context; a phone
 that slips or is handled during the outage makes that frame stale, and only the MTN (which
@@ -12,8 +13,8 @@ the outage, at most, from where it points at the outage start: more than ``--mov
 against GNSS; 95 % paired bootstrap over drives, seeds resampled; model.report.compare).
 
 ``--entry NAME=WHICH``: runs of WORKDIR/runs, one per training seed, picked as
-benchmarks/tables_from_runs.py does (a model name as results call it, or run-id prefixes).
-The runs must share the test windows (same lake, same `dvse splits`).
+benchmarks/diagnostics/tables_from_runs.py does (a model name as results call it, or
+run-id prefixes). The runs must share the test windows (same lake, same `dvse splits`).
 """
 
 from __future__ import annotations
@@ -24,9 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from model.benchmark import runs_of, seed_run_from
-from model.dataset import Shards
 from model.outage import POSE_MOVED_DEG, true_forward_turn
 from model.report import compare
+from model.shards import Shards
 from pipeline.settings import Workspace, load_settings
 
 

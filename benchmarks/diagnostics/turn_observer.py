@@ -1,7 +1,7 @@
 """How the turn observer's constants were chosen (model.turns), and what it buys a run.
 
-    python benchmarks/turn_observer.py WORKDIR RUN_ID [--drift 0.02 0.05] [--noise 0.3 0.5]
-        [--leak 0 0.1 0.2 0.4] [--data val:60 --data phone:30 ...]
+    python benchmarks/diagnostics/turn_observer.py WORKDIR RUN_ID [--drift 0.02 0.05]
+        [--noise 0.3 0.5] [--leak 0 0.1 0.2 0.4] [--data val:60 --data phone:30 ...]
 
 The trained DVSE of ``RUN_ID`` (its networks as trained) is streamed over the outage
 windows of each data block with the observer off and with each combination of the given
@@ -27,14 +27,14 @@ import itertools
 from pathlib import Path
 
 import numpy as np
-from calibration_fit import DATA, trajectories  # run as a script: benchmarks/ is on the path
 
 from model.confidence import DriveBootstrap, interval
-from model.dataset import Shards
+from model.diagnostic_data import DATA, trajectories
 from model.evaluate import constant_speed
-from model.experiment import load_model
 from model.outage import outage_windows, rollout
-from model.perturb import random_placement
+from model.placement import random_placement
+from model.runs import load_model
+from model.shards import Shards
 from model.turns import TurnConfig, TurnObserver
 from pipeline.lake import sql_text
 from pipeline.settings import Workspace, load_settings

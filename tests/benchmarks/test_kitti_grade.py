@@ -1,5 +1,5 @@
-"""benchmarks/kitti_grade.py: the road's grade is what separates the body frame from the
-level frame, and the calibration integrates the level frame exactly."""
+"""benchmarks/diagnostics/kitti_grade.py: the road's grade is what separates the body
+frame from the level frame, and the calibration integrates the level frame exactly."""
 
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 service (on 127.0.0.1) to an S3 server on 127.0.0.1, and a Dask LocalCluster ingests
 them; once with 1 worker process, once with 2, on the same uploads.
 
-    python benchmarks/bench_upload.py [--phones 8] [--hours 0.1] [--workers 1,2]
+    python benchmarks/performance/bench_upload.py [--phones 8] [--hours 0.1] [--workers 1,2]
 
 Each phone (a thread) starts its upload, PUTs its parts to the presigned URLs (straight
 to the S3 server, not through the service), completes it and polls its status until the
@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import tempfile
 import threading
 import time
@@ -34,10 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from pipeline.scratch_stores import SECRET, Stores
 
-from bench_lake import RESULTS, SECRET, Stores
+RESULTS = Path(__file__).resolve().parents[1] / "results"  # benchmarks/results
 
 os.environ.setdefault("DO_NOT_TRACK", "true")
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")

@@ -3,7 +3,7 @@ one or more workdirs, without training anything: e.g. a new DVSE against the bas
 an earlier `dvse benchmark` on the same lake and split (the findings pair windows, so the
 runs must share the split's test windows: same lake, same `dvse splits`).
 
-    python benchmarks/tables_from_runs.py OUT.md \\
+    python benchmarks/diagnostics/tables_from_runs.py OUT.md \\
         --entry physics=WORKDIR_A:physics --entry deeptrack=WORKDIR_A:deeptrack \\
         --entry dvse=WORKDIR_B:20261214-0601
 

@@ -1,5 +1,5 @@
-"""benchmarks/gravity_tracking.py: the gravity carried by the gyroscope is right when the
-gyroscope is (the benchmark's verdict on real bias is its own)."""
+"""benchmarks/diagnostics/gravity_tracking.py: the gravity carried by the gyroscope is
+right when the gyroscope is (the benchmark's verdict on real bias is its own)."""
 
 from __future__ import annotations
 

@@ -2,10 +2,10 @@
 (before and after ``optimize``), one upload's ingestion, concurrent writers, and how many
 uploads one commit should take.
 
-    python benchmarks/bench_lake.py                       # everything (~15 min, 2 cores)
-    python benchmarks/bench_lake.py --quick               # small sizes, a couple of minutes
-    python benchmarks/bench_lake.py --baseline HEAD~1     # + the previous commit, same run
-    python benchmarks/bench_lake.py --only scale --backends local
+    python benchmarks/performance/bench_lake.py                    # everything (~15 min, 2 cores)
+    python benchmarks/performance/bench_lake.py --quick            # small sizes, a few minutes
+    python benchmarks/performance/bench_lake.py --baseline HEAD~1  # + the previous commit
+    python benchmarks/performance/bench_lake.py --only scale --backends local
 
 S3 is a real S3 server process on 127.0.0.1 (moto's, from PyPI; no MinIO here), in its
 own process: a Python server, so its absolute latencies say little about MinIO or AWS,
@@ -40,100 +40,17 @@ import shutil
 import statistics
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-RESULTS = Path(__file__).parent / "results"
-SECRET = b"bench-secret-0123456789abcdef-0123456789"
+from pipeline.scratch_stores import SECRET, Stores
+
+ROOT = Path(__file__).resolve().parents[2]
+RESULTS = ROOT / "benchmarks" / "results"
 QUERY = (
     "SELECT t.device_pseudonym, count(*) AS seconds, avg(g.speed_mps) AS mean_speed "
     "FROM gnss AS g JOIN trajectories AS t USING (trajectory_id) GROUP BY 1 ORDER BY 1"
 )
-
-
-# ------------------------------------------------------------------------------ stores
-class Stores:
-    """The backends: a temporary folder, and (unless left out) an S3 server."""
-
-    def __init__(self, backends: list[str]) -> None:
-        self.base = Path(tempfile.mkdtemp(prefix="dvse-bench-lake-"))
-        self.server = None
-        if "s3" in backends:  # its own process: a server thread would share our GIL
-            import socket
-            import urllib.request
-
-            with socket.socket() as sock:
-                sock.bind(("127.0.0.1", 0))
-                port = sock.getsockname()[1]
-            self.endpoint = f"http://127.0.0.1:{port}"
-            self.server = subprocess.Popen(
-                [sys.executable, "-m", "moto.server", "-H", "127.0.0.1", "-p", str(port)],
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL,
-            )
-            for _ in range(100):
-                try:
-                    urllib.request.urlopen(self.endpoint, timeout=1)
-                    break
-                except OSError:
-                    time.sleep(0.1)
-        self._n = 0
-
-    def s3(self):
-        from pipeline.storage import S3Options
-
-        return S3Options(self.endpoint, "us-east-1", "bench", "bench-secret")
-
-    def env(self) -> dict:
-        if self.server is None:
-            return {}
-        return {
-            "AWS_ENDPOINT_URL": self.endpoint,
-            "AWS_ACCESS_KEY_ID": "bench",
-            "AWS_SECRET_ACCESS_KEY": "bench-secret",
-            "AWS_REGION": "us-east-1",
-        }
-
-    def new(self, backend: str) -> tuple[str, str]:
-        """A new, empty place: (lake URI, quarantine URI)."""
-        self._n += 1
-        if backend == "local":
-            d = self.base / f"w{self._n}"
-            return str(d / "lake"), str(d / "quarantine")
-        import boto3
-
-        bucket = f"bench-{os.getpid()}-{self._n}"
-        boto3.client(
-            "s3",
-            endpoint_url=self.endpoint,
-            aws_access_key_id="bench",
-            aws_secret_access_key="bench-secret",
-            region_name="us-east-1",
-        ).create_bucket(Bucket=bucket)
-        return f"s3://{bucket}/lake", f"s3://{bucket}/quarantine"
-
-    def upload(self, local: str, uri: str) -> None:
-        """Copy a local folder (a lake) to an s3:// URI, file for file."""
-        import pyarrow.fs as pafs
-
-        from pipeline.storage import Store
-
-        fs, base = Store(uri, self.s3()).filesystem()
-        pafs.copy_files(local, base, pafs.LocalFileSystem(), fs)
-
-    def lake(self, uri: str):
-        from pipeline.lake import Lake
-
-        return Lake(uri, self.s3() if uri.startswith("s3://") else None)
-
-    def close(self) -> None:
-        if self.server is not None:
-            self.server.terminate()
-            self.server.wait()
-        shutil.rmtree(self.base, ignore_errors=True)
 
 
 def _best(fn, repeat: int = 3) -> tuple[float, object]:
@@ -148,8 +65,8 @@ def _best(fn, repeat: int = 3) -> tuple[float, object]:
 # ------------------------------------------------------------------------------- scale
 def bench_scale(stores: Stores, backends: list[str], scales: list[int]) -> list[dict]:
     from pipeline import query_sandbox
+    from pipeline.simulate.synthetic_lake import make_lake
     from pipeline.splits import assign
-    from tests.pipeline.splits.conftest import make_lake
 
     rows = []
     for backend in backends:
@@ -208,8 +125,12 @@ def bench_scale_baseline(worktree: Path, scales: list[int]) -> list[dict]:
     code = (
         "import json, sys, tempfile, time\n"
         "from pathlib import Path\n"
+        "import importlib\n"
         "from pipeline.splits import assign\n"
-        "from tests.pipeline.splits.conftest import make_lake\n"
+        "try:\n"
+        "    from pipeline.simulate.synthetic_lake import make_lake\n"
+        "except ImportError:  # a commit from before it left tests/pipeline/splits/conftest.py\n"
+        "    make_lake = importlib.import_module('tests.pipeline.splits.conftest').make_lake\n"
         "out = []\n"
         "for n in map(int, sys.argv[1:]):\n"
         "    with tempfile.TemporaryDirectory() as d:\n"
@@ -432,6 +353,19 @@ def _log(stores: Stores, uri: str) -> tuple[int, int]:
     return sum(i.path.endswith(".json") for i in logs), sum(i.size for i in logs)
 
 
+def _small_uploads(out: Path, drivers: int) -> Path:
+    """A mixed-format inbox of ``drivers`` drivers' 4-6 minute trips (about one each)."""
+    from pipeline.simulate.config import FleetConfig, GnssConfig, TripConfig
+    from pipeline.simulate.fleet import plan_fleet, simulate_fleet
+
+    cfg = FleetConfig(
+        trips=TripConfig(minutes=(4.0, 6.0), min_minutes=2.0),
+        gnss=GnssConfig(outages_per_hour=6.0),
+    )
+    simulate_fleet(plan_fleet(drivers, 0.08, 5, "mixed", cfg), cfg, out, jobs=1, as_zip=False)
+    return out
+
+
 def bench_batching(stores, backends, inbox: Path) -> list[dict]:
     from pipeline.ingest import Batching, discover, ingest_uploads
 
@@ -642,10 +576,8 @@ def main() -> None:
             out["writers"] = bench_writers(stores, backends, 3 if args.quick else 10)
             save()
         if "batching" in sections:
-            from tests.pipeline.ingest.conftest import simulate
-
             drivers = 8 if args.quick else 32  # one trip each
-            inbox = simulate(stores.base / "small", "mixed", drivers=drivers, hours=0.08, seed=5)
+            inbox = _small_uploads(stores.base / "small", drivers)
             out["batching"] = bench_batching(stores, backends, inbox)
     finally:
         if worktree is not None:

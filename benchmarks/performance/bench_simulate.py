@@ -1,7 +1,7 @@
 """Fleet simulator throughput: simulated driver-hours per wall second, and bytes written.
 
-    python benchmarks/bench_simulate.py            # 10 driver-hours at 100 Hz (the target)
-    python benchmarks/bench_simulate.py --quick    # 2 driver-hours
+    python benchmarks/performance/bench_simulate.py          # 10 driver-hours at 100 Hz, the target
+    python benchmarks/performance/bench_simulate.py --quick  # 2 driver-hours
 
 Every number comes with a baseline measured in the same run, so ratios are comparable
 across machines: the physics alone (no files) on one core, one worker against all cores,
@@ -23,7 +23,7 @@ from pipeline.simulate.config import FleetConfig, SensorConfig, TripConfig
 from pipeline.simulate.fleet import plan_fleet, simulate_fleet
 from pipeline.simulate.trip import simulate_trip
 
-RESULTS = Path(__file__).parent / "results"
+RESULTS = Path(__file__).resolve().parents[1] / "results"  # benchmarks/results
 
 
 def _fleet(drivers: int, hours: float, fmt: str, rate: float):

@@ -1,6 +1,6 @@
 """How much of an outage's error on KITTI is the road's grade, which no phone sees?
 
-    python benchmarks/kitti_grade.py [--tar PATH] [--horizon 30] [--min-frames 600]
+    python benchmarks/diagnostics/kitti_grade.py [--tar PATH] [--horizon 30] [--min-frames 600]
 
 A phone fixed in a car measures specific force in the car's body frame, where the road's
 grade and the body's pitch put ``g sin(pitch)`` on the forward axis. KITTI's OXTS INS
@@ -34,17 +34,17 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-from sim_vs_real import oxts_records  # run as a script: benchmarks/ is on the path
 
 from model.baselines.alignment import calibration_and_delay
 from model.confidence import DriveBootstrap, interval
 from model.outage import OutageProtocol
 from model.streaming import MAX_SPEED
 from pipeline.formats import kitti
+from pipeline.formats.kitti_archive import oxts_records
 
 G = 9.80665
 TAR = (
-    Path(__file__).resolve().parents[2]
+    Path(__file__).resolve().parents[3]
     / "shared/data/real/kitti_oxts/kitti_raw_oxts_sync_2011_09_26_28.tar.gz"
 )
 RATE = 10  # OXTS frames per second

@@ -1,11 +1,11 @@
 """Dataset building: vectorised per-second features against a naive pandas baseline.
 
-    python benchmarks/bench_dataset.py            # 1 h of 50 Hz seconds
-    python benchmarks/bench_dataset.py --quick
+    python benchmarks/performance/bench_dataset.py            # 1 h of 50 Hz seconds
+    python benchmarks/performance/bench_dataset.py --quick
 
 Features: ``model.features.per_second`` against ``DataFrame.groupby(second).apply`` with
 ``scipy.stats`` on the same resampled samples, in the same run (target: >= 20x faster).
-Split assignment as the lake grows: ``benchmarks/bench_lake.py``.
+Split assignment as the lake grows: ``benchmarks/performance/bench_lake.py``.
 """
 
 from __future__ import annotations

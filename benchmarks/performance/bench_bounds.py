@@ -1,7 +1,7 @@
 """Peak memory and time of ingestion on the inputs that used to blow up (issue 13, item 4).
 
-    python benchmarks/bench_bounds.py              # every case (about 4 GB of scratch disk)
-    python benchmarks/bench_bounds.py --case log   # one case
+    python benchmarks/performance/bench_bounds.py             # every case (about 4 GB of scratch)
+    python benchmarks/performance/bench_bounds.py --case log  # one case
 
 Each case is built in a scratch folder, then ingested by ``ingest_path`` in a fresh
 process under ``/usr/bin/time -v`` (peak RSS and wall time are that process's own).
@@ -38,7 +38,7 @@ import time
 import zipfile
 from pathlib import Path
 
-RESULTS = Path(__file__).parent / "results"
+RESULTS = Path(__file__).resolve().parents[1] / "results"  # benchmarks/results
 ROW = "1700000000{:09d},{:.4f},{:.4f},9.8066\n"
 
 

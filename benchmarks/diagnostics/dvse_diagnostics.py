@@ -12,7 +12,7 @@
   and the turn observer), the turn observer off (model.turns), and all three off (the
   calibration alone), to see which part costs where (e.g. on real drives).
 
-    python benchmarks/dvse_diagnostics.py WORKDIR RUN_ID
+    python benchmarks/diagnostics/dvse_diagnostics.py WORKDIR RUN_ID
 """
 
 from __future__ import annotations
@@ -24,8 +24,7 @@ import numpy as np
 import torch
 
 from model.baselines.alignment import CALIBRATED, align_raw, calibration
-from model.dataset import Shards
-from model.experiment import load_model, selected_trajectories
+from model.dataset import WindowDataset
 from model.features import per_second
 from model.networks import PREINT
 from model.outage import (
@@ -36,7 +35,8 @@ from model.outage import (
     true_forward_turn,
     window_starts,
 )
-from model.windows import WindowDataset
+from model.runs import load_model, selected_trajectories
+from model.shards import Shards
 from pipeline.lake import Lake
 from pipeline.rotations import quat_vector_to_matrix
 from pipeline.settings import Workspace, load_settings
@@ -94,7 +94,7 @@ def switched_off(model, lake: Lake, root: Path, digest: str, horizon: int = 30) 
     all three: the calibration alone):
     ``{block: (windows, {variant: mae})}``. Which network's output costs where."""
     from model.benchmark import BLOCKS
-    from model.perturb import random_placement
+    from model.placement import random_placement
 
     shards, out = Shards(root), {}
     for b in BLOCKS:

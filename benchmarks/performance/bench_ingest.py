@@ -1,7 +1,7 @@
 """Ingestion throughput and memory against the floor of plain CSV-to-Parquet conversion.
 
-    python benchmarks/bench_ingest.py            # 1-hour 200 Hz uploads, all three formats
-    python benchmarks/bench_ingest.py --minutes 10
+    python benchmarks/performance/bench_ingest.py         # 1-hour 200 Hz uploads, all three formats
+    python benchmarks/performance/bench_ingest.py --minutes 10
 
 For each format one upload is simulated; then, each in a fresh process (so peak memory
 is that step's own): the *floor* reads every CSV/text file of the upload with
@@ -25,7 +25,7 @@ from pathlib import Path
 
 from pipeline.files import tree_size
 
-RESULTS = Path(__file__).parent / "results"
+RESULTS = Path(__file__).resolve().parents[1] / "results"  # benchmarks/results
 
 
 def _files(p: Path) -> list[Path]:

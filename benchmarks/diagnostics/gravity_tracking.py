@@ -1,6 +1,6 @@
 """Does carrying gravity through the outage with the gyroscope beat freezing it at its start?
 
-    python benchmarks/gravity_tracking.py WORKDIR [--horizon 60] [--data test]
+    python benchmarks/diagnostics/gravity_tracking.py WORKDIR [--horizon 60] [--data test]
 
 DVSE's pre-outage calibration (model.baselines.alignment.calibration) fixes the frame —
 gravity (up), forward axis, scale, offset — from the context and keeps it through the
@@ -30,11 +30,11 @@ import numpy as np
 import torch
 
 from model.baselines.alignment import calibrate_raw, calibration
-from model.dataset import Shards
-from model.experiment import selected_trajectories
 from model.features import preintegrate
 from model.outage import outage_windows
-from model.perturb import random_placement
+from model.placement import random_placement
+from model.runs import selected_trajectories
+from model.shards import Shards
 from model.streaming import MAX_SPEED
 from pipeline.settings import Workspace, load_settings
 from pipeline.splits import resolve

@@ -1,6 +1,7 @@
 """The simulator beside real recordings: body pitch and vibration, measured the same way.
 
-    python benchmarks/sim_vs_real.py [--hours 2] [--seed 1] [--plot docs/img/sim_vs_real.png]
+    python benchmarks/diagnostics/sim_vs_real.py [--hours 2] [--seed 1] \\
+        [--plot docs/img/sim_vs_real.png]
 
 Two numbers fix the simulator's car and phone (docs/simulator.md says how they are used):
 
@@ -25,12 +26,13 @@ from __future__ import annotations
 import argparse
 import csv
 import functools
-import tarfile
 from pathlib import Path
 
 import numpy as np
 
-REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
+from pipeline.formats.kitti_archive import oxts_records
+
+REAL = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "real"
 BANDS = ((0.0, 0.5), (0.5, 5.0), (5.0, 10.0), (10.0, 20.0), (20.0, 70.0))  # m/s
 
 
@@ -57,27 +59,6 @@ def pitch_gradient(t: np.ndarray, pitch_up: np.ndarray, speed: np.ndarray) -> tu
         return float("nan"), 0
     slope = float(np.sum(p[ok] * a[ok]) / np.sum(a[ok] * a[ok]))
     return float(np.degrees(slope)), int(ok.sum())
-
-
-def oxts_records(
-    tar_path: Path,
-) -> tuple[dict[str, dict[str, list[str]]], dict[str, list[str]]]:
-    """The KITTI OXTS tarball as it is: per drive, each ``data/*.txt`` record's fields
-    (whitespace-separated, unparsed) by file name, and the tokens of its timestamps.txt."""
-    frames: dict[str, dict[str, list[str]]] = {}
-    stamps: dict[str, list[str]] = {}
-    with tarfile.open(tar_path) as tar:
-        for m in tar:
-            if not m.isfile():
-                continue
-            parts = Path(m.name).parts
-            drive = parts[-3] if len(parts) >= 3 and parts[-2] == "data" else parts[-2]
-            text = tar.extractfile(m).read().decode()  # type: ignore[union-attr]
-            if m.name.endswith("timestamps.txt"):
-                stamps[drive] = text.split()
-            elif parts[-2] == "data" and m.name.endswith(".txt"):
-                frames.setdefault(drive, {})[parts[-1]] = text.split()
-    return frames, stamps
 
 
 def kitti_drives(tar_path: Path) -> dict[str, dict[str, np.ndarray]]:

@@ -1,4 +1,5 @@
-"""The simulator's car and phone against the real recordings (benchmarks/sim_vs_real.py)."""
+"""The simulator's car and phone against the real recordings
+(benchmarks/diagnostics/sim_vs_real.py)."""
 
 from __future__ import annotations
 

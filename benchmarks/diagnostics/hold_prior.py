@@ -3,8 +3,8 @@ the same trained runs evaluated with the hold and without it (the integration as
 beside ``constant_speed``, on the same windows, and how well the reported deviation
 describes the errors (the fraction of seconds inside one and two of them).
 
-    python benchmarks/hold_prior.py WORKDIR RUN_ID [RUN_ID ...]
-    python benchmarks/hold_prior.py WORKDIR RUN_ID [RUN_ID ...] --grid
+    python benchmarks/diagnostics/hold_prior.py WORKDIR RUN_ID [RUN_ID ...]
+    python benchmarks/diagnostics/hold_prior.py WORKDIR RUN_ID [RUN_ID ...] --grid
 
 Several runs (training seeds) are averaged; the intervals are the benchmark's
 (model.confidence: drives resampled, paired, seeds resampled too). ``--grid`` scores the
@@ -24,11 +24,11 @@ import torch
 
 from model.benchmark import BLOCKS, DataBlock
 from model.confidence import DriveBootstrap, interval, seed_mean_replicates
-from model.dataset import Shards
 from model.evaluate import spread_metrics
-from model.experiment import load_model, selected_trajectories
 from model.outage import WindowSet, outage_windows
-from model.perturb import random_placement
+from model.placement import random_placement
+from model.runs import load_model, selected_trajectories
+from model.shards import Shards
 from model.streaming import MAX_SPEED, stream
 from model.uncertainty import HoldConfig, HoldPrior, report
 from pipeline.lake import sql_text

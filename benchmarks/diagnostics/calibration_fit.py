@@ -1,7 +1,7 @@
 """What each part of DVSE's pre-outage calibration buys, with nothing learned.
 
-    python benchmarks/calibration_fit.py WORKDIR [--data test:60 --data phone:30 ...]
-    python benchmarks/calibration_fit.py WORKDIR --recordings phone
+    python benchmarks/diagnostics/calibration_fit.py WORKDIR [--data test:60 --data phone:30 ...]
+    python benchmarks/diagnostics/calibration_fit.py WORKDIR --recordings phone
 
 DVSE's pre-outage calibration (model.baselines.alignment.calibration) fits the context's
 GNSS speed changes on the horizontal specific force. Two parts of that fit can be turned
@@ -36,32 +36,19 @@ import numpy as np
 
 from model.baselines.alignment import CALIBRATED, Fit, calibration, calibration_and_delay
 from model.confidence import DriveBootstrap, interval
-from model.dataset import Shards
-from model.experiment import selected_trajectories
+from model.diagnostic_data import DATA, trajectories
 from model.networks import PREINT
 from model.outage import outage_windows
-from model.perturb import random_placement
+from model.placement import random_placement
+from model.runs import selected_trajectories
+from model.shards import Shards
 from model.streaming import MAX_SPEED
-from pipeline.lake import Lake, sql_text
+from pipeline.lake import sql_text
 from pipeline.settings import Workspace, load_settings
 from pipeline.splits import resolve
 
-DATA = {
-    "test": "test",
-    "val": "val",
-    "kitti": "evaluation,format=kitti",
-    "phone": "evaluation,frame=phone",
-}
 DEFAULT = ("test:60", "test:30", "kitti:30", "phone:30", "phone:60")
 KINDS = tuple(CALIBRATED)  # the default first
-
-
-def trajectories(lake: Lake, digest: str, name: str) -> list[str]:
-    if name == "val":
-        params = {"digest": digest, "split": "val"}
-        rows = lake.connect().sql(sql_text("split_windows"), params=params).fetchall()
-        return sorted({r[0] for r in rows})
-    return selected_trajectories(lake, digest, DATA[name])
 
 
 def score(workdir: Path, name: str, horizon: int, fits: dict[str, Fit] = CALIBRATED) -> dict:
