@@ -371,19 +371,18 @@ def _deployment_rows(run: TrainedRun, model: str, split: str, d: Deployment) -> 
         float(d.peak_memory_mb or float("nan")),
         float(d.latency_ms_per_window),
     ]
-    n = len(metrics)
-    return {
-        "run_id": [run.name] * n,
-        "model": [model] * n,
-        "selection": ["deployment"] * n,
-        "dataset_digest": [run.digest] * n,
-        "reference": ["onnxruntime_cpu"] * n,
+    return {  # rows of the lake's results table (pipeline.lake.arrow_table)
+        "run_id": run.name,
+        "model": model,
+        "selection": "deployment",
+        "dataset_digest": run.digest,
+        "reference": "onnxruntime_cpu",
         "metric": metrics,
         "value": values,
-        "split_kind": [split] * n,
-        "breakdown": ["all"] * n,
-        "group_value": [""] * n,
-        "evaluated_at": [dt.datetime.now(dt.UTC)] * n,
+        "split_kind": split,
+        "breakdown": "all",
+        "group_value": "",
+        "evaluated_at": dt.datetime.now(dt.UTC),
     }
 
 

@@ -149,6 +149,15 @@ class DataBlock:
         own split decides, rather than data that no split holds."""
         return bool({"test", "val"} & {f.strip() for f in self.selection.split(",")})
 
+    def placement(self, lake, trajectories: list[str]):
+        """The phone placement (model.placement.Placement) its evaluation applies to
+        ``trajectories`` (model.runs.placement_of); None for a block without a seed."""
+        from model.runs import placement_of
+
+        if self.placement_seed is None:
+            return None
+        return placement_of(lake, trajectories, self.placement_seed)
+
 
 BLOCKS: tuple[DataBlock, ...] = (
     DataBlock("test_split", "test,simulated", None, "test split, simulated drives"),
@@ -157,6 +166,7 @@ BLOCKS: tuple[DataBlock, ...] = (
     DataBlock("kitti", "evaluation,format=kitti", 1, "KITTI, random phone pose (seed 1)"),
     DataBlock("phone", "evaluation,frame=phone", None, "real phone recordings"),
 )
+BLOCK = {b.name: b for b in BLOCKS}
 
 
 class BenchmarkConfig(BaseModel):

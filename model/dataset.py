@@ -30,30 +30,27 @@ from torch.utils.data import Dataset
 
 from model.augment import rotate_raw
 from model.baselines.alignment import CALIBRATED, calibrate_raw, calibration, rotations
-from model.features import per_second, per_second_torch
+from model.features import per_second_torch
 from model.networks import PREINT
 from model.outage import OutageProtocol
-from model.placement import random_placement
+from model.placement import Placement
 from model.shards import Shards
 from pipeline.lake import Lake, sql_text
 
 
 class PlacedShards(Shards):
-    """Shards whose ``placed`` trajectories ride in a seeded random phone pose with
-    phone-grade noise (model.placement.random_placement); the others as stored."""
+    """Shards whose trajectories ride as ``placement`` (model.placement.Placement) puts
+    them, each placed once, as it is opened."""
 
-    def __init__(self, root: Path, placed: set[str], seed: int) -> None:
+    def __init__(self, root: Path, placement: Placement) -> None:
         super().__init__(root)
-        self.placed = placed
-        self._perturb = random_placement(seed)
+        self.placement = placement
 
     def get(self, tid: str) -> dict[str, np.ndarray]:
         opening = tid not in self._open
         s = super().get(tid)
-        if opening and tid in self.placed:  # placed once, as it is opened
-            raw = self._perturb(tid, np.asarray(s["raw"], dtype=np.float64), s["raw"].shape[1])
-            raw = raw.astype(np.float32)
-            s = self._open[tid] = {**s, "raw": raw, "features": per_second(raw)}
+        if opening:
+            s = self._open[tid] = self.placement.shard(tid, s)
         return s
 
 
@@ -69,7 +66,7 @@ class WindowDataset(Dataset):
     ):
         self.windows = windows
         self.window_s = window_s
-        self.shards = PlacedShards(shards_root, placed or set(), placement_seed)
+        self.shards = PlacedShards(shards_root, Placement(placement_seed, frozenset(placed or ())))
         self.alignment = alignment
         self._rotations: dict[str, torch.Tensor] = {}
         self._calibrations: dict[tuple[str, int], tuple[torch.Tensor, float, float]] = {}

@@ -37,6 +37,7 @@ import torch
 
 from model.confidence import DriveBootstrap, interval
 from model.outage import OutageProtocol, WindowSet, outage_windows, rollout
+from model.placement import Placement
 from model.progress import Progress, bound
 from model.shards import Shards
 from model.streaming import MAX_SPEED
@@ -133,7 +134,7 @@ def evaluate(
     protocol: OutageProtocol | None = None,
     name: str = "model",
     plots_dir=None,
-    perturb=None,
+    placement: Placement | None = None,
     alignment: str | None = None,
     with_raw: bool = False,
     device_class: dict[str, str] | None = None,
@@ -163,7 +164,7 @@ def evaluate(
             trajectories,
             h,
             protocol,
-            perturb,
+            placement,
             alignment,
             with_raw,
             progress=bound(progress, f"{h} s windows: trajectory"),

@@ -21,9 +21,11 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from pipeline.constants import GRAVITY
+
 STATS = ("std", "max", "min", "rms", "skew", "kurt")
 AXES = ("x", "y", "z")
-GRAVITY_REF = (0.0, 0.0, 9.81)  # MTN's gravity reference
+GRAVITY_REF = (0.0, 0.0, GRAVITY)  # MTN's gravity reference
 EPS = 1e-12
 
 

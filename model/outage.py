@@ -24,20 +24,22 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from model.placement import Placement
 from model.progress import Count
 from model.shards import Shards
+from pipeline.constants import MAX_CONTEXT_S, MAX_SPEED_MPS, MIN_CONTEXT_S, OUTAGE_HORIZONS_S
 from pipeline.errors import DvseError
 
 
 class OutageProtocol(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    horizons: tuple[int, ...] = Field((30, 60), description="outage lengths, seconds")
-    min_context_s: int = Field(30, ge=0, description="windows need this much context")
-    max_context_s: int = Field(120, ge=0, description="context a model gets, at most")
+    horizons: tuple[int, ...] = Field(OUTAGE_HORIZONS_S, description="outage lengths, seconds")
+    min_context_s: int = Field(MIN_CONTEXT_S, ge=0, description="windows need this much context")
+    max_context_s: int = Field(MAX_CONTEXT_S, ge=0, description="context a model gets, at most")
     grid_offset_s: int = Field(0, ge=0, description="shift of the window grid")
     block_s: int = Field(1, ge=1, description="seconds per streamed block (no effect)")
-    clamp: bool = Field(True, description="speed estimates kept in [0, 70] m/s")
+    clamp: bool = Field(True, description=f"speed estimates kept in [0, {MAX_SPEED_MPS:g}] m/s")
 
     @model_validator(mode="after")
     def _ordered(self) -> OutageProtocol:
@@ -99,13 +101,13 @@ def outage_windows(
     trajectories: list[str],
     horizon: int,
     protocol: OutageProtocol | None = None,
-    perturb=None,
+    placement: Placement | None = None,
     alignment: str | None = None,
     with_raw: bool = False,
     progress: Count | None = None,
 ) -> WindowSet:
-    """Windows of ``horizon`` seconds. ``perturb(tid, raw, rate)`` (model.placement) makes a
-    trajectory's raw samples a phone's first; ``alignment`` (model.baselines.alignment)
+    """Windows of ``horizon`` seconds. ``placement`` (model.placement) makes the raw
+    samples of the trajectories it places a phone's first; ``alignment`` (model.baselines.alignment)
     then rotates each window's samples into the frame a baseline expects, from the
     window's context only; the per-second inputs are recomputed from the samples.
     ``progress(trajectories done, of all)`` after each (model.progress)."""
@@ -122,6 +124,8 @@ def outage_windows(
         if progress is not None and i > 1:
             progress(i - 1, len(trajectories))
         s = shards.get(tid)
+        if placement is not None:
+            s = placement.shard(tid, s)
         labels = np.asarray(s["labels"], dtype=np.float64)
         n = labels.shape[0] - 1  # seconds with a speed at their end
         starts = window_starts(n, horizon, protocol)
@@ -130,9 +134,6 @@ def outage_windows(
             continue
         phone_features = s["features"]
         raw = s["raw"]
-        if perturb is not None:
-            raw = perturb(tid, np.asarray(raw, dtype=np.float64), raw.shape[1])
-            phone_features = per_second(raw)
         for start in starts:
             if not np.isfinite(labels[start, 0]):
                 no_fix += 1
@@ -155,10 +156,8 @@ def outage_windows(
             out["speeds"].append(speeds)
             out["gnss"].append(labels[start + 1 : start + horizon + 1, 0])
             out["truth"].append(labels[start + 1 : start + horizon + 1, 2])
-            out["pose_dv"].append(
-                np.full(horizon, np.nan)
-                if perturb is not None  # the stored pose is not this phone's
-                else _true_pose_dv(
+            out["pose_dv"].append(  # NaN where the pose is unknown (or placed)
+                _true_pose_dv(
                     np.asarray(phone_features[start : start + horizon]),
                     labels[start : start + horizon, 3:6],
                 )

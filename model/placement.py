@@ -5,20 +5,28 @@ robustness. ``random_placement(seed)`` turns each trajectory into a phone ride: 
 uniform on SO(3) per trajectory (the phone sits somewhere and stays), a zero-g offset up to
 ±60 mg and a zero-rate offset up to ±1 °/s per trajectory, and white noise of 150 µg/√Hz
 and 0.005 °/s/√Hz, all drawn from ``(seed, trajectory)``: the same seed gives the same
-perturbation. A real phone recording is already a phone ride: :func:`placed_only` leaves
-such trajectories as they were recorded.
+perturbation.
+
+:class:`Placement` is the one transform the training windows (model.dataset) and the
+outage protocol (model.outage) both apply to a shard: the samples as the phone records
+them (``float32``, the shards' type), the per-second inputs recomputed from them, and no
+stored pose (the stored one is the sensor's, not this phone's: NaN). It places only the
+trajectories it is given; a real phone recording is already a phone ride and stays as it
+was recorded (model.runs.placement_of picks them).
 """
 
 from __future__ import annotations
 
 import zlib
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
 from pipeline import rotations as rot
+from pipeline.constants import GRAVITY
 
-G = 9.80665
+G = GRAVITY
 Perturb = Callable[[str, np.ndarray, int], np.ndarray]
 
 
@@ -41,10 +49,23 @@ def random_placement(seed: int) -> Perturb:
     return perturb
 
 
-def placed_only(perturb: Perturb, placed: set[str]) -> Perturb:
-    """``perturb`` on the trajectories of ``placed``; the others' samples as stored."""
+@dataclass(frozen=True)
+class Placement:
+    """:func:`random_placement` of ``seed`` on the trajectories of ``placed``; the others
+    as stored (see the module's docstring)."""
 
-    def only(trajectory_id: str, raw: np.ndarray, rate: int) -> np.ndarray:
-        return perturb(trajectory_id, raw, rate) if trajectory_id in placed else raw
+    seed: int
+    placed: frozenset[str]
 
-    return only
+    def shard(self, trajectory_id: str, shard: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """A shard (model.shards.Shards.get) as this placement's phone records it."""
+        if trajectory_id not in self.placed:
+            return shard
+        from model.features import per_second
+
+        stored = np.asarray(shard["raw"], dtype=np.float64)
+        raw = random_placement(self.seed)(trajectory_id, stored, stored.shape[1])
+        raw = raw.astype(np.float32)
+        labels = np.array(shard["labels"], dtype=np.float32)
+        labels[:, 3:6] = np.nan  # the stored pose is not this phone's
+        return {**shard, "raw": raw, "features": per_second(raw), "labels": labels}

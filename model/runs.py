@@ -25,6 +25,7 @@ import torch
 from model.dataset import WindowDataset
 from model.evaluate import WINDOW_COLUMNS, evaluate
 from model.outage import OutageProtocol
+from model.placement import Placement
 from model.progress import Progress
 from model.shards import Shards, build
 from model.train import TrainConfig, TrainResult, train
@@ -390,34 +391,28 @@ def result_rows(lake: Lake, meta: dict, run_id: str, selection: str, results: di
             for ref, ms in by_ref.items():
                 rows += [(e, ref, m, v, breakdown, value) for m, v in sorted(ms.items())]
     kind, versions = split_facts(lake, meta["dataset_digest"])
-    n = len(rows)
+    varying = ("model", "reference", "metric", "value", "breakdown", "group_value")
     return {
-        "run_id": [run_id] * n,
-        "model": [r[0] for r in rows],
-        "selection": [selection] * n,
-        "dataset_digest": [meta["dataset_digest"]] * n,
-        "reference": [r[1] for r in rows],
-        "metric": [r[2] for r in rows],
-        "value": [float(r[3]) for r in rows],
-        "split_kind": [kind] * n,
-        "breakdown": [r[4] for r in rows],
-        "group_value": [r[5] for r in rows],
-        "evaluated_at": [dt.datetime.now(dt.UTC)] * n,
-        "lake_versions": [versions] * n,
+        "run_id": run_id,
+        "selection": selection,
+        "dataset_digest": meta["dataset_digest"],
+        **{c: [r[i] for r in rows] for i, c in enumerate(varying)},
+        "split_kind": kind,
+        "evaluated_at": dt.datetime.now(dt.UTC),
+        "lake_versions": versions,
     }
 
 
 def window_rows(meta: dict, run_id: str, selection: str, windows: dict) -> dict:
     """One evaluation's per-window errors (model.evaluate.WINDOW_COLUMNS) as rows of the
     lake's ``window_errors`` table."""
-    n = len(windows.get("estimator", []))
     return {
-        "run_id": [run_id] * n,
-        "model": [meta["model"]] * n,
-        "selection": [selection] * n,
-        "dataset_digest": [meta["dataset_digest"]] * n,
+        "run_id": run_id,
+        "model": meta["model"],
+        "selection": selection,
+        "dataset_digest": meta["dataset_digest"],
         **{c: windows[c] for c in WINDOW_COLUMNS if c in windows},  # the rest: NULL
-        "evaluated_at": [dt.datetime.now(dt.UTC)] * n,
+        "evaluated_at": dt.datetime.now(dt.UTC),
     }
 
 
@@ -427,6 +422,15 @@ def window_errors(lake: Lake, run_id: str, selection: str) -> dict[str, list]:
 
     where = (pc.field("run_id") == run_id) & (pc.field("selection") == selection)
     return lake.read("window_errors", where, list(WINDOW_COLUMNS)).to_pydict()
+
+
+def placement_of(lake: Lake, trajectories: list[str], seed: int) -> Placement:
+    """The seeded random phone placement (model.placement) of an evaluation on
+    ``trajectories``: every one but a real phone recording (a phone ride already) is
+    placed; a simulated drive and a vehicle-frame one (KITTI) are."""
+    vehicle = {t for (t,) in lake.connect().sql(sql_text("vehicle_frame_trajectories")).fetchall()}
+    real = real_trajectories(lake)
+    return Placement(seed, frozenset(t for t in trajectories if t not in real or t in vehicle))
 
 
 def selection_slug(selection: str) -> str:
@@ -452,8 +456,6 @@ def evaluate_run(
     split). Writes the results (JSON, plots) to the run folder, and to the lake's
     ``results`` and ``window_errors`` tables, under :func:`selection_label`. ``progress``:
     model.evaluate.evaluate's."""
-    from model.placement import placed_only, random_placement
-
     model, meta = load_model(run_dir)
     if placement_seed is not None and model.alignment == "world":
         raise DvseError(
@@ -473,14 +475,7 @@ def evaluate_run(
     plots_dir = paths.plots(selection)
     plots_dir.mkdir(parents=True, exist_ok=True)
     facts = lake.connect().sql(sql_text("trajectory_groups")).fetchall()
-    perturb = None
-    if placement_seed is not None:
-        vehicle = {
-            t for (t,) in lake.connect().sql(sql_text("vehicle_frame_trajectories")).fetchall()
-        }
-        real = real_trajectories(lake)
-        placed = {t for t in trajectories if t not in real or t in vehicle}
-        perturb = placed_only(random_placement(placement_seed), placed)
+    placement = None if placement_seed is None else placement_of(lake, trajectories, placement_seed)
     evaluation = evaluate(
         model,
         Shards(shards_root),
@@ -488,7 +483,7 @@ def evaluate_run(
         protocol,
         name=meta["model"],
         plots_dir=plots_dir,
-        perturb=perturb,
+        placement=placement,
         alignment=model.alignment,
         with_raw=model.uses_raw,
         device_class={t: c for t, c, _ in facts},

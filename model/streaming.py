@@ -34,7 +34,9 @@ from itertools import pairwise
 import torch
 from torch import nn
 
-MAX_SPEED = 70.0  # m/s: every speed estimate is clamped to [0, MAX_SPEED]
+from pipeline.constants import MAX_SPEED_MPS
+
+MAX_SPEED = MAX_SPEED_MPS  # m/s: every speed estimate is clamped to [0, MAX_SPEED]
 
 
 @dataclass(frozen=True)

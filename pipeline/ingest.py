@@ -35,11 +35,11 @@ from pipeline.formats import ADAPTERS, READER_VERSIONS, StaleReader, detect, sta
 from pipeline.formats.source import Upload, is_side_file, side_file, stem
 from pipeline.lake import (
     SCHEMA_VERSION,
-    SCHEMAS,
     Lake,
     UploadRows,
     arrow_table,
     duplicate_reason,
+    numpy_dtype,
     sql_text,
 )
 from pipeline.recording import Recording, Stream
@@ -263,6 +263,17 @@ GNSS_COLUMNS = (  # the columns of pipeline.segment.labels, as the gnss table ha
 )
 
 
+def _in_lake_types(table: str, columns: dict) -> dict[str, np.ndarray]:
+    """One piece's columns as NumPy arrays of the lake's widths (pipeline.lake.SCHEMAS:
+    ``float32`` axes and speeds), before the pieces are joined; a string column (the
+    trajectory and sensor, coded later) as ``int32`` codes."""
+    out = {}
+    for k, v in columns.items():
+        kind = "int32" if k in ("trajectory_id", "sensor") else numpy_dtype(table, k)
+        out[k] = np.asarray(v, dtype=kind)
+    return out
+
+
 def _coded(codes: np.ndarray, values: list[str]) -> pa.DictionaryArray:
     """A repetitive string column as codes into its few values (written as such to Parquet)."""
     return pa.DictionaryArray.from_arrays(
@@ -316,28 +327,29 @@ def _tables(
         )
         for sensor, stream in rec.streams().items():
             idx, rel, sec = bins(stream, piece)
+            xyz = stream.xyz[idx]
             imu_parts.append(
-                {
-                    "trajectory_id": np.full(idx.size, pos, dtype=np.int32),
-                    "sensor": np.full(idx.size, SENSORS.index(sensor), dtype=np.int32),
-                    "t_ns": rel,
-                    "sec": sec,
-                    "x": stream.xyz[idx, 0].astype(np.float32),
-                    "y": stream.xyz[idx, 1].astype(np.float32),
-                    "z": stream.xyz[idx, 2].astype(np.float32),
-                }
+                _in_lake_types(
+                    "imu",
+                    {
+                        "trajectory_id": np.full(idx.size, pos),
+                        "sensor": np.full(idx.size, SENSORS.index(sensor)),
+                        "t_ns": rel,
+                        "sec": sec,
+                        **{axis: xyz[:, i] for i, axis in enumerate("xyz")},
+                    },
+                )
             )
-        lab = {k: np.asarray(lab[k]) for k in GNSS_COLUMNS}
-        for k in GNSS_COLUMNS[2:]:
-            if k != "fix_offset_ms":
-                lab[k] = lab[k].astype(np.float32)
-        lab["trajectory_id"] = np.full(piece.n_seconds, pos, dtype=np.int32)
-        gnss_parts.append(lab)
+        lab = {k: lab[k] for k in GNSS_COLUMNS}
+        gnss_parts.append(
+            _in_lake_types("gnss", {"trajectory_id": np.full(piece.n_seconds, pos), **lab})
+        )
 
-    def concat(table: str, parts: list[dict], keys: tuple[str, ...]) -> pa.Table:
+    def concat(table: str, parts: list[dict]) -> pa.Table:
+        keys = list(parts[0]) if parts else ["trajectory_id"]
         out = {  # each column's parts freed as it is joined: one copy of the table
             k: np.concatenate([p.pop(k) for p in parts]) if parts else np.zeros(0, np.int32)
-            for k in ("trajectory_id", *keys)
+            for k in keys
         }
         n = len(out["trajectory_id"])
         out["trajectory_id"] = _coded(out["trajectory_id"], tids)
@@ -347,10 +359,10 @@ def _tables(
         out["day"] = pa.repeat(pa.scalar(day), n)  # the partition: a plain string
         return arrow_table(table, out)
 
-    imu = concat("imu", imu_parts, ("sensor", "t_ns", "sec", "x", "y", "z"))
-    gnss = concat("gnss", gnss_parts, GNSS_COLUMNS)
+    imu = concat("imu", imu_parts)
+    gnss = concat("gnss", gnss_parts)
     trajectories = arrow_table(
-        "trajectories", {k: [t[k] for t in traj] for k in SCHEMAS["trajectories"].names}
+        "trajectories", {k: [t[k] for t in traj] for k in (traj[0] if traj else ())}
     )
     return {"trajectories": trajectories, "imu": imu, "gnss": gnss}, pieces
 

@@ -22,6 +22,7 @@ is written with conditional puts (``If-None-Match``): no lock service.
 from __future__ import annotations
 
 import contextlib
+import datetime
 import importlib.resources
 import json
 import re
@@ -31,6 +32,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import pyarrow as pa
 
 from pipeline.constants import LAKE_TABLES
@@ -314,19 +316,35 @@ def _released(dt, app: str) -> tuple[str, int] | None:
     return (app, dt.transaction_version(app) + 1) if holds(dt, app) else None
 
 
+def _one_value(v) -> bool:
+    """A value that stands for every row of its column (not a sequence of them)."""
+    return v is None or isinstance(v, str | bytes | int | float | datetime.date | np.generic)
+
+
 def arrow_table(table: str, columns: dict | pa.Table) -> pa.Table:
-    """Columns as a table of ``table``'s schema: columns the caller leaves out (added
-    to the schema later) are NULL; a string column may stay dictionary-encoded (the
-    writer encodes it as such)."""
+    """Columns as a table of ``table``'s schema, each cast to the schema's type: a column
+    is a sequence (one value per row) or, in a dict, one value that every row takes (a
+    run id, a day); columns the caller leaves out (added to the schema later) are NULL;
+    a string column may stay dictionary-encoded (the writer encodes it as such). A name
+    the schema does not know is refused: a misspelt column would be a NULL one."""
     schema = SCHEMAS[table]
     if isinstance(columns, pa.Table):
         columns = {n: columns.column(n) for n in columns.column_names}
-    n = len(next(iter(columns.values()))) if columns else 0
+    else:
+        unknown = sorted(set(columns) - set(schema.names))
+        if unknown:
+            raise ValueError(f"table {table!r} has no column {unknown}; it has {schema.names}")
+    sized = [len(v) for v in columns.values() if not _one_value(v)]
+    if len(set(sized)) > 1:
+        raise ValueError(f"table {table!r}: columns of different lengths {sorted(set(sized))}")
+    n = sized[0] if sized else 0
     arrays, fields = [], []
     for f in schema:
         value = columns.get(f.name)
         if value is None:
             arr = pa.nulls(n, f.type)
+        elif _one_value(value):
+            arr = pa.repeat(pa.scalar(value, f.type), n)
         elif isinstance(value, pa.ChunkedArray | pa.Array):
             arr = value
         else:
@@ -337,6 +355,12 @@ def arrow_table(table: str, columns: dict | pa.Table) -> pa.Table:
         arrays.append(arr)
         fields.append(pa.field(f.name, arr.type))
     return pa.table(arrays, schema=pa.schema(fields))
+
+
+def numpy_dtype(table: str, column: str) -> np.dtype:
+    """The NumPy type a numeric column of ``table`` is stored as (``float32`` for the
+    IMU's axes): for building its rows in the lake's own width."""
+    return np.dtype(SCHEMAS[table].field(column).type.to_pandas_dtype())
 
 
 @dataclass

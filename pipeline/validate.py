@@ -10,10 +10,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.constants import GRAVITY, MAX_SPEED_MPS
 from pipeline.errors import Rejected
 from pipeline.recording import Fixes, Recording, Stream, ground_distance_m
 
-G = 9.80665
+G = GRAVITY
 
 
 @dataclass(frozen=True)
@@ -21,7 +22,7 @@ class Limits:
     min_imu_rate_hz: float = 20.0  # phones
     min_benchmark_rate_hz: float = 5.0  # public data sets (KITTI records at 10 Hz)
     max_nonfinite_fraction: float = 0.01  # more NaN/inf than this: not a glitch
-    max_speed_mps: float = 70.0
+    max_speed_mps: float = MAX_SPEED_MPS
     max_speed_accuracy_mps: float = 3.0  # accuracy gate for labels
     max_horizontal_accuracy_m: float = 50.0
     min_duration_s: float = 30.0

@@ -123,3 +123,21 @@ def test_the_layers_import_downward_and_no_module_imports_itself_back():
         and not (a.startswith(b + ".") or b.startswith(a + "."))
     )
     assert circles == []
+
+
+def test_gravity_and_the_speed_limit_are_typed_once():
+    """One value of gravity and one speed limit, in pipeline.constants (before: 9.80665 in
+    four files and 9.81 in three; 70.0 in model.streaming and pipeline.validate)."""
+    import ast
+
+    from pipeline import constants
+
+    typed = []
+    for pkg in ("pipeline", "model", "flows", "benchmarks"):
+        for path in (ROOT / pkg).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                value = node.value if isinstance(node, ast.Constant) else None
+                if isinstance(value, float) and value in (9.81, 9.80665, 9.8, 70.0):
+                    typed.append((str(path.relative_to(ROOT)), value))
+    assert sorted(typed) == [("pipeline/constants.py", 9.80665), ("pipeline/constants.py", 70.0)]
+    assert constants.GRAVITY == 9.80665

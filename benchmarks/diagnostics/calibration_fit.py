@@ -35,11 +35,11 @@ from pathlib import Path
 import numpy as np
 
 from model.baselines.alignment import CALIBRATED, Fit, calibration, calibration_and_delay
+from model.benchmark import BLOCK
 from model.confidence import DriveBootstrap, interval
 from model.diagnostic_data import DATA, trajectories
 from model.networks import PREINT
 from model.outage import outage_windows
-from model.placement import random_placement
 from model.runs import selected_trajectories
 from model.shards import Shards
 from model.streaming import MAX_SPEED
@@ -56,9 +56,9 @@ def score(workdir: Path, name: str, horizon: int, fits: dict[str, Fit] = CALIBRA
     digest, _ = resolve(lake)  # the latest `dvse splits`, as `dvse train` uses
     tids = trajectories(lake, digest, name)
     drive = {t: u for t, _, u in lake.connect().sql(sql_text("trajectory_groups")).fetchall()}
-    perturb = random_placement(1) if name == "kitti" else None
+    placement = BLOCK["kitti"].placement(lake, tids) if name == "kitti" else None
     shards = Shards(Workspace(workdir).shards)
-    ws = outage_windows(shards, tids, horizon, perturb=perturb)
+    ws = outage_windows(shards, tids, horizon, placement=placement)
     out: dict = {"windows": len(ws), "drives": len({drive[t] for t in ws.trajectory})}
     if not len(ws):
         return out

@@ -94,13 +94,13 @@ def switched_off(model, lake: Lake, root: Path, digest: str, horizon: int = 30) 
     all three: the calibration alone):
     ``{block: (windows, {variant: mae})}``. Which network's output costs where."""
     from model.benchmark import BLOCKS
-    from model.placement import random_placement
 
     shards, out = Shards(root), {}
     for b in BLOCKS:
         tids = selected_trajectories(lake, digest, b.selection)
-        perturb = None if b.placement_seed is None else random_placement(b.placement_seed)
-        w = outage_windows(shards, tids, horizon, perturb=perturb, alignment=model.alignment)
+        w = outage_windows(
+            shards, tids, horizon, placement=b.placement(lake, tids), alignment=model.alignment
+        )
         ok = np.isfinite(w.gnss).all(axis=1) if len(w) else np.zeros(0, dtype=bool)
         if not ok.any():
             continue

@@ -30,16 +30,17 @@ import numpy as np
 import torch
 
 from model.baselines.alignment import calibrate_raw, calibration
+from model.benchmark import BLOCK
 from model.features import preintegrate
 from model.outage import outage_windows
-from model.placement import random_placement
 from model.runs import selected_trajectories
 from model.shards import Shards
 from model.streaming import MAX_SPEED
+from pipeline.constants import GRAVITY
 from pipeline.settings import Workspace, load_settings
 from pipeline.splits import resolve
 
-G = 9.81
+G = GRAVITY
 
 
 def tracked_up(raw: np.ndarray, R: np.ndarray, speeds: np.ndarray, context: int, tau: float):
@@ -75,9 +76,9 @@ def score(workdir: Path, horizon: int, data: str, tau: float) -> dict[str, float
     lake = load_settings(workdir=workdir).open_lake()
     digest, _ = resolve(lake)  # the latest `dvse splits`, as `dvse train` uses
     tids = selected_trajectories(lake, digest, data)
-    perturb = random_placement(1) if "kitti" in data else None
+    placement = BLOCK["kitti"].placement(lake, tids) if "kitti" in data else None
     ws = outage_windows(
-        Shards(Workspace(workdir).shards), tids, horizon, perturb=perturb, with_raw=True
+        Shards(Workspace(workdir).shards), tids, horizon, placement=placement, with_raw=True
     )
     errs: dict[str, list[float]] = {"constant_speed": [], "frozen": [], "tracked": []}
     for i in range(len(ws.trajectory)):

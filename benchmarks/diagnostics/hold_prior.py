@@ -26,7 +26,6 @@ from model.benchmark import BLOCKS, DataBlock
 from model.confidence import DriveBootstrap, interval, seed_mean_replicates
 from model.evaluate import spread_metrics
 from model.outage import WindowSet, outage_windows
-from model.placement import random_placement
 from model.runs import load_model, selected_trajectories
 from model.shards import Shards
 from model.streaming import MAX_SPEED, stream
@@ -51,8 +50,10 @@ def windows(model, lake, root: Path, digest: str, block: DataBlock, horizon: int
         tids = sorted({t for t, _, _ in rows.fetchall()})
     else:
         tids = selected_trajectories(lake, digest, block.selection)
-    perturb = None if block.placement_seed is None else random_placement(block.placement_seed)
-    return outage_windows(Shards(root), tids, horizon, perturb=perturb, alignment=model.alignment)
+    placement = block.placement(lake, tids)
+    return outage_windows(
+        Shards(root), tids, horizon, placement=placement, alignment=model.alignment
+    )
 
 
 def streamed(model, w: WindowSet) -> tuple[np.ndarray, list[tuple]]:

@@ -39,10 +39,11 @@ from model.baselines.alignment import calibration_and_delay
 from model.confidence import DriveBootstrap, interval
 from model.outage import OutageProtocol
 from model.streaming import MAX_SPEED
+from pipeline.constants import GRAVITY
 from pipeline.formats import kitti
 from pipeline.formats.kitti_archive import oxts_records
 
-G = 9.80665
+G = GRAVITY
 TAR = (
     Path(__file__).resolve().parents[3]
     / "shared/data/real/kitti_oxts/kitti_raw_oxts_sync_2011_09_26_28.tar.gz"

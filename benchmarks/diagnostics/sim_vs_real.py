@@ -30,10 +30,11 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.constants import MAX_SPEED_MPS
 from pipeline.formats.kitti_archive import oxts_records
 
 REAL = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "real"
-BANDS = ((0.0, 0.5), (0.5, 5.0), (5.0, 10.0), (10.0, 20.0), (20.0, 70.0))  # m/s
+BANDS = ((0.0, 0.5), (0.5, 5.0), (5.0, 10.0), (10.0, 20.0), (20.0, MAX_SPEED_MPS))  # m/s
 
 
 def _moving_mean(x: np.ndarray, n: int) -> np.ndarray:

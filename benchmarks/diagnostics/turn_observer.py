@@ -28,11 +28,11 @@ from pathlib import Path
 
 import numpy as np
 
+from model.benchmark import BLOCK
 from model.confidence import DriveBootstrap, interval
 from model.diagnostic_data import DATA, trajectories
 from model.evaluate import constant_speed
 from model.outage import outage_windows, rollout
-from model.placement import random_placement
 from model.runs import load_model
 from model.shards import Shards
 from model.turns import TurnConfig, TurnObserver
@@ -52,11 +52,12 @@ def score(model, workdir: Path, digest: str, name: str, horizon: int, configs: l
     hi)]}`` for one data block."""
     lake = load_settings(workdir=workdir).open_lake()
     drive = {t: u for t, _, u in lake.connect().sql(sql_text("trajectory_groups")).fetchall()}
+    tids = trajectories(lake, digest, name)
     w = outage_windows(
         Shards(Workspace(workdir).shards),
-        trajectories(lake, digest, name),
+        tids,
         horizon,
-        perturb=random_placement(1) if name == "kitti" else None,  # as calibration_fit.py
+        placement=BLOCK["kitti"].placement(lake, tids) if name == "kitti" else None,
         alignment=model.alignment,
     )
     out = {"windows": len(w), "drives": len({drive[t] for t in w.trajectory}), "configs": []}

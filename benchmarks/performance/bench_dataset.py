@@ -16,6 +16,7 @@ import time
 import numpy as np
 
 from model.features import per_second
+from pipeline.constants import GRAVITY
 
 
 def naive_features(raw: np.ndarray):
@@ -41,7 +42,7 @@ def naive_features(raw: np.ndarray):
 
 def bench_features(seconds: int) -> None:
     rng = np.random.default_rng(0)
-    raw = rng.normal(0, 1, (seconds, 50, 6)) + np.array([0, 0, 9.81, 0, 0, 0])
+    raw = rng.normal(0, 1, (seconds, 50, 6)) + np.array([0, 0, GRAVITY, 0, 0, 0])
     t0 = time.perf_counter()
     fast = per_second(raw)
     t_fast = time.perf_counter() - t0

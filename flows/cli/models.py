@@ -17,7 +17,7 @@ from flows.cli.options import (
     run_option,
 )
 from flows.cli.render import json_values, print_results
-from pipeline.constants import MODEL_NAMES, SUITES
+from pipeline.constants import MAX_CONTEXT_S, MIN_CONTEXT_S, MODEL_NAMES, SUITES
 from pipeline.errors import BadValue, DvseError
 
 
@@ -181,14 +181,14 @@ def _selection(value: str) -> str:
 @click.option(
     "--min-context",
     type=click.IntRange(min=0),
-    default=30,
+    default=MIN_CONTEXT_S,
     show_default=True,
     help="Seconds of IMU + GNSS a window needs before GNSS goes.",
 )
 @click.option(
     "--max-context",
     type=click.IntRange(min=0),
-    default=120,
+    default=MAX_CONTEXT_S,
     show_default=True,
     help="Seconds of context a model gets, at most.",
 )

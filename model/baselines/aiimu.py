@@ -32,8 +32,9 @@ from torch import nn
 from model.networks import CausalConv
 from model.streaming import Block, Integrated, stream_sequential
 from model.torch_rotations import skew, so3_exp
+from pipeline.constants import GRAVITY
 
-G_WORLD = (0.0, 0.0, -9.81)
+G_WORLD = (0.0, 0.0, -GRAVITY)
 
 
 class AIIMUConfig(BaseModel):

@@ -13,7 +13,7 @@ context only (model.outage); training windows, whose GNSS is the label anyway, u
 trajectory's first ``INIT_S`` seconds. From the per-second pre-integrated acceleration
 ``I_k`` of the first ``init_s`` seconds given:
 
-1. gravity (up, +9.81 at rest, as :data:`model.features.GRAVITY_REF`): the mean of ``I_k``
+1. gravity (up, +g at rest, as :data:`model.features.GRAVITY_REF`): the mean of ``I_k``
    over the seconds GNSS says are stationary (speed < 0.5 m/s), else over all of them;
 2. forward axis: the first principal component of ``I_k`` projected on the horizontal
    plane (longitudinal acceleration dominates a car's horizontal specific force);

@@ -13,9 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.constants import GRAVITY
 from pipeline.simulate.config import SensorConfig
 
-G = 9.80665  # standard gravity, m/s^2
+G = GRAVITY  # standard gravity, m/s^2
 MG = G / 1000.0  # one milli-g, m/s^2
 DPS = np.pi / 180.0  # one degree per second, rad/s
 # Accelerometer offset random walk: ~0.1 mg over a minute, 0.6 mg over an hour, the order

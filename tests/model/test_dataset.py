@@ -169,11 +169,12 @@ def test_vehicle_frame_trajectories_train_as_a_phone_would_record_them(tmp_path)
     """A vehicle-frame shard (KITTI) is read in a seeded random pose with phone-grade
     errors, features recomputed from the placed samples; phone-frame shards as stored."""
     from model.dataset import PlacedShards, WindowDataset
+    from model.placement import Placement
 
     _rotated_drive(tmp_path, "car", n=60)
     _rotated_drive(tmp_path, "phone", n=60)
     stored = Shards(tmp_path)
-    placed = PlacedShards(tmp_path, {"car"}, seed=3)
+    placed = PlacedShards(tmp_path, Placement(3, frozenset({"car"})))
     raw, raw0 = placed.get("car")["raw"], np.asarray(stored.get("car")["raw"])
     assert raw.shape == raw0.shape and np.abs(raw - raw0).max() > 1.0  # a new pose
     np.testing.assert_allclose(placed.get("car")["features"], per_second(raw), atol=1e-6)
@@ -182,8 +183,8 @@ def test_vehicle_frame_trajectories_train_as_a_phone_would_record_them(tmp_path)
     np.testing.assert_array_equal(
         placed.get("phone")["raw"], np.asarray(stored.get("phone")["raw"])
     )
-    again = PlacedShards(tmp_path, {"car"}, seed=3).get("car")["raw"]
-    other = PlacedShards(tmp_path, {"car"}, seed=4).get("car")["raw"]
+    again = PlacedShards(tmp_path, Placement(3, frozenset({"car"}))).get("car")["raw"]
+    other = PlacedShards(tmp_path, Placement(4, frozenset({"car"}))).get("car")["raw"]
     np.testing.assert_array_equal(raw, again)
     assert np.abs(other - raw).max() > 1.0
     ds = WindowDataset([("car", 5), ("phone", 5)], tmp_path, 10, placed={"car"}, placement_seed=3)
