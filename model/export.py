@@ -95,8 +95,8 @@ def export(
     uses_raw = bool(getattr(model, "uses_raw", False))
     names = ["features", "v_r", *(["raw"] if uses_raw else [])]
     rng = np.random.default_rng(0)
-    example = tuple(torch.from_numpy(v) for v in _inputs(rng, 2, 10, uses_raw).values())
-    fixed = getattr(model, "export_seconds", None)
+    fixed = getattr(model, "export_seconds", None)  # the graph's seconds, where fixed
+    example = tuple(torch.from_numpy(v) for v in _inputs(rng, 2, fixed or 10, uses_raw).values())
     time_axis = {} if fixed else {1: "seconds"}
     axes = {"features": {0: "batch", **time_axis}, "v_r": {0: "batch"}}
     if uses_raw:
@@ -145,7 +145,7 @@ def export(
             inputs["raw"] = real_raw[:, :n].astype(np.float32)
         d_real = diff(inputs)
         tick("ONNX vs PyTorch: window", checked, checked)
-    one = {k: v for k, v in _inputs(rng, 1, 10, uses_raw).items() if k in graph_inputs}
+    one = {k: v for k, v in _inputs(rng, 1, fixed or 10, uses_raw).items() if k in graph_inputs}
     tick("ONNX latency", 0, 1)  # not inside the timed runs
     for _ in range(5):
         session.run(None, one)

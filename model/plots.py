@@ -55,7 +55,9 @@ def speed_traces(
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("speed (m/s)")
     axes[0].legend(fontsize=8)
-    fig.tight_layout()
+    fig.subplots_adjust(
+        left=0.05, right=0.99, bottom=0.13, top=0.91, wspace=0.04
+    )  # not tight_layout: a draw less
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
@@ -88,7 +90,9 @@ def error_cdfs(errors: dict[int, dict[str, np.ndarray]], label: str, path: Path)
     ax.set_ylabel("fraction of seconds")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
+    fig.subplots_adjust(
+        left=0.1, right=0.98, bottom=0.12, top=0.97
+    )  # not tight_layout: a draw less
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path

@@ -589,10 +589,18 @@ class Lake:
 
     def dataset(self, table: str):
         """A ``pyarrow.dataset`` of the table's current files (lazy: filters and column
-        selections read only what they need; pipeline.delta_files.dataset)."""
+        selections read only what they need; pipeline.delta_files.dataset), made once per
+        table version (a version's files never change; building it reads every file's
+        statistics, ~1 ms a file) and kept per thread, as the tables are."""
         from pipeline import delta_files
 
-        return delta_files.dataset(self.table(table))
+        dt = self.table(table)
+        made = self._threads.__dict__.setdefault("datasets", {})
+        version, data = made.get(table, (None, None))
+        if version != dt.version():
+            version, data = dt.version(), delta_files.dataset(dt)
+            made[table] = (version, data)
+        return data
 
     def read(self, table: str, filter=None, columns: list[str] | None = None) -> pa.Table:
         """Rows of ``table`` as stored (a ``pyarrow.compute`` expression filters them)."""

@@ -2,9 +2,18 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
+
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # one thread per worker (``-n auto`` gives a worker per core): PyTorch's and ONNX
+    # Runtime's thread pools of every worker on every core spin against each other (a
+    # small training that takes 7 s alone took 68 s beside its neighbours); set before
+    # torch is imported, and inherited by the processes the tests start
+    for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(_var, "1")
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared"
@@ -21,8 +30,6 @@ def real_data() -> Path:
 @pytest.fixture(autouse=True)
 def _isolated_settings(monkeypatch, tmp_path):
     """No DVSE_* variable or ./dvse.toml of the developer leaks into a test."""
-    import os
-
     for key in list(os.environ):
         if key.startswith("DVSE_"):
             monkeypatch.delenv(key)

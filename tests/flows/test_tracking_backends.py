@@ -143,19 +143,21 @@ def test_benchmark_nests_its_entries_under_one_parent_run(fleet, tmp_path, monke
     ws = settings.workspace.ensure()
     ingest_uploads(discover([fleet]), Lake(ws.lake).init(), ws.quarantine, b"k" * 32)
     every = ["physics", "vetorch", "deeptrack", "deepvip", "aiimu", "dvse"]
-    # one calibrated baseline: its name reaches MLflow's metric keys, which refuse brackets
-    chosen = (*every, "deeptrack[calibrated]", "gru", "lstm", "tcn", "attention")
+    # one calibrated baseline: its name reaches MLflow's metric keys, which refuse brackets;
+    # two of the network table's four cores (an RNN and attention: the deployment rows are
+    # the same code for each; every core's export is checked in tests/model/baselines)
+    chosen = (*every, "deeptrack[calibrated]", "gru", "attention")
     cfg = BenchmarkConfig(
         suites=("accuracy", "networks"), entries=chosen, epochs=1, max_train_windows=64, seeds=1
     )
     said: list[tuple] = []
     out = tracked_benchmark(settings, cfg, on_entry=lambda *a: said.append(a))
-    # done/total per training (11: one per entry, one seed) as each starts, then the end
-    assert said[0] == (0, 11, "accuracy/physics seed 0 (trajectory split)")
-    assert [d for d, _, _ in said] == list(range(12)) and said[-1] == (11, 11, "")
+    # done/total per training (9: one per entry, one seed) as each starts, then the end
+    assert said[0] == (0, 9, "accuracy/physics seed 0 (trajectory split)")
+    assert [d for d, _, _ in said] == list(range(10)) and said[-1] == (9, 9, "")
     names = [o.entry.name for o in out.outcomes]
     assert names[:7] == [*every, "deeptrack[calibrated]"]
-    assert names[7:] == ["gru", "lstm", "tcn", "attention"]
+    assert names[7:] == ["gru", "attention"]
     for o in out.outcomes:
         (scored,) = o.scored("test_split")
         mine = scored.results["scores"][scored.results["model"]]["gnss"]
@@ -175,7 +177,7 @@ def test_benchmark_nests_its_entries_under_one_parent_run(fleet, tmp_path, monke
         filter_string=f"tags.mlflow.parentRunId = '{parent.info.run_id}'",
         output_format="list",
     )
-    assert len(children) == 11
+    assert len(children) == 9
     # per block, then the entry's metric; the bracket MLflow refuses replaced
     assert "test_split/accuracy.deeptrack_calibrated.vel_mae_60s" in parent.data.metrics
     assert all(k.split("/")[0] in {b.name for b in BLOCKS} for k in parent.data.metrics)
@@ -185,9 +187,9 @@ def test_benchmark_nests_its_entries_under_one_parent_run(fleet, tmp_path, monke
         .sql("SELECT model, metric, value FROM results WHERE selection = 'deployment'")
         .fetchall()
     )
-    assert {m for m, _, _ in deployment} == {"gru", "lstm", "tcn", "attention"}
+    assert {m for m, _, _ in deployment} == {"gru", "attention"}
     assert all(v > 0 for _, metric, v in deployment if metric != "peak_memory_mb")
-    assert "| lstm |" in (out.dir / "tables.md").read_text()
+    assert "| attention |" in (out.dir / "tables.md").read_text()
     assert "tables.md" in {a.path for a in mlflow.MlflowClient().list_artifacts(parent.info.run_id)}
     # the tables can be rebuilt from the finished runs (benchmarks/diagnostics/tables_from_runs.py)
     from model.benchmark import seed_run_from

@@ -5,6 +5,7 @@ import torch
 
 from model.baselines.aiimu import AIIMU
 from model.torch_rotations import skew, so3_exp
+from pipeline.constants import GRAVITY
 
 
 def _drive(lateral_bias=0.0, b=1, t=12, rate=50):
@@ -12,7 +13,7 @@ def _drive(lateral_bias=0.0, b=1, t=12, rate=50):
     a = torch.sin(tt / 2)  # forward acceleration, m/s^2
     raw = torch.zeros(b, t * rate, 6, dtype=torch.float64)
     raw[..., 1] = a
-    raw[..., 2] = 9.81  # level: the specific force at rest points up
+    raw[..., 2] = GRAVITY  # level: the specific force at rest points up (the filter's g)
     raw[..., 0] += lateral_bias
     truth = 10 + torch.cumsum(a, 0) / rate
     return raw.reshape(b, t, rate, 6).float(), truth[rate - 1 :: rate]

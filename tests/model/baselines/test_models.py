@@ -58,7 +58,12 @@ def test_causal(name):
 @pytest.mark.parametrize("name", ALL)
 def test_exports_with_parity(tmp_path, name):
     torch.manual_seed(0)
-    report = export(build_model(_cfg(name)), tmp_path / "m.onnx")
+    model = build_model(_cfg(name))
+    if getattr(model, "export_seconds", None):
+        # a filter unrolled into the graph (AI-IMU: 10 s, 100 steps, 43k nodes, 90 s to
+        # trace): the same graph over 2 s checks the same export, in a fifth of the time
+        model.export_seconds = 2
+    report = export(model, tmp_path / "m.onnx")
     assert report.max_abs_diff_random <= 1e-4
 
 

@@ -253,3 +253,30 @@ def test_a_filter_on_any_column_finds_what_a_full_read_finds_on_either_store(ful
     ((on_day,),) = con.sql(f"SELECT count(*) FROM gnss WHERE day = '{day}'").fetchall()
     assert labeled == sum(r["labeled"] is True for r in gnss)
     assert on_day == sum(r["day"] == day for r in gnss)
+
+
+def test_a_table_version_is_opened_once_and_a_new_version_is_seen(backend, small_inbox, tmp_path):
+    """Lake.dataset builds a table's dataset (every file's statistics) once per version:
+    a second connect reuses it; a commit makes the next read see the new rows (before:
+    rebuilt at every connect, 9 tables each time: 1.0 s a connect on a lake of 50 commits,
+    0.34 s now)."""
+    from tests.pipeline.lake.conftest import fill
+
+    lake = backend.lake().init()
+    first = lake.dataset("results")
+    assert lake.dataset("results") is first  # the same version: built once
+    rows = {
+        "run_id": "r",
+        "model": "m",
+        "selection": "s",
+        "metric": ["a", "b"],
+        "value": [1.0, 2.0],
+    }
+    lake.write_results("r", "s", rows)
+    again = lake.dataset("results")
+    assert again is not first and again.count_rows() == 2
+    assert lake.connect().sql("SELECT count(*) FROM results").fetchall() == [(2,)]
+    fill(lake, backend.quarantine(), small_inbox, tmp_path)
+    assert (
+        lake.connect().sql("SELECT count(*) FROM gnss").fetchall()[0][0] == lake.count("gnss") > 0
+    )
