@@ -49,7 +49,7 @@ def resolve_upload(lake: Lake, prefix: str) -> str:
 
 def list_uploads(settings: Settings, status: str | None = None) -> list[dict]:
     """Every upload of the manifest (sql/upload_list.sql), or those of one status."""
-    from pipeline.lake import sql_text
+    from pipeline.queries import sql_text
 
     rows = settings.open_lake().init().connect().sql(sql_text("upload_list")).to_arrow_table()
     out = rows.to_pylist()

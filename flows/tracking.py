@@ -166,7 +166,7 @@ def log_split(mlflow, lake, digest: str) -> None:
     from mlflow.data.delta_dataset_source import DeltaDatasetSource
     from mlflow.data.meta_dataset import MetaDataset
 
-    from pipeline.lake import sql_text
+    from pipeline.queries import sql_text
 
     rows = lake.connect().sql(sql_text("split_summary"), params={"digest": digest}).fetchall()
     kind, seed, window_s, versions = rows[0][:4] if rows else ("unknown", -1, -1, None)

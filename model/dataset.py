@@ -35,7 +35,8 @@ from model.networks import PREINT
 from model.outage import OutageProtocol
 from model.placement import Placement
 from model.shards import Shards
-from pipeline.lake import Lake, sql_text
+from pipeline.lake import Lake
+from pipeline.queries import sql_text
 
 
 class PlacedShards(Shards):

@@ -10,7 +10,8 @@ window in the split's ``val``), ``kitti`` (the evaluation-only KITTI drives) and
 from __future__ import annotations
 
 from model.runs import selected_trajectories
-from pipeline.lake import Lake, sql_text
+from pipeline.lake import Lake
+from pipeline.queries import sql_text
 
 DATA = {
     "test": "test",

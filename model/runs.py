@@ -33,7 +33,8 @@ from model.zoo import build_model, model_name
 from pipeline import atomic
 from pipeline.constants import RATE, WINDOW_S
 from pipeline.errors import BadValue, DvseError
-from pipeline.lake import Lake, sql_text
+from pipeline.lake import Lake
+from pipeline.queries import sql_text
 
 
 @dataclass(frozen=True)

@@ -32,7 +32,8 @@ import pyarrow.compute as pc
 from model.features import FEATURES, per_second, resample
 from pipeline import atomic
 from pipeline.constants import RATE
-from pipeline.lake import Lake, sql_text
+from pipeline.lake import Lake
+from pipeline.queries import sql_text
 
 SHARD_VERSION = 2  # 2: mag.npy
 LABELS = ["speed_mps", "labeled", "truth_speed_mps", "truth_qx", "truth_qy", "truth_qz"]

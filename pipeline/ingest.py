@@ -40,8 +40,8 @@ from pipeline.lake import (
     arrow_table,
     duplicate_reason,
     numpy_dtype,
-    sql_text,
 )
+from pipeline.queries import sql_text
 from pipeline.recording import Recording, Stream
 from pipeline.segment import SegmentConfig, bins, labels, segment
 from pipeline.storage import Store

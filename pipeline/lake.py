@@ -23,9 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime
-import importlib.resources
 import json
-import re
 import threading
 import weakref
 from collections.abc import Iterable
@@ -37,10 +35,10 @@ import pyarrow as pa
 
 from pipeline.constants import LAKE_TABLES
 from pipeline.errors import ConfigError, DvseError
+from pipeline.queries import sql_text
 from pipeline.storage import S3Options, Store
 
 SCHEMA_VERSION = 2  # 1: a Parquet file per upload and table (`dvse lake migrate` converts it)
-SQL_PACKAGE = "dvse_sql"  # the repository's sql/ folder, as installed (pyproject.toml)
 f32, f64, i32, i64, s = pa.float32(), pa.float64(), pa.int32(), pa.int64(), pa.string()
 ts = pa.timestamp("us", tz="UTC")
 
@@ -220,64 +218,6 @@ SORTED_BY: dict[str, list[str]] = {  # upload first: a file then spans few uploa
 }
 RAW = "_raw_"  # DuckDB name prefix of a table as stored (the views filter it)
 MAX_COMMIT_ATTEMPTS = 20
-
-
-def sql_text(name: str) -> str:
-    """The text of the query ``sql/NAME.sql``. The folder is installed as the package
-    ``dvse_sql`` (pyproject.toml), its queries package data read through
-    :mod:`importlib.resources`, so an installed wheel finds its own copies, never the
-    source tree's (``tests/test_wheel.py``)."""
-    return (importlib.resources.files(SQL_PACKAGE) / f"{name}.sql").read_text(encoding="utf-8")
-
-
-def named_query(name: str) -> str | None:
-    """The text of the named query ``sql/NAME.sql`` (or ``sql/results_NAME.sql``, the
-    analysts' queries: ``leaderboard``, ``by_device_class`` ...), ``None`` if there is none."""
-    if not re.fullmatch(r"[a-z_][a-z0-9_]*", name):
-        return None
-    queries = importlib.resources.files(SQL_PACKAGE)
-    for candidate in (name, f"results_{name}"):
-        if (queries / f"{candidate}.sql").is_file():
-            return sql_text(candidate)
-    return None
-
-
-@dataclass(frozen=True)
-class NamedQuery:
-    name: str  # as `dvse query NAME` takes it (the analysts' without `results_`)
-    description: str  # the first sentence of its leading comment
-    parameters: tuple[str, ...]
-
-
-def named_queries() -> list[NamedQuery]:
-    """The queries ``dvse query NAME`` runs: every ``sql/*.sql`` that is one SELECT over
-    the catalog (not a view or macro definition, nor a split's step, which reads a
-    temporary table of pipeline.splits), the analysts' (``results_*``) first."""
-    out = []
-    for f in importlib.resources.files(SQL_PACKAGE).iterdir():
-        if not f.name.endswith(".sql"):
-            continue
-        text = f.read_text(encoding="utf-8")
-        comment = " ".join(
-            line.removeprefix("--").strip() for line in text.splitlines() if line.startswith("--")
-        )
-        body = "\n".join(line for line in text.splitlines() if not line.startswith("--"))
-        if not body.lstrip().upper().startswith(("SELECT", "WITH")) or "candidate_windows" in body:
-            continue
-        first = re.split(r"(?<!e\.g\.)(?<!i\.e\.)(?<=\.)\s", comment + " ", maxsplit=1)[0]
-        name = f.name.removesuffix(".sql")
-        out.append(
-            NamedQuery(name.removeprefix("results_"), first, tuple(sorted(sql_parameters(body))))
-        )
-    return sorted(out, key=lambda q: (q.name not in _ANALYSTS, q.name))
-
-
-_ANALYSTS = ("leaderboard", "by_device_class", "by_speed_band", "change")
-
-
-def sql_parameters(sql: str) -> set[str]:
-    """The ``$name`` parameters a query of ``sql/`` expects."""
-    return set(re.findall(r"\$(\w+)", sql))
 
 
 def sql_literal(value: str) -> str:

@@ -19,7 +19,8 @@ import pyarrow as pa
 
 from pipeline.constants import WINDOW_S
 from pipeline.errors import BadValue, DvseError
-from pipeline.lake import Lake, sql_parameters, sql_text
+from pipeline.lake import Lake
+from pipeline.queries import sql_parameters, sql_text
 
 KINDS = {
     "trajectory": ("splits_trajectory", {}),

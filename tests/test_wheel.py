@@ -93,7 +93,7 @@ def test_the_installed_wheel_runs_from_its_own_copy(site, tmp_path):
             sys.executable,
             "-c",
             "import json, importlib.resources, flows, model, pipeline, dvse_sql\n"
-            "from pipeline.lake import named_query, sql_text\n"
+            "from pipeline.queries import named_query, sql_text\n"
             "assert sql_text('catalog') and named_query('leaderboard')\n"
             "print(json.dumps({'pipeline': pipeline.__file__, 'model': model.__file__,\n"
             "    'flows': flows.__file__, 'sql': str(importlib.resources.files('dvse_sql')),\n"

@@ -43,7 +43,7 @@ from model.outage import outage_windows
 from model.runs import selected_trajectories
 from model.shards import Shards
 from model.streaming import MAX_SPEED
-from pipeline.lake import sql_text
+from pipeline.queries import sql_text
 from pipeline.settings import Workspace, load_settings
 from pipeline.splits import resolve
 

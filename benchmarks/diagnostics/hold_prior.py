@@ -30,7 +30,7 @@ from model.runs import load_model, selected_trajectories
 from model.shards import Shards
 from model.streaming import MAX_SPEED, stream
 from model.uncertainty import HoldConfig, HoldPrior, report
-from pipeline.lake import sql_text
+from pipeline.queries import sql_text
 from pipeline.settings import Workspace, load_settings
 
 VALIDATION = DataBlock("validation", "", None, "validation split")

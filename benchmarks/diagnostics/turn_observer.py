@@ -36,7 +36,7 @@ from model.outage import outage_windows, rollout
 from model.runs import load_model
 from model.shards import Shards
 from model.turns import TurnConfig, TurnObserver
-from pipeline.lake import sql_text
+from pipeline.queries import sql_text
 from pipeline.settings import Workspace, load_settings
 
 DEFAULT_DATA = ("val:60", "val:30", "phone:30", "phone:60", "kitti:30")

@@ -280,7 +280,7 @@ def dataset_build(state: State, quiet: bool) -> None:
     the model's rate (50 Hz: the only one the models read)."""
     from flows.services import warn_stale_readers
     from model.shards import build
-    from pipeline.lake import sql_text
+    from pipeline.queries import sql_text
 
     settings = state.existing()
     ws = settings.workspace

@@ -53,7 +53,7 @@ def demo(state: State, drivers: int, hours: float, seed: int, epochs: int, quiet
     from flows.registry import champion, promote, register
     from flows.services import build_dataset, tracked_evaluate, tracked_export, tracked_train
     from model.train import TrainConfig
-    from pipeline.lake import sql_text
+    from pipeline.queries import sql_text
 
     settings = state.settings()
     ws = settings.workspace.ensure()

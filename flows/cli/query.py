@@ -94,7 +94,7 @@ def query(
     import duckdb
 
     from pipeline import query_sandbox
-    from pipeline.lake import named_queries, named_query, sql_parameters
+    from pipeline.queries import named_queries, named_query, sql_parameters
 
     if list_queries:
         listed = [
@@ -157,7 +157,7 @@ def _emit(cols: list[str], rows: list, fmt: str, limit: int) -> None:
 def _did_you_mean(name: str) -> str:
     import difflib
 
-    from pipeline.lake import named_queries
+    from pipeline.queries import named_queries
 
     close = difflib.get_close_matches(name, [q.name for q in named_queries()], n=3, cutoff=0.6)
     return f"; did you mean {' or '.join(close)}?" if close else ""

@@ -226,7 +226,7 @@ def print_query(name: str, title: str, settings, columns: tuple[str, ...] = ()) 
     """A named query of sql/ against the workspace's lake, as a table: ``columns`` of it
     (all when empty), picked from its result, so no SQL is written here."""
     from pipeline import query_sandbox
-    from pipeline.lake import named_query
+    from pipeline.queries import named_query
 
     con = query_sandbox.connect(settings.open_lake())
     rel = con.sql(named_query(name))

@@ -4,7 +4,8 @@ import datetime as dt
 
 import pytest
 
-from pipeline.lake import Lake, named_query
+from pipeline.lake import Lake
+from pipeline.queries import named_query
 
 
 def _write(
