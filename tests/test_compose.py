@@ -269,6 +269,7 @@ def test_each_service_has_its_own_database_user_and_s3_key(compose):
     assert "S3_ADMIN" not in json.dumps([mlflow, _env(s["worker"]), _env(s["api"])])
 
 
+@pytest.mark.slow
 def test_the_database_users_script_runs_on_postgresql(tmp_path):
     """docker/initdb/10-users.sh against the machine's PostgreSQL (the container runs the
     same psql): two roles, three databases, and neither role may enter the other's."""
@@ -335,6 +336,7 @@ def test_the_database_users_script_runs_on_postgresql(tmp_path):
             subprocess.run([*base, f"DROP ROLE IF EXISTS {role}"], capture_output=True)
 
 
+@pytest.mark.slow
 def test_mlflow_refuses_requests_without_the_admins_credentials(compose, tmp_path):
     """The compose command's own auth file (its printf, run here by sh) in front of a
     local `mlflow server --app-name basic-auth`: 401 without credentials, 200 with the

@@ -16,7 +16,8 @@ def _command(marker: str) -> str:
 def test_readme_commands_set_up_from_scratch_with_cpu_torch_first():
     for marker, tail in (
         ("main-command", "dvse demo"),
-        ("test-command", "pytest -n auto --durations=25"),  # the 25 slowest, in CI's log
+        # the 25 slowest, in CI's log; the flow tests' group on one worker (one server)
+        ("test-command", "pytest -n auto --dist loadgroup --durations=25"),
     ):
         cmd = _command(marker)
         assert cmd.startswith("python3 -m venv .venv && ")

@@ -35,6 +35,21 @@ def fleet(tmp_path_factory):
     return inbox
 
 
+@pytest.fixture(scope="session")
+def dask_address():
+    """The address of a Dask cluster of 2 worker processes, started once for the tests
+    whose flows fan out on Dask (``orchestration.dask_address``): a flow on its own local
+    cluster starts one per run, 2 processes that each import the platform anew (4 flow
+    runs: 4 clusters). ``test_ingest_flow_on_a_local_dask_cluster`` keeps that path."""
+    from distributed import LocalCluster
+
+    cluster = LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    )
+    yield cluster.scheduler_address
+    cluster.close()
+
+
 PG = "postgresql://postgres@127.0.0.1:5432"
 
 

@@ -87,6 +87,7 @@ def test_simulate_writes_into_the_workspace_inbox(tmp_path, capsys):
     assert data["bytes"] > 0 and sum(data["formats"].values()) == 2
 
 
+@pytest.mark.slow
 def test_console_script_runs_demo(tmp_path):
     import re
 

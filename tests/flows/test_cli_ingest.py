@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from flows.cli import main
 
 
@@ -79,6 +81,7 @@ def test_splits_dataset_and_named_stats_query(tmp_path, capsys, monkeypatch):
     assert int(capsys.readouterr().out.splitlines()[1]) == sum(split["windows"].values())
 
 
+@pytest.mark.slow
 def test_train_and_evaluate_log_to_mlflow_and_the_lake(tmp_path, capsys, monkeypatch):
     import mlflow
 
@@ -137,6 +140,7 @@ def test_train_and_evaluate_log_to_mlflow_and_the_lake(tmp_path, capsys, monkeyp
     assert "invalid training config: lr" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_evaluation_only_data_stays_out_of_training(tmp_path, capsys, monkeypatch, kitti_drives):
     """Real recordings ingested for evaluation only are in no split, and `dvse train`
     trains on the split the user made last, saying so (not on a new one of its own)."""
@@ -167,6 +171,7 @@ def test_evaluation_only_data_stays_out_of_training(tmp_path, capsys, monkeypatc
     assert main(["train", "--digest", digest[:10], "--split-seed", "3"]) == 2
 
 
+@pytest.mark.slow
 def test_training_only_drives_are_trained_on_and_never_scored(
     tmp_path, capsys, monkeypatch, kitti_drives
 ):
@@ -198,6 +203,7 @@ def test_training_only_drives_are_trained_on_and_never_scored(
     assert meta["n_train_real"] == REAL_REPEAT * rows[0]["n"] > 0
 
 
+@pytest.mark.slow
 def test_real_drives_are_split_apart_selected_on_and_finetuned_on(
     tmp_path, capsys, monkeypatch, kitti_drives, kitti_short_drives
 ):

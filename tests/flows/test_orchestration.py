@@ -8,6 +8,10 @@ import pytest
 
 from flows.registry import decide
 
+# one worker runs them all (the README's `--dist loadgroup`): one Prefect test server and
+# one Dask cluster, where two workers would each start theirs (~25 s each)
+pytestmark = pytest.mark.xdist_group("prefect")
+
 
 def _settings(workdir, monkeypatch, **env):
     from pipeline.settings import load_settings
@@ -24,6 +28,7 @@ def _uploads(fleet, inbox):
     return discover([inbox])
 
 
+@pytest.mark.slow
 def test_ingest_flow_retries_a_task_that_fails_once(prefect_harness, fleet, tmp_path, monkeypatch):
     import pipeline.ingest as ingest_module
     from flows.orchestration import run_flow
@@ -70,6 +75,7 @@ def test_ingest_flow_retries_a_task_that_fails_once(prefect_harness, fleet, tmp_
     assert again["duplicate"] == len(uploads) and again["ingested"] == 0
 
 
+@pytest.mark.slow
 def test_ingest_flow_fails_after_its_retries_but_ingests_the_rest(
     prefect_harness, fleet, tmp_path, monkeypatch
 ):
@@ -94,6 +100,7 @@ def test_ingest_flow_fails_after_its_retries_but_ingests_the_rest(
     assert con.sql("SELECT count(*) FROM uploads").fetchall()[0][0] == len(uploads) - 1
 
 
+@pytest.mark.slow
 def test_ingest_flow_on_a_local_dask_cluster(prefect_harness, fleet, tmp_path, monkeypatch):
     from flows.orchestration import run_flow, task_runner
 
@@ -113,8 +120,9 @@ def test_ingest_flow_on_a_local_dask_cluster(prefect_harness, fleet, tmp_path, m
     assert con.sql("SELECT count(*) FROM uploads").fetchall()[0][0] == len(uploads)
 
 
+@pytest.mark.slow
 def test_service_uploads_fan_out_on_a_dask_cluster_of_two_processes(
-    prefect_harness, fleet, tmp_path, monkeypatch
+    prefect_harness, dask_address, fleet, tmp_path, monkeypatch
 ):
     """Uploads completed through the service with no trigger (lost, say): the scheduled
     ingest finds them in the queue and maps them over a LocalCluster of 2 processes."""
@@ -129,7 +137,7 @@ def test_service_uploads_fan_out_on_a_dask_cluster_of_two_processes(
         tmp_path / "w",
         monkeypatch,
         DVSE_ORCHESTRATION__TASK_RUNNER="dask",
-        DVSE_ORCHESTRATION__MAX_WORKERS="2",
+        DVSE_ORCHESTRATION__DASK_ADDRESS=dask_address,
         DVSE_UPLOADS__TRIGGER="none",
         DVSE_UPLOADS__PUBLIC_URL=f"http://127.0.0.1:{port}",
     )
@@ -163,11 +171,12 @@ def test_service_uploads_fan_out_on_a_dask_cluster_of_two_processes(
     assert drivers == [("drv_x",)]
 
 
+@pytest.mark.slow
 def test_training_and_benchmark_entries_run_on_dask_worker_processes(
-    prefect_harness, fleet, tmp_path, monkeypatch
+    prefect_harness, dask_address, fleet, tmp_path, monkeypatch
 ):
     """The train flow's training and the benchmark flow's entries are tasks: on a
-    LocalCluster of 2 processes everything they hand over (settings, the lake, the
+    cluster of 2 worker processes everything they hand over (settings, the lake, the
     entry's runner) crosses to a worker process and back."""
     from flows.orchestration import run_flow
     from pipeline.lake import Lake
@@ -178,7 +187,7 @@ def test_training_and_benchmark_entries_run_on_dask_worker_processes(
         tmp_path / "w",
         monkeypatch,
         DVSE_ORCHESTRATION__TASK_RUNNER="dask",
-        DVSE_ORCHESTRATION__MAX_WORKERS="2",
+        DVSE_ORCHESTRATION__DASK_ADDRESS=dask_address,
     )
     run_flow("ingest", settings, workdir=w)
     run_flow("build-dataset", settings, workdir=w)
@@ -194,6 +203,7 @@ def test_training_and_benchmark_entries_run_on_dask_worker_processes(
     assert runs >= 1
 
 
+@pytest.mark.slow
 def test_nightly_keeps_the_champion_when_the_challenger_is_worse(
     prefect_harness, fleet, tmp_path, monkeypatch
 ):

@@ -7,7 +7,10 @@ import os
 import subprocess
 import sys
 
+import pytest
 
+
+@pytest.mark.slow
 def test_a_flow_run_is_recorded_in_postgres(postgres_db, tmp_path):
     import psycopg
 

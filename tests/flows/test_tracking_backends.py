@@ -50,6 +50,7 @@ def test_metric_names_are_grouped():
         assert name.count("/") == 1
 
 
+@pytest.mark.slow
 def test_a_training_run_logs_and_registers(tracking_uri, fleet, tmp_path, monkeypatch):
     from flows import registry
     from flows.services import tracked_evaluate, tracked_export, tracked_train
@@ -129,6 +130,7 @@ def test_a_training_run_logs_and_registers(tracking_uri, fleet, tmp_path, monkey
     assert (Path(files) / "extra_files" / "model_step.onnx").is_file()
 
 
+@pytest.mark.slow
 def test_benchmark_nests_its_entries_under_one_parent_run(fleet, tmp_path, monkeypatch):
     import pyarrow.parquet as pq
 

@@ -65,6 +65,7 @@ def _artifacts(root):
     }
 
 
+@pytest.mark.slow
 def test_a_copied_workspace_trains_into_itself_and_leaves_the_original_untouched(
     tmp_path, capsys, monkeypatch
 ):

@@ -77,6 +77,7 @@ def clean(backend, inbox, tmp_path_factory):
     return content
 
 
+@pytest.mark.slow
 def test_kill_after_every_commit_then_rerun_equals_a_clean_run(backend, inbox, clean):
     """Each run is killed right after its first commit (so the next run starts from the
     state after one more commit of the whole ingestion), until a run has nothing left
@@ -109,6 +110,7 @@ def test_kill_after_every_commit_then_rerun_equals_a_clean_run(backend, inbox, c
     assert lake_content(backend.lake()) == clean
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("writers", [2, 3])
 def test_ingestions_at_once_agree_with_a_clean_run(backend, inbox, clean, writers):
     procs = [_run(backend, inbox, per_commit=16) for _ in range(writers)]
