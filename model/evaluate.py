@@ -43,21 +43,16 @@ from model.shards import Shards
 from model.streaming import MAX_SPEED
 from pipeline.constants import CONSTANT, TRUE_POSE
 from pipeline.errors import DvseError
+from pipeline.lake import SCHEMAS
 
 REFERENCES = ("gnss", "truth")
 SPEED_BANDS = (0.0, 5.0, 15.0, 25.0)  # m/s: lower edges, as sql/stats_split_hours.sql
-WINDOW_COLUMNS = (  # as the lake's window_errors table has them (pipeline.lake.SCHEMAS)
-    "estimator",
-    "reference",
-    "horizon_s",
-    "trajectory_id",
-    "drive",
-    "start_sec",
-    "context_s",
-    "vel_err",  # mean of estimate - reference over the outage, m/s
-    "vel_abs_err",  # mean of |estimate - reference|, m/s
-    "dist_err",  # distance estimated - distance driven, m
-    "dist_abs_err",
+# a window's errors as the lake's window_errors table has them (pipeline.lake.SCHEMAS,
+# whose comments say what each is), but the run's own keys, which the run adds
+WINDOW_COLUMNS = tuple(
+    n
+    for n in SCHEMAS["window_errors"].names
+    if n not in ("run_id", "model", "selection", "dataset_digest", "evaluated_at")
 )
 
 

@@ -63,9 +63,9 @@ class Placement:
             return shard
         from model.features import per_second
 
-        stored = np.asarray(shard["raw"], dtype=np.float64)
-        raw = random_placement(self.seed)(trajectory_id, stored, stored.shape[1])
-        raw = raw.astype(np.float32)
-        labels = np.array(shard["labels"], dtype=np.float32)
+        stored = np.asarray(shard["raw"])
+        raw = random_placement(self.seed)(trajectory_id, stored.astype(np.float64), stored.shape[1])
+        raw = raw.astype(stored.dtype)  # the shards' type (float32), as stored samples are
+        labels = np.array(shard["labels"])  # a copy: the stored shard is left as it is
         labels[:, 3:6] = np.nan  # the stored pose is not this phone's
         return {**shard, "raw": raw, "features": per_second(raw), "labels": labels}

@@ -18,7 +18,7 @@ import numpy as np
 
 from model.benchmark import BLOCKS, Outcome, Scored
 from model.confidence import DriveBootstrap, interval, seed_mean_replicates
-from pipeline.constants import CONSTANT, SUITES, TRUE_POSE
+from pipeline.constants import CONSTANT, OUTAGE_HORIZONS_S, SUITES, TRUE_POSE
 
 TABLE_METRICS = ("vel_mae_30s", "vel_mae_60s", "dist_mae_60s", "skill_60s")
 DEPLOYMENT = ("parameters", "onnx_kb", "peak_mem_mb", "latency_ms")
@@ -61,7 +61,7 @@ def _blocks_present(outcomes: list[Outcome]) -> list:
 
 def _has_windows(s: Scored) -> bool:
     floor = s.results["scores"].get(CONSTANT, {})
-    return any(ms.get(f"windows_{h}s", 0) > 0 for ms in floor.values() for h in (30, 60))
+    return any(ms.get(f"windows_{h}s", 0) > 0 for ms in floor.values() for h in OUTAGE_HORIZONS_S)
 
 
 def _window_counts(outcomes: list[Outcome], block: str, reference: str) -> str:

@@ -398,6 +398,7 @@ def result_rows(lake: Lake, meta: dict, run_id: str, selection: str, results: di
         "selection": selection,
         "dataset_digest": meta["dataset_digest"],
         **{c: [r[i] for r in rows] for i, c in enumerate(varying)},
+        "value": [float(r[3]) for r in rows],  # a metric is a float, whatever computed it
         "split_kind": kind,
         "evaluated_at": dt.datetime.now(dt.UTC),
         "lake_versions": versions,

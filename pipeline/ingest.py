@@ -35,6 +35,7 @@ from pipeline.formats import ADAPTERS, READER_VERSIONS, StaleReader, detect, sta
 from pipeline.formats.source import Upload, is_side_file, side_file, stem
 from pipeline.lake import (
     SCHEMA_VERSION,
+    SCHEMAS,
     Lake,
     UploadRows,
     arrow_table,
@@ -249,17 +250,9 @@ def _truth_sidecar(path: Path) -> tuple[Stream, Stream] | None:
 
 
 SENSORS = ("acc", "gyro", "mag")
-GNSS_COLUMNS = (  # the columns of pipeline.segment.labels, as the gnss table has them
-    "sec",
-    "labeled",
-    "speed_mps",
-    "speed_accuracy_mps",
-    "horizontal_accuracy_m",
-    "fix_offset_ms",
-    "truth_speed_mps",
-    "truth_qx",
-    "truth_qy",
-    "truth_qz",
+# the columns of pipeline.segment.labels: the gnss table's, but the keys every table has
+GNSS_COLUMNS = tuple(
+    n for n in SCHEMAS["gnss"].names if n not in ("trajectory_id", "upload_hash", "day")
 )
 
 

@@ -146,7 +146,8 @@ def validate(rec: Recording, limits: Limits | None = None) -> Recording:
         hint = " (values in g?)" if 0.8 <= norm <= 1.2 else ""
         raise Rejected(
             "implausible_units",
-            f"accelerometer: median |acc| is {norm:.2f} m/s^2, expected about 9.81 (gravity){hint}",
+            f"accelerometer: median |acc| is {norm:.2f} m/s^2, "
+            f"expected about {G:.2f} (gravity){hint}",
         )
     gyro_norm = rec.gyro.median_norm()
     if gyro_norm > 10.0:

@@ -12,6 +12,10 @@ import pytest
 
 from flows.cli import main
 
+# one worker sets the module's workspace up once (`--dist loadgroup`): split over two,
+# each would make its own
+pytestmark = pytest.mark.xdist_group("cli_progress")
+
 ESC = "\x1b"
 SMALL = [  # a DVSE of a few hundred weights: the training is not what is tested
     "--set",

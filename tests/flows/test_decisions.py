@@ -16,6 +16,10 @@ import pytest
 from flows.cli import main
 from pipeline.errors import Rejected
 
+# one worker sets the module's workspace up once (`--dist loadgroup`): split over two,
+# each would make its own
+pytestmark = pytest.mark.xdist_group("decisions")
+
 
 def _others(lake, tids, hashes):
     from pipeline.lake import ERASED_BY

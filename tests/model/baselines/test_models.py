@@ -67,6 +67,17 @@ def test_exports_with_parity(tmp_path, name):
     assert report.max_abs_diff_random <= 1e-4
 
 
+@pytest.mark.slow
+def test_ai_imus_filter_exports_with_parity_over_its_whole_window(tmp_path):
+    """The export a run ships: AI-IMU's 10 s (100 filter steps unrolled); float32 drift
+    over the whole window stays within the parity bound."""
+    torch.manual_seed(0)
+    model = build_model(_cfg("aiimu"))
+    assert model.export_seconds == 10
+    report = export(model, tmp_path / "m.onnx")
+    assert report.max_abs_diff_random <= 1e-4
+
+
 def test_physics_integrates_the_forward_preintegration():
     features, v_r, _ = _inputs()
     out = Physics()(features, v_r)

@@ -18,6 +18,10 @@ import pytest
 from tests.conftest import ROOT, lake_content
 from tests.pipeline.ingest.conftest import SECRET, simulate
 
+# one worker sets the module's workspace up once (`--dist loadgroup`): split over two,
+# each would make its own
+pytestmark = pytest.mark.xdist_group("exactly_once")
+
 PER_COMMIT = 2  # uploads per commit: 4 uploads give 2 batches of 4 commits each
 
 

@@ -15,6 +15,10 @@ from pipeline.segment import NS, SegmentConfig, segment
 from pipeline.simulate.config import FleetConfig, TripConfig
 from pipeline.simulate.fleet import plan_fleet, simulate_fleet
 
+# one worker sets the module's workspace up once (`--dist loadgroup`): split over two,
+# each would make its own
+pytestmark = pytest.mark.xdist_group("privacy_radius")
+
 R_EARTH = 6_371_000.0
 
 

@@ -280,3 +280,24 @@ def test_a_table_version_is_opened_once_and_a_new_version_is_seen(backend, small
     assert (
         lake.connect().sql("SELECT count(*) FROM gnss").fetchall()[0][0] == lake.count("gnss") > 0
     )
+
+
+def test_rows_are_built_from_the_schema_and_a_wrong_column_is_refused():
+    """pipeline.lake.arrow_table: one value stands for every row, values are cast to the
+    schema's types, a column left out is NULL, and a name the schema lacks or columns of
+    unequal length are refused (before: a misspelt column was a silent NULL one)."""
+    import numpy as np
+    import pyarrow as pa
+
+    from pipeline.lake import SCHEMAS, arrow_table, numpy_dtype
+
+    t = arrow_table("results", {"run_id": "r", "metric": ["a", "b"], "value": np.array([1, 2])})
+    assert t.schema.field("value").type == pa.float64() and t.num_rows == 2
+    assert t.column("run_id").to_pylist() == ["r", "r"]
+    assert t.column("model").null_count == 2  # left out
+    assert t.column_names == SCHEMAS["results"].names
+    with pytest.raises(ValueError, match="no column \\['valeu'\\]"):
+        arrow_table("results", {"metric": ["a"], "valeu": [1.0]})
+    with pytest.raises(ValueError, match="different lengths"):
+        arrow_table("results", {"metric": ["a", "b"], "value": [1.0]})
+    assert numpy_dtype("imu", "x") == np.float32 and numpy_dtype("imu", "t_ns") == np.int64
