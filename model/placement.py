@@ -26,7 +26,6 @@ import numpy as np
 from pipeline import rotations as rot
 from pipeline.constants import GRAVITY
 
-G = GRAVITY
 Perturb = Callable[[str, np.ndarray, int], np.ndarray]
 
 
@@ -35,9 +34,9 @@ def random_placement(seed: int) -> Perturb:
         """``raw`` (n, rate, 6) seconds of one trajectory, as a phone would record them."""
         rng = np.random.default_rng([seed, zlib.crc32(trajectory_id.encode())])
         R_p_v = rot.random_rotation(rng).T  # vehicle (or sensor) frame to the phone frame
-        acc_offset = rng.uniform(-1, 1, 3) * 0.060 * G
+        acc_offset = rng.uniform(-1, 1, 3) * 0.060 * GRAVITY
         gyro_bias = np.deg2rad(rng.uniform(-1, 1, 3))
-        acc_sigma = 150e-6 * G * np.sqrt(rate / 2)
+        acc_sigma = 150e-6 * GRAVITY * np.sqrt(rate / 2)
         gyro_sigma = np.deg2rad(0.005) * np.sqrt(rate / 2)
         out = np.empty_like(raw, dtype=np.float64)
         out[..., :3] = raw[..., :3] @ R_p_v.T + acc_offset

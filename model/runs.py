@@ -382,15 +382,15 @@ def result_rows(lake: Lake, meta: dict, run_id: str, selection: str, results: di
     """The long-form rows of one evaluation for the lake's ``results`` table: every
     estimator (the model, ``constant_speed``, ``true_pose_integration``) overall and per
     breakdown group, with the split it was scored on and that split's lake versions."""
-    rows = []  # (model, reference, metric, value, breakdown, group)
+    rows = []  # (model, reference, metric, value as a float, breakdown, group)
     for e, by_ref in results["scores"].items():
         for ref, ms in by_ref.items():
-            rows += [(e, ref, m, v, "all", "") for m, v in sorted(ms.items())]
+            rows += [(e, ref, m, float(v), "all", "") for m, v in sorted(ms.items())]
     for group, by_estimator in results["breakdown"].items():
         breakdown, _, value = group.partition("=")
         for e, by_ref in by_estimator.items():
             for ref, ms in by_ref.items():
-                rows += [(e, ref, m, v, breakdown, value) for m, v in sorted(ms.items())]
+                rows += [(e, ref, m, float(v), breakdown, value) for m, v in sorted(ms.items())]
     kind, versions = split_facts(lake, meta["dataset_digest"])
     varying = ("model", "reference", "metric", "value", "breakdown", "group_value")
     return {
@@ -398,7 +398,6 @@ def result_rows(lake: Lake, meta: dict, run_id: str, selection: str, results: di
         "selection": selection,
         "dataset_digest": meta["dataset_digest"],
         **{c: [r[i] for r in rows] for i, c in enumerate(varying)},
-        "value": [float(r[3]) for r in rows],  # a metric is a float, whatever computed it
         "split_kind": kind,
         "evaluated_at": dt.datetime.now(dt.UTC),
         "lake_versions": versions,

@@ -14,8 +14,6 @@ from pipeline.constants import GRAVITY, MAX_SPEED_MPS
 from pipeline.errors import Rejected
 from pipeline.recording import Fixes, Recording, Stream, ground_distance_m
 
-G = GRAVITY
-
 
 @dataclass(frozen=True)
 class Limits:
@@ -26,7 +24,7 @@ class Limits:
     max_speed_accuracy_mps: float = 3.0  # accuracy gate for labels
     max_horizontal_accuracy_m: float = 50.0
     min_duration_s: float = 30.0
-    gravity_band: tuple[float, float] = (0.8 * G, 1.2 * G)  # median |acc|
+    gravity_band: tuple[float, float] = (0.8 * GRAVITY, 1.2 * GRAVITY)  # median |acc|
     max_bad_speed_fraction: float = 0.5  # beyond this the GNSS stream is implausible
     speed_to_displacement: tuple[float, float] = (0.7, 1.4)  # integrated speed / distance
 
@@ -147,7 +145,7 @@ def validate(rec: Recording, limits: Limits | None = None) -> Recording:
         raise Rejected(
             "implausible_units",
             f"accelerometer: median |acc| is {norm:.2f} m/s^2, "
-            f"expected about {G:.2f} (gravity){hint}",
+            f"expected about {GRAVITY:.2f} (gravity){hint}",
         )
     gyro_norm = rec.gyro.median_norm()
     if gyro_norm > 10.0:
